@@ -1,0 +1,368 @@
+//! Case files: the nominal parameters, the operating schedule and the
+//! simulation settings, parsed and checked before any work starts.
+//!
+//! ```toml
+//! name = "paper-fig6"
+//! [parameters]        # every MODEL.md key, SI, temperatures in C
+//! [simulation]        # t_end_s, dt_s (optional), output_interval_s, conventional
+//! [schedule]          # optional: time_s and channel arrays (see schedule.rs)
+//! [calibration]       # optional: steady-state targets and free parameters
+//! ```
+//! A sweep file is a case file with more sections (see `sweep.rs`); every
+//! sweep file is a valid case.
+
+use crate::input::{parse_toml, InputError, Section};
+use crate::integrate::{auto_step, stable_step, TimeGrid};
+use crate::model::{Affine, ModelKind, EHA_NODES};
+use crate::params::{ParamViolation, Params, Range, SPECS};
+use crate::schedule::{Channels, Schedule, CHANNELS};
+use std::path::{Path, PathBuf};
+use toml::Table;
+
+/// Top-level keys of a case or sweep file.
+pub const TOP_KEYS: &[&str] = &[
+    "name",
+    "description",
+    "base",
+    "parameters",
+    "simulation",
+    "schedule",
+    "calibration",
+    "sweep",
+    "uncertain",
+    "correlation",
+    "limits",
+];
+
+const SIM_KEYS: &[&str] = &["t_end_s", "dt_s", "output_interval_s", "conventional"];
+
+/// Simulation settings of a case.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Simulation {
+    /// Horizon (s).
+    pub t_end_s: f64,
+    /// A user-given RK4 step (s), checked against the stability bound.
+    pub dt_s: Option<f64>,
+    /// Spacing of the time-series samples (s).
+    pub output_interval_s: f64,
+    /// Whether `simulate` also runs the conventional pump.
+    pub conventional: bool,
+}
+
+/// Steady-state calibration targets.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Calibration {
+    /// (node id, target in C).
+    pub targets: Vec<(String, f64)>,
+    /// Parameters the fit may move, one per target.
+    pub free: Vec<String>,
+}
+
+/// A parsed and checked case.
+#[derive(Clone, Debug)]
+pub struct Case {
+    pub name: String,
+    pub description: String,
+    /// The file it came from, as given.
+    pub file: String,
+    /// The file's text, kept for the manifest.
+    pub text: String,
+    pub params: Params,
+    pub schedule: Schedule,
+    pub simulation: Simulation,
+    pub calibration: Option<Calibration>,
+    /// The whole parsed table, for the sweep sections.
+    pub table: Table,
+}
+
+impl Case {
+    /// Read, parse and check a case file.
+    pub fn load(path: &Path) -> Result<Case, InputError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| InputError::new(&file, "", format!("cannot read the file: {e}")))?;
+        Case::parse(&file, &text)
+    }
+
+    /// Parse and check case text; `file` names it in errors.
+    pub fn parse(file: &str, text: &str) -> Result<Case, InputError> {
+        let table = parse_toml(file, text)?;
+        let top = Section::new(file, "", &table);
+        top.only(TOP_KEYS)?;
+        let stem = Path::new(file).file_stem().and_then(|s| s.to_str()).unwrap_or("case").to_string();
+        let name = top.str_opt("name")?.map(str::to_string).unwrap_or(stem);
+        if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)) {
+            return Err(top
+                .err("name", format!("{name:?}: use letters, digits, '-', '_' or '.' (it names the results folder)")));
+        }
+        let description = top.str_opt("description")?.unwrap_or("").to_string();
+
+        // `base = "other.toml"`: start from that case's parameters (checked
+        // as a case of its own first), then apply this file's.
+        let mut merged = match top.str_opt("base")? {
+            Some(b) => base_parameters(file, b, 0)?,
+            None => Table::new(),
+        };
+        match top.table_opt("parameters")? {
+            Some(own) => merged.extend(own.table.clone()),
+            None if merged.is_empty() => {
+                return Err(InputError::new(
+                    file,
+                    "parameters",
+                    "missing; the case needs a [parameters] table (or a `base` case)",
+                ))
+            }
+            None => {}
+        }
+        let params = parse_params(&Section::new(file, "parameters", &merged))?;
+
+        let sim_sec = top.table_opt("simulation")?.ok_or_else(|| {
+            InputError::new(file, "simulation", "missing; the case needs a [simulation] table with t_end_s")
+        })?;
+        let simulation = parse_simulation(&sim_sec)?;
+
+        let schedule = match top.table_opt("schedule")? {
+            Some(s) => parse_schedule(&s)?,
+            None => Schedule::constant(),
+        };
+        check_against_schedule(&params, &schedule).map_err(|v| InputError::new(file, v.0, v.1))?;
+
+        let calibration = match top.table_opt("calibration")? {
+            Some(s) => Some(parse_calibration(&s)?),
+            None => None,
+        };
+        let case = Case {
+            name,
+            description,
+            file: file.to_string(),
+            text: text.to_string(),
+            params,
+            schedule,
+            simulation,
+            calibration,
+            table,
+        };
+        // The step must be stable for the nominal case.
+        case.step(&case.params).map_err(|m| InputError::new(file, "simulation.dt_s", m))?;
+        Ok(case)
+    }
+
+    /// The integration step for parameters `p` on this case's schedule:
+    /// the user's step if it is stable, else the automatic one.
+    pub fn step(&self, p: &Params) -> Result<f64, String> {
+        let stable = self.stable_step(p);
+        match self.simulation.dt_s {
+            Some(dt) if dt > stable => {
+                Err(format!("{dt} s is not a stable RK4 step for this case: the largest stable step is {stable:.4} s"))
+            }
+            Some(dt) => Ok(dt),
+            None => Ok(auto_step(stable, self.simulation.output_interval_s.min(self.simulation.t_end_s))),
+        }
+    }
+
+    /// The largest stable RK4 step of both models of this case for `p`.
+    pub fn stable_step(&self, p: &Params) -> f64 {
+        let t_end = self.simulation.t_end_s;
+        let mut s = stable_step(&Affine::new(ModelKind::Eha, p), &self.schedule, t_end);
+        if self.simulation.conventional {
+            s = s.min(stable_step(&Affine::new(ModelKind::Conventional, p), &self.schedule, t_end));
+        }
+        s
+    }
+
+    /// The time grid of the nominal case.
+    pub fn grid(&self) -> TimeGrid {
+        let dt = self.step(&self.params).expect("checked at parse time");
+        TimeGrid::new(&self.schedule, self.simulation.t_end_s, dt)
+    }
+
+    /// The operating point at the end of the horizon (for the steady state).
+    pub fn final_channels(&self) -> Channels {
+        let mut c = self.schedule.channels(self.simulation.t_end_s);
+        c.dp_frac_dt = 0.0;
+        c
+    }
+
+    /// The path of this case's default results folder.
+    pub fn default_out(&self) -> PathBuf {
+        PathBuf::from("results").join(&self.name)
+    }
+}
+
+/// The `[parameters]` table of the base case `base` named in `file`,
+/// resolved relative to `file`'s folder, itself checked as a case.
+fn base_parameters(file: &str, base: &str, depth: usize) -> Result<Table, InputError> {
+    if depth > 4 {
+        return Err(InputError::new(file, "base", "more than 4 levels of `base`: is there a cycle?"));
+    }
+    let dir = Path::new(file).parent().unwrap_or(Path::new(""));
+    let path = dir.join(base);
+    let shown = path.display().to_string();
+    let text = std::fs::read_to_string(&path)
+        .map_err(|e| InputError::new(file, "base", format!("{base:?}: cannot read {shown}: {e}")))?;
+    let table = parse_toml(&shown, &text)?;
+    let top = Section::new(&shown, "", &table);
+    let mut merged = match top.str_opt("base")? {
+        Some(b) => base_parameters(&shown, b, depth + 1)?,
+        None => Table::new(),
+    };
+    if let Some(own) = top.table_opt("parameters")? {
+        merged.extend(own.table.clone());
+    }
+    // Check the base's parameters on their own, so that its errors name it.
+    parse_params(&Section::new(&shown, "parameters", &merged))?;
+    Ok(merged)
+}
+
+fn parse_params(sec: &Section) -> Result<Params, InputError> {
+    let keys: Vec<&str> = SPECS.iter().map(|s| s.key).collect();
+    sec.only(&keys)?;
+    let mut p = Params::unset();
+    for s in SPECS {
+        let v = match sec.f64_opt(s.key)? {
+            Some(v) => v,
+            None if s.key == "p_case" => continue,
+            None => return Err(sec.err(s.key, format!("missing; {} in {} is required", s.meaning, s.unit))),
+        };
+        if !s.range.contains(v) {
+            return Err(sec.err(s.key, format!("{v}: must be {}", s.range.describe())));
+        }
+        *p.get_mut(s.key).unwrap() = v;
+    }
+    if p.p_case.is_nan() {
+        p.p_case = p.p_low;
+    }
+    p.validate().map_err(|v| sec.err(v.key, format!("{}: must be {}", v.value, v.allowed)))?;
+    Ok(p)
+}
+
+fn parse_simulation(sec: &Section) -> Result<Simulation, InputError> {
+    sec.only(SIM_KEYS)?;
+    let t_end_s = sec.f64("t_end_s")?;
+    if t_end_s <= 0.0 {
+        return Err(sec.err("t_end_s", format!("{t_end_s}: must be > 0 s")));
+    }
+    let dt_s = sec.f64_opt("dt_s")?;
+    if let Some(dt) = dt_s {
+        if dt <= 0.0 || dt > t_end_s {
+            return Err(sec.err("dt_s", format!("{dt}: must be > 0 and at most t_end_s = {t_end_s}")));
+        }
+        if t_end_s / dt > 1e8 {
+            return Err(sec.err("dt_s", format!("{dt}: gives more than 1e8 steps over t_end_s = {t_end_s}")));
+        }
+    }
+    let output_interval_s = sec.f64_opt("output_interval_s")?.unwrap_or(10.0);
+    if output_interval_s <= 0.0 {
+        return Err(sec.err("output_interval_s", format!("{output_interval_s}: must be > 0 s")));
+    }
+    if t_end_s / output_interval_s > 1e6 {
+        return Err(sec.err("output_interval_s", format!("{output_interval_s}: more than 1e6 samples over t_end_s")));
+    }
+    let conventional = sec.bool_opt("conventional")?.unwrap_or(false);
+    Ok(Simulation { t_end_s, dt_s, output_interval_s, conventional })
+}
+
+fn parse_schedule(sec: &Section) -> Result<Schedule, InputError> {
+    let mut allowed = vec!["time_s"];
+    allowed.extend(CHANNELS);
+    sec.only(&allowed)?;
+    let time_s =
+        sec.f64_array_opt("time_s")?.ok_or_else(|| sec.err("time_s", "missing; a schedule needs the knot times"))?;
+    if time_s.is_empty() || time_s[0] != 0.0 {
+        return Err(sec.err("time_s", "must start at 0"));
+    }
+    for (i, w) in time_s.windows(2).enumerate() {
+        if w[1] <= w[0] {
+            return Err(sec.err(
+                &format!("time_s[{}]", i + 1),
+                format!("{}: times must increase strictly (previous {})", w[1], w[0]),
+            ));
+        }
+    }
+    let n = time_s.len();
+    let channel = |key: &str, default: f64, range: Range| -> Result<Vec<f64>, InputError> {
+        match sec.f64_array_opt(key)? {
+            None => Ok(vec![default; n]),
+            Some(v) if v.len() != n => Err(sec.err(key, format!("has {} values; time_s has {n}", v.len()))),
+            Some(v) => {
+                if let Some((i, x)) = v.iter().enumerate().find(|(_, x)| !range.contains(**x)) {
+                    return Err(sec.err(&format!("{key}[{i}]"), format!("{x}: must be {}", range.describe())));
+                }
+                Ok(v)
+            }
+        }
+    };
+    Ok(Schedule {
+        omega_frac: channel("omega_frac", 1.0, Range::NonNegative)?,
+        p_high_frac: channel("p_high_frac", 1.0, Range::NonNegative)?,
+        phi_frac: channel("phi_frac", 1.0, Range::NonNegative)?,
+        t_a_offset: channel("T_a_offset", 0.0, Range::Celsius)?,
+        time_s,
+    })
+}
+
+/// Cross-checks of parameters against the schedule at every knot:
+/// `p_high*p_high_frac > p_case`, `phi*phi_frac <= 1`, `T_a + offset`
+/// above absolute zero. Returns (key, message) of the first violation.
+pub fn check_against_schedule(p: &Params, s: &Schedule) -> Result<(), (String, String)> {
+    for i in 0..s.time_s.len() {
+        let ph = p.p_high * s.p_high_frac[i];
+        if ph <= p.p_case {
+            return Err((
+                format!("schedule.p_high_frac[{i}]"),
+                format!(
+                    "{}: gives p_high = {ph} Pa at t = {} s, not above p_case = {} Pa",
+                    s.p_high_frac[i], s.time_s[i], p.p_case
+                ),
+            ));
+        }
+        let phi = p.phi * s.phi_frac[i];
+        if phi > 1.0 {
+            return Err((format!("schedule.phi_frac[{i}]"), format!("{}: gives phi = {phi} > 1", s.phi_frac[i])));
+        }
+        let ta = p.T_a + s.t_a_offset[i];
+        if !Range::Celsius.contains(ta) {
+            return Err((format!("schedule.T_a_offset[{i}]"), format!("{}: gives T_a = {ta} C", s.t_a_offset[i])));
+        }
+    }
+    Ok(())
+}
+
+/// [`Params::validate`] plus [`check_against_schedule`], as one violation.
+pub fn validate_variant(p: &Params, s: &Schedule) -> Result<(), ParamViolation> {
+    p.validate()?;
+    check_against_schedule(p, s).map_err(|(key, msg)| ParamViolation {
+        key: "schedule",
+        value: f64::NAN,
+        allowed: format!("{key}: {msg}"),
+    })
+}
+
+fn parse_calibration(sec: &Section) -> Result<Calibration, InputError> {
+    sec.only(&["targets", "free"])?;
+    let t = sec.table_opt("targets")?.ok_or_else(|| sec.err("targets", "missing; a table of node = target in C"))?;
+    t.only(&EHA_NODES)?;
+    let mut targets = Vec::new();
+    for node in EHA_NODES {
+        if let Some(v) = t.f64_opt(node)? {
+            if !Range::Celsius.contains(v) {
+                return Err(t.err(node, format!("{v}: must be {}", Range::Celsius.describe())));
+            }
+            targets.push((node.to_string(), v));
+        }
+    }
+    let free = sec.str_array_opt("free")?.ok_or_else(|| sec.err("free", "missing; the parameters the fit may move"))?;
+    let keys: Vec<&str> = SPECS.iter().map(|s| s.key).collect();
+    for (i, f) in free.iter().enumerate() {
+        if !keys.contains(&f.as_str()) {
+            return Err(crate::input::unknown_key(sec.file, &format!("{}.free[{i}]", sec.path), f, &keys));
+        }
+    }
+    if free.len() != targets.len() || free.is_empty() {
+        return Err(sec.err(
+            "free",
+            format!("{} free parameters for {} targets: give one per target", free.len(), targets.len()),
+        ));
+    }
+    Ok(Calibration { targets, free })
+}

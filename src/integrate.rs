@@ -1,0 +1,289 @@
+//! Time integration of an [`Affine`] system: classic RK4 in f64 on a time
+//! grid that lands on every schedule knot, the RK4 stability bound of the
+//! system's Jacobian, and the direct steady-state solve.
+//!
+//! The model is affine in the temperatures, so its Jacobian at any time is
+//! the effective matrix `A(t)`; the largest stable RK4 step follows from its
+//! eigenvalues and the RK4 stability polynomial
+//! `R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24`.
+
+use crate::model::{apply, Affine, Matrix, MAX_NODES};
+use crate::schedule::Schedule;
+use nalgebra::{Complex, DMatrix, DVector};
+
+/// One uniform stretch of the time grid.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Segment {
+    /// Start time (s).
+    pub t0: f64,
+    /// Step (s).
+    pub h: f64,
+    /// Number of steps.
+    pub steps: usize,
+    /// The schedule segment this stretch lies in.
+    pub sched_seg: usize,
+}
+
+/// The time grid shared by every variant of a case: uniform steps of at
+/// most `dt` between consecutive schedule knots, so that no RK4 step
+/// straddles a kink of the schedule.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TimeGrid {
+    pub segments: Vec<Segment>,
+    pub t_end: f64,
+    /// The largest step of the grid (the requested `dt`).
+    pub dt: f64,
+}
+
+impl TimeGrid {
+    /// A grid over `[0, t_end]` with steps of at most `dt`, landing on every
+    /// knot of `schedule`.
+    pub fn new(schedule: &Schedule, t_end: f64, dt: f64) -> TimeGrid {
+        let mut cuts = vec![0.0];
+        cuts.extend(schedule.breakpoints(t_end));
+        cuts.push(t_end);
+        let mut segments = Vec::new();
+        for w in cuts.windows(2) {
+            let len = w[1] - w[0];
+            // A tolerance keeps 3600/0.25 at 14400 steps, not 14401.
+            let steps = ((len / dt) * (1.0 - 1e-12)).ceil().max(1.0) as usize;
+            segments.push(Segment { t0: w[0], h: len / steps as f64, steps, sched_seg: schedule.segment(w[0]) });
+        }
+        TimeGrid { segments, t_end, dt }
+    }
+
+    /// Total number of steps.
+    pub fn steps(&self) -> usize {
+        self.segments.iter().map(|s| s.steps).sum()
+    }
+
+    /// Time at the end of every step, in order (`steps()` values).
+    pub fn step_times(&self) -> Vec<f64> {
+        let mut out = Vec::with_capacity(self.steps());
+        for s in &self.segments {
+            for i in 1..=s.steps {
+                out.push(if i == s.steps { s.t0 + s.h * s.steps as f64 } else { s.t0 + s.h * i as f64 });
+            }
+        }
+        out
+    }
+
+    /// Indices (into `step_times`, plus `None` for t = 0 first) of the
+    /// output samples: the first step end at or after each multiple of
+    /// `interval`, and the last step.
+    pub fn sample_steps(&self, interval: f64) -> Vec<usize> {
+        let times = self.step_times();
+        let mut out = Vec::new();
+        let mut next = interval;
+        for (i, &t) in times.iter().enumerate() {
+            if t >= next - 1e-9 * self.dt || i + 1 == times.len() {
+                out.push(i);
+                while next <= t + 1e-9 * self.dt {
+                    next += interval;
+                }
+            }
+        }
+        out
+    }
+}
+
+/// What one integration produced: per node the peak, its time and the final
+/// value (kelvin), over the step ends and the initial state.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Extremes {
+    pub peak: [f64; MAX_NODES],
+    pub t_peak: [f64; MAX_NODES],
+    pub last: [f64; MAX_NODES],
+}
+
+impl Extremes {
+    fn start(y0: &[f64; MAX_NODES]) -> Extremes {
+        Extremes { peak: *y0, t_peak: [0.0; MAX_NODES], last: *y0 }
+    }
+
+    fn observe(&mut self, n: usize, t: f64, y: &[f64; MAX_NODES]) {
+        for k in 0..n {
+            if y[k] > self.peak[k] {
+                self.peak[k] = y[k];
+                self.t_peak[k] = t;
+            }
+        }
+        self.last = *y;
+    }
+}
+
+/// The effective matrix of `aff` at time `t` on schedule segment `seg`.
+fn matrix_at(aff: &Affine, schedule: &Schedule, seg: usize, t: f64) -> Matrix {
+    aff.eval(&schedule.channels_on(seg, t).signals())
+}
+
+/// One classic RK4 step of `dT/dt = A(t) T + b(t)` from `t` to `t + h`.
+pub fn rk4_step(aff: &Affine, schedule: &Schedule, seg: usize, t: f64, h: f64, y: &mut [f64; MAX_NODES]) {
+    let n = aff.n;
+    let a0 = matrix_at(aff, schedule, seg, t);
+    let am = matrix_at(aff, schedule, seg, t + 0.5 * h);
+    let a1 = matrix_at(aff, schedule, seg, t + h);
+    rk4_step_matrices(&a0, &am, &a1, n, h, y);
+}
+
+/// One RK4 step given the effective matrices at the start, middle and end.
+pub fn rk4_step_matrices(a0: &Matrix, am: &Matrix, a1: &Matrix, n: usize, h: f64, y: &mut [f64; MAX_NODES]) {
+    let k1 = apply(a0, n, y);
+    let mut tmp = [0.0; MAX_NODES];
+    for k in 0..n {
+        tmp[k] = y[k] + 0.5 * h * k1[k];
+    }
+    let k2 = apply(am, n, &tmp);
+    for k in 0..n {
+        tmp[k] = y[k] + 0.5 * h * k2[k];
+    }
+    let k3 = apply(am, n, &tmp);
+    for k in 0..n {
+        tmp[k] = y[k] + h * k3[k];
+    }
+    let k4 = apply(a1, n, &tmp);
+    for k in 0..n {
+        y[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k]);
+    }
+}
+
+/// Integrate from `y0` over the grid, calling `observe(step_index, t, y)`
+/// after every step. Returns the extremes, or the time the state stopped
+/// being finite.
+pub fn integrate<F: FnMut(usize, f64, &[f64; MAX_NODES])>(
+    aff: &Affine,
+    schedule: &Schedule,
+    grid: &TimeGrid,
+    y0: [f64; MAX_NODES],
+    mut observe: F,
+) -> Result<Extremes, f64> {
+    let n = aff.n;
+    let mut y = y0;
+    let mut ext = Extremes::start(&y0);
+    let constant = schedule.is_constant();
+    let a_const = if constant { Some(aff.eval(&schedule.channels(0.0).signals())) } else { None };
+    let mut index = 0;
+    for seg in &grid.segments {
+        for i in 0..seg.steps {
+            let t = seg.t0 + seg.h * i as f64;
+            match &a_const {
+                Some(a) => rk4_step_matrices(a, a, a, n, seg.h, &mut y),
+                None => rk4_step(aff, schedule, seg.sched_seg, t, seg.h, &mut y),
+            }
+            let t1 = if i + 1 == seg.steps { seg.t0 + seg.h * seg.steps as f64 } else { t + seg.h };
+            if !y[..n].iter().all(|v| v.is_finite()) {
+                return Err(t1);
+            }
+            ext.observe(n, t1, &y);
+            observe(index, t1, &y);
+            index += 1;
+        }
+    }
+    Ok(ext)
+}
+
+/// `|R(z)|` of classic RK4.
+pub fn rk4_amplification(z: Complex<f64>) -> f64 {
+    let one = Complex::new(1.0, 0.0);
+    (one + z * (one + z * (one / 2.0 + z * (one / 6.0 + z / 24.0)))).norm()
+}
+
+/// The largest `h` such that `|R(h*lambda)| <= 1` on all of `(0, h]`.
+/// Eigenvalues with a non-negative real part are physical growth (or a
+/// neutral mode), not a step limit, and give infinity.
+pub fn stable_step_for(lambda: Complex<f64>) -> f64 {
+    let mag = lambda.norm();
+    if mag == 0.0 || lambda.re >= 0.0 {
+        return f64::INFINITY;
+    }
+    // RK4's stability region lies inside |z| < 3: scan the ray, then bisect.
+    let hi_h = 3.0 / mag;
+    let scan = 600;
+    let mut lo = 0.0;
+    let mut hi = hi_h;
+    for i in 1..=scan {
+        let h = hi_h * i as f64 / scan as f64;
+        if rk4_amplification(lambda * h) > 1.0 + 1e-13 {
+            hi = h;
+            break;
+        }
+        lo = h;
+    }
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if rk4_amplification(lambda * mid) > 1.0 + 1e-13 {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    lo
+}
+
+/// Eigenvalues of the `n x n` part of an effective matrix.
+pub fn eigenvalues(a: &Matrix, n: usize) -> Vec<Complex<f64>> {
+    let m = DMatrix::from_fn(n, n, |i, j| a[i][j]);
+    m.complex_eigenvalues().iter().copied().collect()
+}
+
+/// The largest stable RK4 step of the system at one effective matrix.
+pub fn stable_step_matrix(a: &Matrix, n: usize) -> f64 {
+    eigenvalues(a, n).into_iter().map(stable_step_for).fold(f64::INFINITY, f64::min)
+}
+
+/// The largest stable RK4 step over the whole schedule up to `t_end`,
+/// evaluated at every knot and segment midpoint.
+pub fn stable_step(aff: &Affine, schedule: &Schedule, t_end: f64) -> f64 {
+    schedule
+        .probe_points(t_end)
+        .iter()
+        .map(|ch| stable_step_matrix(&aff.eval(&ch.signals()), aff.n))
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// The automatic step: half the stability bound (so the fast oil modes are
+/// also resolved, not only kept bounded), rounded down to 1, 2 or 5 times a
+/// power of ten, and no longer than `cap`.
+pub fn auto_step(stable: f64, cap: f64) -> f64 {
+    let target = (0.5 * stable).min(cap);
+    if !target.is_finite() {
+        return cap;
+    }
+    let decade = 10f64.powf(target.log10().floor());
+    let mut best = decade;
+    for m in [1.0, 2.0, 2.5, 5.0] {
+        if m * decade <= target * (1.0 + 1e-12) {
+            best = m * decade;
+        }
+    }
+    best
+}
+
+/// Why there is no steady state.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SteadyError {
+    #[error("the system has no unique steady state (its matrix is singular, e.g. no flow and isolated oil nodes)")]
+    Singular,
+}
+
+/// The steady state `A T + b = 0` of the effective matrix (kelvin).
+pub fn steady_state(a: &Matrix, n: usize) -> Result<[f64; MAX_NODES], SteadyError> {
+    let m = DMatrix::from_fn(n, n, |i, j| a[i][j]);
+    let rhs = DVector::from_fn(n, |i, _| -a[i][MAX_NODES]);
+    let lu = m.lu();
+    let x = lu.solve(&rhs).ok_or(SteadyError::Singular)?;
+    if !x.iter().all(|v| v.is_finite()) {
+        return Err(SteadyError::Singular);
+    }
+    // Reject a numerically singular solve: the residual must be small.
+    let mut out = [0.0; MAX_NODES];
+    for k in 0..n {
+        out[k] = x[k];
+    }
+    let r = apply(a, n, &out);
+    let scale: f64 = (0..n).map(|k| a[k][MAX_NODES].abs()).fold(1e-300, f64::max);
+    if r[..n].iter().any(|v| v.abs() > 1e-6 * scale.max(1e-9)) {
+        return Err(SteadyError::Singular);
+    }
+    Ok(out)
+}

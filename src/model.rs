@@ -1,0 +1,451 @@
+//! The physics: MODEL.md's node equations, assembled once per variant into an
+//! affine system in the node temperatures (kelvin),
+//!
+//! ```text
+//!     dT/dt = sum_s  sig_s(t) * (A_s T + b_s)
+//! ```
+//!
+//! where `sig_s(t)` are the [`NSIG`] schedule signals of
+//! [`crate::schedule`] (1, w, w*p, T_a offset, phi*w, phi*w*p, dp/dt) and
+//! `A_s`, `b_s` hold every parameter of the variant. This module is the only
+//! place in the project where the equations are written; the CPU integrators,
+//! the steady-state solve and the GPU shader all consume [`Affine`] and know
+//! no physics.
+
+use crate::params::{to_kelvin, Params};
+use crate::schedule::{sig, Channels, Signals, NSIG};
+
+/// Largest node count of any model (the EHA).
+pub const MAX_NODES: usize = 8;
+/// Columns of a coefficient row: one per node, then the constant term.
+pub const COLS: usize = MAX_NODES + 1;
+
+/// Node ids of the eight-node EHA model, in MODEL.md order.
+pub const EHA_NODES: [&str; 8] = [
+    "pump_inlet",
+    "pump_outlet",
+    "pump_leakage",
+    "pump_shell",
+    "accumulator",
+    "accumulator_shell",
+    "cylinder",
+    "cylinder_shell",
+];
+
+/// Node ids of the four-node conventional pump (seed Eq. 13).
+pub const CONVENTIONAL_NODES: [&str; 4] = ["inlet", "outlet", "leakage", "shell"];
+
+/// Which model a system describes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelKind {
+    /// The eight-node EHA (seed Eqs. 3-10 as corrected in MODEL.md).
+    Eha,
+    /// The four-node pump with a large tank (seed Eq. 13).
+    Conventional,
+}
+
+impl ModelKind {
+    /// The node ids of the model.
+    pub fn nodes(self) -> &'static [&'static str] {
+        match self {
+            ModelKind::Eha => &EHA_NODES,
+            ModelKind::Conventional => &CONVENTIONAL_NODES,
+        }
+    }
+
+    /// Number of nodes.
+    pub fn node_count(self) -> usize {
+        self.nodes().len()
+    }
+}
+
+/// EHA node indices.
+pub mod eha {
+    pub const INLET: usize = 0;
+    pub const OUTLET: usize = 1;
+    pub const LEAKAGE: usize = 2;
+    pub const PUMP_SHELL: usize = 3;
+    pub const ACC: usize = 4;
+    pub const ACC_SHELL: usize = 5;
+    pub const CYL: usize = 6;
+    pub const CYL_SHELL: usize = 7;
+}
+
+/// Conventional-pump node indices.
+pub mod conv {
+    pub const INLET: usize = 0;
+    pub const OUTLET: usize = 1;
+    pub const LEAKAGE: usize = 2;
+    pub const SHELL: usize = 3;
+}
+
+/// One variant's affine system.
+///
+/// `coef[s][k][j]` for `j < n` is the coefficient (1/s) of `T_j` in
+/// `dT_k/dt` that multiplies signal `s`; `coef[s][k][MAX_NODES]` is the
+/// constant term (K/s). Rows and columns at or beyond `n` are zero.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Affine {
+    pub kind: ModelKind,
+    pub n: usize,
+    pub coef: [[[f64; COLS]; MAX_NODES]; NSIG],
+    /// Heat capacity of each node (J/K).
+    pub capacity: [f64; MAX_NODES],
+}
+
+/// An effective system `dT/dt = a[.., ..n] T + a[.., MAX_NODES]` at one time.
+pub type Matrix = [[f64; COLS]; MAX_NODES];
+
+/// The flows of MODEL.md at the nominal operating point (m^3/s).
+#[derive(Clone, Copy, Debug)]
+pub struct Flows {
+    /// Geometric flow `Q = D*omega`.
+    pub q: f64,
+    /// External leakage `Q_el = leak_split*Q*(1 - eta_v)`.
+    pub q_el: f64,
+    /// Internal leakage `Q_il = (1 - leak_split)*Q*(1 - eta_v)`.
+    pub q_il: f64,
+    /// Delivered flow `Q_d = eta_v*Q`.
+    pub q_d: f64,
+}
+
+impl Flows {
+    /// Seed Eqs. 11-12, with the split as a parameter.
+    pub fn of(p: &Params) -> Flows {
+        let q = p.D * p.omega;
+        let leak = q * (1.0 - p.eta_v);
+        Flows { q, q_el: p.leak_split * leak, q_il: (1.0 - p.leak_split) * leak, q_d: p.eta_v * q }
+    }
+}
+
+/// Accumulates the node equations in watts, then divides by the capacities.
+struct Assembler<'a> {
+    p: &'a Params,
+    n: usize,
+    w: [[[f64; COLS]; MAX_NODES]; NSIG],
+}
+
+impl Assembler<'_> {
+    fn a(&mut self, s: usize, row: usize, col: usize, v: f64) {
+        self.w[s][row][col] += v;
+    }
+
+    fn b(&mut self, s: usize, row: usize, v: f64) {
+        self.w[s][row][MAX_NODES] += v;
+    }
+
+    /// The flow term of seed Eq. 2 for a flow `Q_x = qx*w(t)` from node `j`
+    /// into node `k`:
+    ///
+    /// `H = rho*Q_x*[c_p*(T_j - T_k) + (1 - alpha_p*(T_j + T_k)/2)*v*(p_j - p_k)]`
+    ///
+    /// with the pressure drop `p_j - p_k = dp_wp*p_high(t) + dp_w` split into
+    /// its part proportional to the scheduled outlet pressure
+    /// (`p_high(t) = p_high*p_high_frac(t)`, `dp_wp` is -1, 0 or 1) and its
+    /// constant part `dp_w` (Pa), so that
+    /// `Q_x*(p_j - p_k) = qx*(dp_wp*p_high*[w*p] + dp_w*[w])`.
+    fn flow(&mut self, j: usize, k: usize, qx: f64, dp_wp: f64, dp_w: f64) {
+        let p = self.p;
+        let g = p.rho * qx * p.c_p; // W/K per unit w
+        self.a(sig::W, k, j, g);
+        self.a(sig::W, k, k, -g);
+        for (s, c) in [(sig::WP, qx * dp_wp * p.p_high), (sig::W, qx * dp_w)] {
+            // c*(1 - alpha_p*(T_j + T_k)/2)
+            self.b(s, k, c);
+            self.a(s, k, j, -0.5 * p.alpha_p * c);
+            self.a(s, k, k, -0.5 * p.alpha_p * c);
+        }
+    }
+
+    /// Supply from a reservoir at a fixed temperature (the conventional
+    /// pump's tank): `rho*Q_x*c_p*(T_src - T_k)`, no pressure drop.
+    fn supply(&mut self, k: usize, qx: f64, t_src_k: f64) {
+        let g = self.p.rho * qx * self.p.c_p;
+        self.a(sig::W, k, k, -g);
+        self.b(sig::W, k, g * t_src_k);
+    }
+
+    /// Conduction `G*(T_b - T_a)` into `a` and its opposite into `b`.
+    fn conduct(&mut self, a: usize, b: usize, g: f64) {
+        self.a(sig::ONE, a, a, -g);
+        self.a(sig::ONE, a, b, g);
+        self.a(sig::ONE, b, b, -g);
+        self.a(sig::ONE, b, a, g);
+    }
+
+    /// Loss to ambient `-G*(T_k - T_a(t))`, `T_a(t) = T_a + offset(t)`.
+    fn ambient(&mut self, k: usize, g: f64) {
+        self.a(sig::ONE, k, k, -g);
+        self.b(sig::ONE, k, g * to_kelvin(self.p.T_a));
+        self.b(sig::TA, k, g);
+    }
+
+    /// `power*(P*[w*p] - p_low*[w]) ` per unit flow: a heat or work term
+    /// proportional to `Q*dp`, with `dp = p_high(t) - p_low`.
+    fn q_dp(&mut self, k: usize, qx: f64, s_wp: usize, s_w: usize) {
+        let p = self.p;
+        self.b(s_wp, k, qx * p.p_high);
+        self.b(s_w, k, -qx * p.p_low);
+    }
+
+    /// Compression term `alpha_p*T_k*V_k*dp/dt` with `dp/dt` a share
+    /// `weight` of the outlet-pressure ramp `p_high*d(p_high_frac)/dt`.
+    fn compression(&mut self, k: usize, volume: f64, weight: f64) {
+        let p = self.p;
+        self.a(sig::DP, k, k, p.alpha_p * volume * p.p_high * weight);
+    }
+
+    fn finish(self, kind: ModelKind, capacity: [f64; MAX_NODES]) -> Affine {
+        let mut coef = self.w;
+        for s in coef.iter_mut() {
+            for (k, row) in s.iter_mut().enumerate().take(self.n) {
+                for c in row.iter_mut() {
+                    *c /= capacity[k];
+                }
+            }
+        }
+        Affine { kind, n: self.n, coef, capacity }
+    }
+}
+
+impl Affine {
+    /// The model `kind` for the parameters `p`.
+    pub fn new(kind: ModelKind, p: &Params) -> Affine {
+        match kind {
+            ModelKind::Eha => Affine::eha(p),
+            ModelKind::Conventional => Affine::conventional(p),
+        }
+    }
+
+    /// The eight-node EHA of MODEL.md.
+    pub fn eha(p: &Params) -> Affine {
+        use eha::*;
+        let f = Flows::of(p);
+        let oil = |v: f64| p.rho * v * p.c_p;
+        let mut capacity = [0.0; MAX_NODES];
+        capacity[INLET] = oil(p.V_i);
+        capacity[OUTLET] = oil(p.V_p);
+        capacity[LEAKAGE] = oil(p.V_l);
+        capacity[PUMP_SHELL] = p.m_wp * p.c_wp;
+        capacity[ACC] = oil(p.V_acc);
+        capacity[ACC_SHELL] = p.m_wa * p.c_wa;
+        capacity[CYL] = oil(p.V_c);
+        capacity[CYL_SHELL] = p.m_wc * p.c_wc;
+
+        let (pl, pc) = (p.p_low, p.p_case);
+        let loss = 1.0 / p.eta_hm - 1.0; // L_m = Q*dp*(1/eta_hm - 1)
+        let mut m = Assembler { p, n: 8, w: [[[0.0; COLS]; MAX_NODES]; NSIG] };
+
+        // Pump inlet: return from the cylinder (at p_low, its pressure drop is
+        // counted in the cylinder), internal leakage from the outlet, boost
+        // flow from the accumulator (both at p_low).
+        m.flow(CYL, INLET, f.q_d, 0.0, 0.0);
+        m.flow(OUTLET, INLET, f.q_il, 1.0, -pl);
+        m.flow(ACC, INLET, f.q_el, 0.0, 0.0);
+        m.compression(INLET, p.V_i, 0.0); // p_low is not scheduled
+
+        // Pump outlet: the whole geometric flow from the inlet, lifted from
+        // p_low to p_high, plus the ideal shaft work Q*dp and the viscous
+        // share of the mechanical loss.
+        m.flow(INLET, OUTLET, f.q, -1.0, pl);
+        m.q_dp(OUTLET, f.q, sig::WP, sig::W);
+        m.q_dp(OUTLET, f.q * loss * (1.0 - p.f_dry), sig::WP, sig::W);
+        m.compression(OUTLET, p.V_p, 1.0);
+
+        // Leakage (case drain): external leakage throttled p_high -> p_case,
+        // cooled by the pump shell.
+        m.flow(OUTLET, LEAKAGE, f.q_el, 1.0, -pc);
+        m.conduct(LEAKAGE, PUMP_SHELL, p.k_fwp * p.A_fwp);
+
+        // Pump shell: dry-friction share of the loss, loss to air.
+        m.q_dp(PUMP_SHELL, f.q * loss * p.f_dry, sig::WP, sig::W);
+        m.ambient(PUMP_SHELL, p.k_wpa * p.A_wpa);
+
+        // Accumulator: case drain p_case -> p_low, its shell.
+        m.flow(LEAKAGE, ACC, f.q_el, 0.0, pc - pl);
+        m.conduct(ACC, ACC_SHELL, p.k_fwa * p.A_fwa);
+        m.ambient(ACC_SHELL, p.k_waa * p.A_waa);
+
+        // Cylinder: delivered flow p_high -> p_low, a share phi of its
+        // hydraulic power Q_d*dp leaves as work on the load.
+        m.flow(OUTLET, CYL, f.q_d, 1.0, -pl);
+        m.q_dp(CYL, -p.phi * f.q_d, sig::FWP, sig::FW);
+        m.compression(CYL, p.V_c, 0.5); // (dp_high + dp_low)/(2 dt)
+        m.conduct(CYL, CYL_SHELL, p.k_fwc * p.A_fwc);
+        m.ambient(CYL_SHELL, p.k_wca * p.A_wca);
+        m.finish(ModelKind::Eha, capacity)
+    }
+
+    /// The four-node conventional pump of seed Eq. 13 (MODEL.md's reading):
+    /// the pump draws `Q - Q_il` from a tank at `T_in`; delivered flow and
+    /// case drain leave the model.
+    pub fn conventional(p: &Params) -> Affine {
+        use conv::*;
+        let f = Flows::of(p);
+        let oil = |v: f64| p.rho * v * p.c_p;
+        let mut capacity = [0.0; MAX_NODES];
+        capacity[INLET] = oil(p.V_i);
+        capacity[OUTLET] = oil(p.V_p);
+        capacity[LEAKAGE] = oil(p.V_l);
+        capacity[SHELL] = p.m_wp * p.c_wp;
+        let (pl, pc) = (p.p_low, p.p_case);
+        let loss = 1.0 / p.eta_hm - 1.0;
+        let mut m = Assembler { p, n: 4, w: [[[0.0; COLS]; MAX_NODES]; NSIG] };
+
+        m.flow(OUTLET, INLET, f.q_il, 1.0, -pl);
+        m.supply(INLET, f.q - f.q_il, to_kelvin(p.T_in));
+
+        m.flow(INLET, OUTLET, f.q, -1.0, pl);
+        m.q_dp(OUTLET, f.q, sig::WP, sig::W);
+        m.q_dp(OUTLET, f.q * loss * (1.0 - p.f_dry), sig::WP, sig::W);
+        m.compression(OUTLET, p.V_p, 1.0);
+
+        m.flow(OUTLET, LEAKAGE, f.q_el, 1.0, -pc);
+        m.conduct(LEAKAGE, SHELL, p.k_fwp * p.A_fwp);
+
+        m.q_dp(SHELL, f.q * loss * p.f_dry, sig::WP, sig::W);
+        m.ambient(SHELL, p.k_wpa * p.A_wpa);
+        m.finish(ModelKind::Conventional, capacity)
+    }
+
+    /// The effective system at signal values `s`.
+    pub fn eval(&self, s: &Signals) -> Matrix {
+        let mut out = [[0.0; COLS]; MAX_NODES];
+        for (si, &sv) in s.iter().enumerate() {
+            if sv == 0.0 {
+                continue;
+            }
+            for k in 0..self.n {
+                for j in 0..COLS {
+                    out[k][j] += sv * self.coef[si][k][j];
+                }
+            }
+        }
+        out
+    }
+
+    /// `dT/dt` at state `t` (kelvin) and signals `s`.
+    pub fn rhs(&self, s: &Signals, t: &[f64]) -> [f64; MAX_NODES] {
+        apply(&self.eval(s), self.n, t)
+    }
+
+    /// The same system for the rise `u = T - t_ref` above a reference
+    /// temperature: `du/dt = A u + (b + A*t_ref*1)`. The GPU integrates this
+    /// form in f32 so that the state keeps its digits.
+    pub fn shifted(&self, t_ref: f64) -> Affine {
+        let mut out = self.clone();
+        for s in 0..NSIG {
+            for k in 0..self.n {
+                let row_sum: f64 = self.coef[s][k][..self.n].iter().sum();
+                out.coef[s][k][MAX_NODES] += row_sum * t_ref;
+            }
+        }
+        out
+    }
+}
+
+/// `a[.., ..n] t + a[.., MAX_NODES]`.
+pub fn apply(a: &Matrix, n: usize, t: &[f64]) -> [f64; MAX_NODES] {
+    let mut d = [0.0; MAX_NODES];
+    for k in 0..n {
+        let row = &a[k];
+        let mut acc = row[MAX_NODES];
+        for j in 0..n {
+            acc += row[j] * t[j];
+        }
+        d[k] = acc;
+    }
+    d
+}
+
+/// The energy flows of the EHA at one state: what goes in, what leaves.
+#[derive(Clone, Copy, Debug)]
+pub struct PowerBalance {
+    /// Shaft power `Q*dp/eta_hm` (W).
+    pub shaft: f64,
+    /// Work on the load `phi*Q_d*dp` (W).
+    pub load: f64,
+    /// Heat through the three shells to ambient (W).
+    pub to_ambient: f64,
+    /// `sum C_k dT_k/dt` (W).
+    pub stored: f64,
+}
+
+impl PowerBalance {
+    /// `shaft - load - to_ambient - stored`: the model's own residual from
+    /// evaluating `1 - alpha_p*T` at each path's mean temperature.
+    pub fn residual(&self) -> f64 {
+        self.shaft - self.load - self.to_ambient - self.stored
+    }
+}
+
+/// The EHA's power balance at state `t` (kelvin), computed from the
+/// parameters directly (not from the assembled matrices), so that it checks
+/// the assembly.
+pub fn eha_power_balance(p: &Params, aff: &Affine, ch: &Channels, t: &[f64]) -> PowerBalance {
+    use eha::*;
+    let f = Flows::of(p);
+    let w = ch.omega_frac;
+    let dp = p.p_high * ch.p_high_frac - p.p_low;
+    let shaft = f.q * w * dp / p.eta_hm;
+    let load = p.phi * ch.phi_frac * f.q_d * w * dp;
+    let ta = to_kelvin(p.T_a) + ch.t_a_offset;
+    let to_ambient = p.k_wpa * p.A_wpa * (t[PUMP_SHELL] - ta)
+        + p.k_waa * p.A_waa * (t[ACC_SHELL] - ta)
+        + p.k_wca * p.A_wca * (t[CYL_SHELL] - ta);
+    let d = aff.rhs(&ch.signals(), t);
+    let stored = (0..aff.n).map(|k| aff.capacity[k] * d[k]).sum();
+    PowerBalance { shaft, load, to_ambient, stored }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::reference::paper_fig6;
+
+    #[test]
+    fn unused_rows_stay_zero() {
+        let a = Affine::conventional(&paper_fig6());
+        for s in 0..NSIG {
+            for k in a.n..MAX_NODES {
+                assert!(a.coef[s][k].iter().all(|&c| c == 0.0));
+            }
+        }
+    }
+
+    #[test]
+    fn flows_balance() {
+        let f = Flows::of(&paper_fig6());
+        assert!((f.q - f.q_el - f.q_il - f.q_d).abs() < 1e-18);
+    }
+
+    #[test]
+    fn shifted_system_has_same_derivative() {
+        let p = paper_fig6();
+        let a = Affine::eha(&p);
+        let t_ref = 300.0;
+        let sh = a.shifted(t_ref);
+        let s = Channels::NOMINAL.signals();
+        let t: Vec<f64> = (0..8).map(|k| 320.0 + 7.0 * k as f64).collect();
+        let u: Vec<f64> = t.iter().map(|x| x - t_ref).collect();
+        let d1 = a.rhs(&s, &t);
+        let d2 = sh.rhs(&s, &u);
+        for k in 0..8 {
+            assert!((d1[k] - d2[k]).abs() < 1e-9 * (1.0 + d1[k].abs()));
+        }
+    }
+
+    #[test]
+    fn flow_heat_cancels_around_the_loop_at_uniform_temperature() {
+        // Mass balance: with alpha_p = 0 the advective terms vanish at a
+        // uniform temperature, so each row of the w-matrix sums to zero.
+        let mut p = paper_fig6();
+        p.alpha_p = 0.0;
+        let a = Affine::eha(&p);
+        for k in 0..8 {
+            let s: f64 = a.coef[sig::W][k][..8].iter().sum();
+            assert!(s.abs() < 1e-12, "row {k}: {s}");
+        }
+    }
+}

@@ -1,0 +1,251 @@
+//! Figures, PNG and SVG, drawn with plotters from plain data.
+//!
+//! The font (DejaVu Sans, its licence in `assets/`) is compiled in, so the
+//! figures look the same on every machine and need no system fonts.
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::Path;
+use std::sync::Once;
+
+static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+static REGISTER: Once = Once::new();
+
+fn register_font() {
+    REGISTER.call_once(|| {
+        // The bytes are a valid TTF compiled in; failure would only lose text.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+}
+
+/// A line series.
+#[derive(Clone, Debug)]
+pub struct Series {
+    pub label: String,
+    pub points: Vec<(f64, f64)>,
+}
+
+/// A shaded band between two curves, with its median line.
+#[derive(Clone, Debug)]
+pub struct Band {
+    pub label: String,
+    pub x: Vec<f64>,
+    pub lo: Vec<f64>,
+    pub mid: Vec<f64>,
+    pub hi: Vec<f64>,
+}
+
+/// A horizontal reference line with a label.
+#[derive(Clone, Debug)]
+pub struct HLine {
+    pub y: f64,
+    pub label: String,
+}
+
+/// One panel of line plots.
+#[derive(Clone, Debug, Default)]
+pub struct Panel {
+    pub title: String,
+    pub x_label: String,
+    pub y_label: String,
+    pub series: Vec<Series>,
+    pub bands: Vec<Band>,
+    pub hlines: Vec<HLine>,
+}
+
+/// Bars (a histogram or a tornado), horizontal or vertical.
+#[derive(Clone, Debug, Default)]
+pub struct Bars {
+    pub title: String,
+    pub x_label: String,
+    pub y_label: String,
+    /// (left edge, right edge, height) for a histogram.
+    pub bins: Vec<(f64, f64, f64)>,
+    /// A vertical marker (a limit) with its label.
+    pub vline: Option<(f64, String)>,
+}
+
+const COLORS: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(23, 190, 207),
+];
+
+/// The colour of series `i`.
+pub fn color(i: usize) -> RGBColor {
+    COLORS[i % COLORS.len()]
+}
+
+fn bounds(panel: &Panel) -> (f64, f64, f64, f64) {
+    let mut xs = Vec::new();
+    let mut ys = Vec::new();
+    for s in &panel.series {
+        for &(x, y) in &s.points {
+            xs.push(x);
+            ys.push(y);
+        }
+    }
+    for b in &panel.bands {
+        xs.extend(&b.x);
+        ys.extend(&b.lo);
+        ys.extend(&b.hi);
+    }
+    ys.extend(panel.hlines.iter().map(|h| h.y));
+    let fin = |v: &Vec<f64>| v.iter().copied().filter(|x| x.is_finite()).collect::<Vec<_>>();
+    let (xs, ys) = (fin(&xs), fin(&ys));
+    let x0 = xs.iter().copied().fold(f64::INFINITY, f64::min);
+    let x1 = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let y0 = ys.iter().copied().fold(f64::INFINITY, f64::min);
+    let y1 = ys.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if !x0.is_finite() {
+        return (0.0, 1.0, 0.0, 1.0);
+    }
+    let pad = ((y1 - y0) * 0.06).max(1.0);
+    (x0, if x1 > x0 { x1 } else { x0 + 1.0 }, y0 - pad, y1 + pad)
+}
+
+fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) -> Result<(), String> {
+    let (x0, x1, y0, y1) = bounds(panel);
+    let mut chart = ChartBuilder::on(area)
+        .caption(&panel.title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(42)
+        .y_label_area_size(56)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .x_desc(&panel.x_label)
+        .y_desc(&panel.y_label)
+        .label_style(("sans-serif", 13))
+        .axis_desc_style(("sans-serif", 15))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    for (i, b) in panel.bands.iter().enumerate() {
+        let c = color(i);
+        let mut poly: Vec<(f64, f64)> = b.x.iter().copied().zip(b.hi.iter().copied()).collect();
+        poly.extend(b.x.iter().copied().zip(b.lo.iter().copied()).rev());
+        chart.draw_series(std::iter::once(Polygon::new(poly, c.mix(0.18).filled()))).map_err(|e| e.to_string())?;
+        chart
+            .draw_series(LineSeries::new(b.x.iter().copied().zip(b.mid.iter().copied()), c.stroke_width(2)))
+            .map_err(|e| e.to_string())?
+            .label(&b.label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+    }
+    let offset = panel.bands.len();
+    for (i, s) in panel.series.iter().enumerate() {
+        let c = color(i + offset);
+        chart
+            .draw_series(LineSeries::new(s.points.iter().copied(), c.stroke_width(2)))
+            .map_err(|e| e.to_string())?
+            .label(&s.label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+    }
+    for h in &panel.hlines {
+        let dashes = (0..60).map(|k| {
+            let a = x0 + (x1 - x0) * (2 * k) as f64 / 120.0;
+            let b = x0 + (x1 - x0) * (2 * k + 1) as f64 / 120.0;
+            PathElement::new(vec![(a, h.y), (b, h.y)], BLACK.stroke_width(1))
+        });
+        chart.draw_series(dashes).map_err(|e| e.to_string())?;
+        chart
+            .draw_series(std::iter::once(Text::new(
+                h.label.clone(),
+                (x0 + (x1 - x0) * 0.01, h.y + (y1 - y0) * 0.012),
+                ("sans-serif", 13),
+            )))
+            .map_err(|e| e.to_string())?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.4))
+        .label_font(("sans-serif", 13))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+fn draw_bars<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, bars: &Bars) -> Result<(), String> {
+    let x0 = bars.bins.iter().map(|b| b.0).fold(f64::INFINITY, f64::min);
+    let mut x1 = bars.bins.iter().map(|b| b.1).fold(f64::NEG_INFINITY, f64::max);
+    let (mut lo, mut hi) = (x0, x1);
+    if let Some((v, _)) = &bars.vline {
+        lo = lo.min(*v);
+        hi = hi.max(*v);
+        x1 = hi;
+    }
+    let span = (hi - lo).max(1e-9);
+    let (lo, hi) = (lo - 0.03 * span, x1.max(hi) + 0.03 * span);
+    let ymax = bars.bins.iter().map(|b| b.2).fold(0.0, f64::max).max(1e-12) * 1.1;
+    let mut chart = ChartBuilder::on(area)
+        .caption(&bars.title, ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(40)
+        .y_label_area_size(56)
+        .build_cartesian_2d(lo..hi, 0.0..ymax)
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .x_desc(&bars.x_label)
+        .y_desc(&bars.y_label)
+        .label_style(("sans-serif", 12))
+        .axis_desc_style(("sans-serif", 14))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    chart
+        .draw_series(bars.bins.iter().map(|&(a, b, h)| Rectangle::new([(a, 0.0), (b, h)], color(0).mix(0.7).filled())))
+        .map_err(|e| e.to_string())?;
+    if let Some((v, label)) = &bars.vline {
+        chart
+            .draw_series(std::iter::once(PathElement::new(vec![(*v, 0.0), (*v, ymax)], RED.stroke_width(2))))
+            .map_err(|e| e.to_string())?;
+        chart
+            .draw_series(std::iter::once(Text::new(label.clone(), (*v, ymax * 0.95), ("sans-serif", 13))))
+            .map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
+/// One item of a figure grid.
+pub enum Item<'a> {
+    Lines(&'a Panel),
+    Bars(&'a Bars),
+}
+
+fn draw_grid<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, items: &[Item], cols: usize) -> Result<(), String> {
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let cols = cols.max(1);
+    let rows = items.len().div_ceil(cols).max(1);
+    let areas = root.split_evenly((rows, cols));
+    for (item, area) in items.iter().zip(areas.iter()) {
+        match item {
+            Item::Lines(p) => draw_panel(area, p)?,
+            Item::Bars(b) => draw_bars(area, b)?,
+        }
+    }
+    root.present().map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+/// Draw `items` in a grid of `cols` columns to `<stem>.png` and
+/// `<stem>.svg` in `dir`, each panel `w x h` pixels.
+pub fn render(dir: &Path, stem: &str, items: &[Item], cols: usize, w: u32, h: u32) -> Result<(), String> {
+    register_font();
+    let cols_u = cols.max(1) as u32;
+    let rows = items.len().div_ceil(cols.max(1)).max(1) as u32;
+    let size = (w * cols_u, h * rows);
+    let png = dir.join(format!("{stem}.png"));
+    let svg = dir.join(format!("{stem}.svg"));
+    draw_grid(BitMapBackend::new(&png, size).into_drawing_area(), items, cols)
+        .map_err(|e| format!("{}: {e}", png.display()))?;
+    draw_grid(SVGBackend::new(&svg, size).into_drawing_area(), items, cols)
+        .map_err(|e| format!("{}: {e}", svg.display()))?;
+    Ok(())
+}
