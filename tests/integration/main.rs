@@ -1,4 +1,5 @@
 //! All integration tests, one binary (as ripgrep and cargo itself do).
+#![allow(clippy::needless_range_loop)]
 
 mod cli_simulate;
 mod common;
