@@ -86,34 +86,33 @@ impl Case {
 
     /// Parse and check case text; `file` names it in errors.
     pub fn parse(file: &str, text: &str) -> Result<Case, InputError> {
-        let table = parse_toml(file, text)?;
+        Case::parse_table(file, text)
+    }
+
+    fn parse_table(file: &str, text: &str) -> Result<Case, InputError> {
+        let own = parse_toml(file, text)?;
+        Section::new(file, "", &own).only(TOP_KEYS)?;
+        // `base = "other.toml"`: start from that case (checked as a case of
+        // its own first, so its errors name it), then apply this file.
+        let table = match Section::new(file, "", &own).str_opt("base")? {
+            Some(b) => inherit(base_table(file, b, 0)?, &own),
+            None => own.clone(),
+        };
         let top = Section::new(file, "", &table);
-        top.only(TOP_KEYS)?;
         let stem = Path::new(file).file_stem().and_then(|s| s.to_str()).unwrap_or("case").to_string();
-        let name = top.str_opt("name")?.map(str::to_string).unwrap_or(stem);
+        let name = Section::new(file, "", &own).str_opt("name")?.map(str::to_string).unwrap_or(stem);
         if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)) {
             return Err(top
                 .err("name", format!("{name:?}: use letters, digits, '-', '_' or '.' (it names the results folder)")));
         }
-        let description = top.str_opt("description")?.unwrap_or("").to_string();
-
-        // `base = "other.toml"`: start from that case's parameters (checked
-        // as a case of its own first), then apply this file's.
-        let mut merged = match top.str_opt("base")? {
-            Some(b) => base_parameters(file, b, 0)?,
-            None => Table::new(),
-        };
-        match top.table_opt("parameters")? {
-            Some(own) => merged.extend(own.table.clone()),
-            None if merged.is_empty() => {
-                return Err(InputError::new(
-                    file,
-                    "parameters",
-                    "missing; the case needs a [parameters] table (or a `base` case)",
-                ))
-            }
-            None => {}
-        }
+        let description = Section::new(file, "", &own).str_opt("description")?.unwrap_or("").to_string();
+        let merged = top
+            .table_opt("parameters")?
+            .ok_or_else(|| {
+                InputError::new(file, "parameters", "missing; the case needs a [parameters] table (or a `base` case)")
+            })?
+            .table
+            .clone();
         let params = parse_params(&Section::new(file, "parameters", &merged))?;
 
         let sim_sec = top.table_opt("simulation")?.ok_or_else(|| {
@@ -189,9 +188,9 @@ impl Case {
     }
 }
 
-/// The `[parameters]` table of the base case `base` named in `file`,
-/// resolved relative to `file`'s folder, itself checked as a case.
-fn base_parameters(file: &str, base: &str, depth: usize) -> Result<Table, InputError> {
+/// The base case's whole table, its own base applied, resolved relative to
+/// `file`'s folder and checked as a case.
+fn base_table(file: &str, base: &str, depth: usize) -> Result<Table, InputError> {
     if depth > 4 {
         return Err(InputError::new(file, "base", "more than 4 levels of `base`: is there a cycle?"));
     }
@@ -200,18 +199,35 @@ fn base_parameters(file: &str, base: &str, depth: usize) -> Result<Table, InputE
     let shown = path.display().to_string();
     let text = std::fs::read_to_string(&path)
         .map_err(|e| InputError::new(file, "base", format!("{base:?}: cannot read {shown}: {e}")))?;
-    let table = parse_toml(&shown, &text)?;
-    let top = Section::new(&shown, "", &table);
-    let mut merged = match top.str_opt("base")? {
-        Some(b) => base_parameters(&shown, b, depth + 1)?,
-        None => Table::new(),
+    let own = parse_toml(&shown, &text)?;
+    let table = match Section::new(&shown, "", &own).str_opt("base")? {
+        Some(b) => inherit(base_table(&shown, b, depth + 1)?, &own),
+        None => own,
     };
-    if let Some(own) = top.table_opt("parameters")? {
-        merged.extend(own.table.clone());
+    // Check the base as a case of its own, so that its errors name it.
+    let mut check = table.clone();
+    check.remove("base");
+    Case::parse_table(&shown, &toml::to_string(&check).unwrap_or_default())?;
+    Ok(table)
+}
+
+/// A child case over its base: `[parameters]` merged key by key, every
+/// other section replaced whole; the name and description are not inherited.
+fn inherit(mut base: Table, child: &Table) -> Table {
+    base.remove("name");
+    base.remove("description");
+    base.remove("base");
+    for (k, v) in child {
+        match (k.as_str(), base.get_mut(k), v) {
+            ("parameters", Some(toml::Value::Table(bp)), toml::Value::Table(cp)) => {
+                bp.extend(cp.clone());
+            }
+            _ => {
+                base.insert(k.clone(), v.clone());
+            }
+        }
     }
-    // Check the base's parameters on their own, so that its errors name it.
-    parse_params(&Section::new(&shown, "parameters", &merged))?;
-    Ok(merged)
+    base
 }
 
 fn parse_params(sec: &Section) -> Result<Params, InputError> {

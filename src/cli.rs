@@ -1,12 +1,15 @@
 //! The command line: flags are parsed by clap, checked into a plan, then run.
 //! `main.rs` only maps the result to an exit status.
 
+use crate::backend::{Backend, CpuBackend};
 use crate::calibrate::calibrate;
 use crate::case::Case;
 use crate::input::InputError;
+use crate::jobs::{self, Overrides};
 use crate::output::{self, OutputDir, OutputError};
 use crate::plot::{self, HLine, Item, Panel, Series};
 use crate::simulate::{simulate, Simulation, Trace};
+use crate::sweep::{Plan, Shard};
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use std::path::{Path, PathBuf};
@@ -33,6 +36,47 @@ pub enum Command {
         #[arg(long)]
         force: bool,
     },
+    /// A sweep: every variant of the sweep file, statistics, figures and report.
+    Run {
+        /// Sweep file (TOML).
+        sweep: PathBuf,
+        /// Results folder [default: results/<sweep name>].
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Which backend integrates the variants.
+        #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
+        backend: BackendChoice,
+        /// Sample count (overrides [sweep] samples).
+        #[arg(long)]
+        samples: Option<u64>,
+        /// Seed (overrides [sweep] seed).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Worker threads for the CPU work [default: all cores].
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Run slice K of N (1-based); join the slices with `merge`.
+        #[arg(long)]
+        shard: Option<String>,
+        /// Replace an existing results folder.
+        #[arg(long)]
+        force: bool,
+        /// No progress bar.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+    /// Join shard folders of one sweep into the files an unsharded run writes.
+    Merge {
+        /// The shard folders.
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// The merged results folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Replace an existing results folder.
+        #[arg(long)]
+        force: bool,
+    },
     /// Refit the case's [calibration] free parameters to its steady-state targets.
     Calibrate {
         /// Case file with a [calibration] section.
@@ -41,6 +85,17 @@ pub enum Command {
         #[arg(long, default_value_t = 0.001)]
         tol: f64,
     },
+}
+
+/// Backend choice of `run`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BackendChoice {
+    /// A hardware GPU adapter if there is one, else the CPU.
+    Auto,
+    /// The rayon CPU backend.
+    Cpu,
+    /// The wgpu compute backend (a software adapter such as llvmpipe is accepted).
+    Gpu,
 }
 
 /// How a failure maps to an exit status: 2 for bad input, 1 otherwise.
@@ -61,7 +116,129 @@ pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Simulate { case, out, force } => cmd_simulate(&case, out, force),
         Command::Calibrate { case, tol } => cmd_calibrate(&case, tol),
+        Command::Run { sweep, out, backend, samples, seed, threads, shard, force, quiet } => {
+            cmd_run(&sweep, out, backend, Overrides { samples, seed }, threads, shard.as_deref(), force, quiet)
+        }
+        Command::Merge { dirs, out, force } => {
+            let rep = jobs::merge(&dirs, &out, force)?;
+            if let Some(s) = &rep.stats {
+                let plan_limits = limits_of_manifest(&rep.out);
+                jobs::print_table(&plan_limits, s);
+            }
+            eprintln!("merged {} runs into {}", rep.runs, rep.out.display());
+            Ok(())
+        }
     }
+}
+
+/// Set the size of rayon's global pool (once per process).
+fn set_threads(threads: Option<usize>) -> Result<()> {
+    if let Some(n) = threads {
+        if n == 0 {
+            return Err(InputError::flag("--threads", "0: need at least one thread").into());
+        }
+        // A second call in the same process (tests) keeps the first pool.
+        let _ = rayon::ThreadPoolBuilder::new().num_threads(n).build_global();
+    }
+    Ok(())
+}
+
+/// Pick the backend for `run`.
+pub fn select_backend(choice: BackendChoice) -> Result<Box<dyn Backend>> {
+    match choice {
+        BackendChoice::Cpu | BackendChoice::Auto => Ok(Box::new(CpuBackend)),
+        BackendChoice::Gpu => Err(anyhow::anyhow!("the GPU backend is not built yet; use --backend cpu")),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn cmd_run(
+    path: &Path,
+    out: Option<PathBuf>,
+    backend: BackendChoice,
+    ov: Overrides,
+    threads: Option<usize>,
+    shard: Option<&str>,
+    force: bool,
+    quiet: bool,
+) -> Result<()> {
+    // Every flag and the whole file are checked before any work starts.
+    let shard = match shard {
+        Some(s) => Shard::parse(s)?,
+        None => Shard::WHOLE,
+    };
+    set_threads(threads)?;
+    let (case, spec) = jobs::load_sweep(path, &ov)?;
+    let target = out.unwrap_or_else(|| {
+        let base = case.default_out();
+        if shard.is_whole() {
+            base
+        } else {
+            PathBuf::from(format!("{}.shard-{}-of-{}", base.display(), shard.k, shard.n))
+        }
+    });
+    if target.exists() && !force {
+        return Err(OutputError::Exists(target).into());
+    }
+    let plan = Plan::new(case, spec, shard)?;
+    let backend = select_backend(backend)?;
+    if !quiet {
+        eprintln!(
+            "{}: {} runs{} ({} {}), RK4 dt = {} s x {} steps, backend {} ({})",
+            plan.case.name,
+            plan.range.len(),
+            if shard.is_whole() {
+                String::new()
+            } else {
+                format!(" of {} (shard {}/{})", plan.total_runs(), shard.k, shard.n)
+            },
+            plan.spec.method.name(),
+            plan.spec.samples,
+            plan.dt,
+            plan.steps(),
+            backend.name(),
+            backend.adapter()
+        );
+    }
+    let rep = jobs::run_sweep(&plan, backend.as_ref(), &target, force, quiet)?;
+    if let Some(s) = &rep.stats {
+        jobs::print_table(&plan.spec.limits, s);
+    }
+    for f in &rep.fallback_chunks {
+        eprintln!("note: {f}");
+    }
+    eprintln!(
+        "{} runs in {:.2} s ({:.3e} variant-steps/s); wrote {}",
+        rep.runs,
+        rep.wall_s,
+        rep.variant_steps_per_s,
+        rep.out.display()
+    );
+    let share = rep.failed as f64 / rep.runs.max(1) as f64;
+    if share > plan.spec.max_failed_fraction {
+        anyhow::bail!(
+            "{} of {} variants failed ({:.2} %), more than max_failed_fraction = {}; the results are written but not trustworthy",
+            rep.failed,
+            rep.runs,
+            100.0 * share,
+            plan.spec.max_failed_fraction
+        );
+    }
+    Ok(())
+}
+
+fn limits_of_manifest(dir: &Path) -> Vec<(usize, String, f64)> {
+    let text = std::fs::read_to_string(dir.join("manifest.json")).unwrap_or_default();
+    let m: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+    let mut out = Vec::new();
+    if let Some(obj) = m["limits_c"].as_object() {
+        for (k, node) in crate::model::EHA_NODES.iter().enumerate() {
+            if let Some(v) = obj.get(*node).and_then(|v| v.as_f64()) {
+                out.push((k, node.to_string(), v));
+            }
+        }
+    }
+    out
 }
 
 fn cmd_simulate(path: &Path, out: Option<PathBuf>, force: bool) -> Result<()> {

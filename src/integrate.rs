@@ -232,13 +232,21 @@ pub fn stable_step_matrix(a: &Matrix, n: usize) -> f64 {
 }
 
 /// The largest stable RK4 step over the whole schedule up to `t_end`,
-/// evaluated at every knot and segment midpoint.
+/// evaluated at every knot and segment midpoint. Only the flow, pressure
+/// and ramp channels enter the matrix (the others shift the constant term),
+/// so points that share them are evaluated once.
 pub fn stable_step(aff: &Affine, schedule: &Schedule, t_end: f64) -> f64 {
-    schedule
-        .probe_points(t_end)
-        .iter()
-        .map(|ch| stable_step_matrix(&aff.eval(&ch.signals()), aff.n))
-        .fold(f64::INFINITY, f64::min)
+    let mut seen: Vec<[u64; 3]> = Vec::new();
+    let mut h = f64::INFINITY;
+    for ch in schedule.probe_points(t_end) {
+        let key = [ch.omega_frac.to_bits(), ch.p_high_frac.to_bits(), ch.dp_frac_dt.to_bits()];
+        if seen.contains(&key) {
+            continue;
+        }
+        seen.push(key);
+        h = h.min(stable_step_matrix(&aff.eval(&ch.signals()), aff.n));
+    }
+    h
 }
 
 /// The automatic step: half the stability bound (so the fast oil modes are

@@ -13,15 +13,24 @@
 //! - [`simulate`], [`calibrate`]: the single-case jobs.
 //! - [`output`], [`plot`]: pure exporters.
 
+pub mod backend;
+pub mod bands;
 pub mod calibrate;
 pub mod case;
 pub mod cli;
 pub mod input;
 pub mod integrate;
+pub mod jobs;
 pub mod model;
 pub mod output;
 pub mod params;
 pub mod plot;
 pub mod reference;
+pub mod report;
+pub mod sampling;
 pub mod schedule;
+pub mod sensitivity;
 pub mod simulate;
+pub mod stats;
+pub mod sweep;
+pub mod sweep_spec;

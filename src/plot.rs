@@ -161,6 +161,10 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) 
             )))
             .map_err(|e| e.to_string())?;
     }
+    if panel.series.is_empty() && panel.bands.len() <= 1 {
+        // A single band: the title says what it is; no legend over the data.
+        return Ok(());
+    }
     chart
         .configure_series_labels()
         .position(SeriesLabelPosition::LowerRight)
@@ -246,6 +250,72 @@ pub fn render(dir: &Path, stem: &str, items: &[Item], cols: usize, w: u32, h: u3
     draw_grid(BitMapBackend::new(&png, size).into_drawing_area(), items, cols)
         .map_err(|e| format!("{}: {e}", png.display()))?;
     draw_grid(SVGBackend::new(&svg, size).into_drawing_area(), items, cols)
+        .map_err(|e| format!("{}: {e}", svg.display()))?;
+    Ok(())
+}
+
+/// A tornado chart: one horizontal bar per parameter, largest first.
+#[derive(Clone, Debug, Default)]
+pub struct Tornado {
+    pub title: String,
+    pub x_label: String,
+    /// (parameter, value), drawn top to bottom in this order.
+    pub bars: Vec<(String, f64)>,
+}
+
+fn draw_tornado<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, t: &Tornado) -> Result<(), String> {
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let n = t.bars.len().max(1);
+    let vmin = t.bars.iter().map(|b| b.1).fold(0.0, f64::min);
+    let vmax = t.bars.iter().map(|b| b.1).fold(0.0, f64::max);
+    let span = (vmax - vmin).max(1e-9);
+    // Room on the left for the parameter names.
+    let (x0, x1) = (vmin - 0.45 * span, vmax + 0.08 * span);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(&t.title, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(10)
+        .build_cartesian_2d(x0..x1, 0.0..n as f64)
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .disable_y_mesh()
+        .disable_y_axis()
+        .x_desc(&t.x_label)
+        .label_style(("sans-serif", 12))
+        .axis_desc_style(("sans-serif", 14))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    for (i, (name, v)) in t.bars.iter().enumerate() {
+        let y = (n - 1 - i) as f64;
+        let c = if *v >= 0.0 { color(1) } else { color(0) };
+        chart
+            .draw_series(std::iter::once(Rectangle::new([(0.0, y + 0.18), (*v, y + 0.82)], c.mix(0.8).filled())))
+            .map_err(|e| e.to_string())?;
+        chart
+            .draw_series(std::iter::once(Text::new(
+                format!("{name}  {v:+.3}"),
+                (x0 + 0.01 * span, y + 0.62),
+                ("sans-serif", 13),
+            )))
+            .map_err(|e| e.to_string())?;
+    }
+    chart
+        .draw_series(std::iter::once(PathElement::new(vec![(0.0, 0.0), (0.0, n as f64)], BLACK.stroke_width(1))))
+        .map_err(|e| e.to_string())?;
+    root.present().map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+/// Draw a tornado chart to `<stem>.png` and `<stem>.svg` in `dir`.
+pub fn render_tornado(dir: &Path, stem: &str, t: &Tornado, w: u32, h: u32) -> Result<(), String> {
+    register_font();
+    let png = dir.join(format!("{stem}.png"));
+    let svg = dir.join(format!("{stem}.svg"));
+    draw_tornado(BitMapBackend::new(&png, (w, h)).into_drawing_area(), t)
+        .map_err(|e| format!("{}: {e}", png.display()))?;
+    draw_tornado(SVGBackend::new(&svg, (w, h)).into_drawing_area(), t)
         .map_err(|e| format!("{}: {e}", svg.display()))?;
     Ok(())
 }

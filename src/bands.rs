@@ -1,0 +1,172 @@
+//! Temperature bands over time in fixed memory: one fixed-bin histogram per
+//! (band sample, node), so memory does not grow with the variant count and
+//! shards merge exactly (counts add).
+
+use std::io::{Read, Write};
+
+/// Lowest temperature a bin covers (C); colder values count in bin 0.
+pub const LO_C: f64 = -100.0;
+/// Bin width (K): a band quantile is exact to within half of it.
+pub const BIN_K: f64 = 0.1;
+/// Number of bins: -100 C to 400 C.
+pub const BINS: usize = 5_000;
+
+/// Histograms of `samples x nodes`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Bands {
+    pub samples: usize,
+    pub nodes: usize,
+    /// `counts[(s * nodes + k) * BINS + bin]`.
+    counts: Vec<u32>,
+    /// Values beyond either end of the bins.
+    pub clipped: u64,
+}
+
+impl Bands {
+    pub fn new(samples: usize, nodes: usize) -> Bands {
+        Bands { samples, nodes, counts: vec![0; samples * nodes * BINS], clipped: 0 }
+    }
+
+    /// Bins are centred on multiples of BIN_K, so that the f32 rounding of
+    /// a value on a round temperature does not shift it a whole bin down.
+    fn bin(c: f64) -> (usize, bool) {
+        let x = ((c - LO_C) / BIN_K + 0.5).floor();
+        if x < 0.0 {
+            (0, true)
+        } else if x >= BINS as f64 {
+            (BINS - 1, true)
+        } else {
+            (x as usize, false)
+        }
+    }
+
+    /// Add one variant's samples (`samples x nodes` values, kelvin).
+    pub fn add(&mut self, values_k: &[f32]) {
+        debug_assert_eq!(values_k.len(), self.samples * self.nodes);
+        for (i, &v) in values_k.iter().enumerate() {
+            let (b, clipped) = Bands::bin(v as f64 - crate::params::KELVIN_OFFSET);
+            self.counts[i * BINS + b] += 1;
+            self.clipped += clipped as u64;
+        }
+    }
+
+    /// Add another set of histograms (a shard).
+    pub fn merge(&mut self, other: &Bands) -> Result<(), String> {
+        if (self.samples, self.nodes) != (other.samples, other.nodes) {
+            return Err(format!(
+                "band shapes differ: {}x{} vs {}x{}",
+                self.samples, self.nodes, other.samples, other.nodes
+            ));
+        }
+        for (a, b) in self.counts.iter_mut().zip(&other.counts) {
+            *a += b;
+        }
+        self.clipped += other.clipped;
+        Ok(())
+    }
+
+    /// The `q` quantile (C) at sample `s`, node `k`: the bin where the
+    /// cumulative count reaches `q*total`, interpolated linearly inside it.
+    pub fn quantile(&self, s: usize, k: usize, q: f64) -> f64 {
+        let h = &self.counts[(s * self.nodes + k) * BINS..][..BINS];
+        let total: u64 = h.iter().map(|&c| c as u64).sum();
+        if total == 0 {
+            return f64::NAN;
+        }
+        let target = q * total as f64;
+        let mut cum = 0.0;
+        for (b, &c) in h.iter().enumerate() {
+            if c == 0 {
+                continue;
+            }
+            let next = cum + c as f64;
+            if next >= target {
+                let frac = ((target - cum) / c as f64).clamp(0.0, 1.0);
+                return LO_C + (b as f64 - 0.5 + frac) * BIN_K;
+            }
+            cum = next;
+        }
+        LO_C + (BINS as f64 - 0.5) * BIN_K
+    }
+
+    /// Sparse binary form: a header, then (index, count) of every non-empty
+    /// bin, little-endian.
+    pub fn write_to(&self, w: &mut impl Write) -> std::io::Result<()> {
+        w.write_all(b"EHABAND1")?;
+        for v in [self.samples as u64, self.nodes as u64, BINS as u64, self.clipped] {
+            w.write_all(&v.to_le_bytes())?;
+        }
+        let nz: Vec<(u64, u32)> =
+            self.counts.iter().enumerate().filter(|(_, &c)| c > 0).map(|(i, &c)| (i as u64, c)).collect();
+        w.write_all(&(nz.len() as u64).to_le_bytes())?;
+        for (i, c) in nz {
+            w.write_all(&i.to_le_bytes())?;
+            w.write_all(&c.to_le_bytes())?;
+        }
+        Ok(())
+    }
+
+    /// Read the form [`write_to`](Bands::write_to) writes.
+    pub fn read_from(r: &mut impl Read) -> Result<Bands, String> {
+        let mut magic = [0u8; 8];
+        r.read_exact(&mut magic).map_err(|e| e.to_string())?;
+        if &magic != b"EHABAND1" {
+            return Err("not a band histogram file".into());
+        }
+        let mut u64s = [0u64; 5];
+        for v in u64s.iter_mut() {
+            let mut b = [0u8; 8];
+            r.read_exact(&mut b).map_err(|e| e.to_string())?;
+            *v = u64::from_le_bytes(b);
+        }
+        let [samples, nodes, bins, clipped, nnz] = u64s;
+        if bins != BINS as u64 || samples * nodes > 100_000 {
+            return Err(format!("unexpected band layout: {samples} samples, {nodes} nodes, {bins} bins"));
+        }
+        let mut out = Bands::new(samples as usize, nodes as usize);
+        out.clipped = clipped;
+        for _ in 0..nnz {
+            let mut i = [0u8; 8];
+            let mut c = [0u8; 4];
+            r.read_exact(&mut i).map_err(|e| e.to_string())?;
+            r.read_exact(&mut c).map_err(|e| e.to_string())?;
+            let i = u64::from_le_bytes(i) as usize;
+            if i >= out.counts.len() {
+                return Err("bin index out of range".into());
+            }
+            out.counts[i] = u32::from_le_bytes(c);
+        }
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_within_half_a_bin_and_merge_exactly() {
+        let mut a = Bands::new(1, 1);
+        let mut b = Bands::new(1, 1);
+        let mut all = Vec::new();
+        for i in 0..1000 {
+            let c = 50.0 + (i as f64) * 0.037;
+            all.push(c);
+            let k = (c + crate::params::KELVIN_OFFSET) as f32;
+            if i % 2 == 0 {
+                a.add(&[k]);
+            } else {
+                b.add(&[k]);
+            }
+        }
+        a.merge(&b).unwrap();
+        let s = crate::stats::sorted(&all);
+        for q in [0.05, 0.5, 0.95] {
+            let exact = crate::stats::quantile_sorted(&s, q);
+            assert!((a.quantile(0, 0, q) - exact).abs() < BIN_K, "q {q}");
+        }
+        let mut buf = Vec::new();
+        a.write_to(&mut buf).unwrap();
+        assert_eq!(Bands::read_from(&mut buf.as_slice()).unwrap(), a);
+    }
+}

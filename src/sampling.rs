@@ -1,0 +1,381 @@
+//! Uncertain parameters and the designs that sample them.
+//!
+//! Variant `i`'s point in the unit hypercube depends only on the seed, the
+//! design, the sample count and `i`: plain Monte Carlo hashes (seed, i,
+//! dimension) with a counter-based generator; Latin hypercube uses one
+//! seeded permutation per dimension; the Sobol designs use Owen-scrambled
+//! Sobol points (Burley 2020, `sobol_burley`), indexed by `i`. So any thread
+//! count and any shard split give the same variants.
+//!
+//! Rank correlation is imposed with a Gaussian copula: normal scores
+//! `z = Phi^-1(u)` are mixed by the Cholesky factor of the normal
+//! correlation matrix `R_ij = 2 sin(pi rho_s / 6)` (the Pearson correlation
+//! of a bivariate normal whose Spearman correlation is `rho_s`), then
+//! mapped back with `Phi` and the marginal inverse CDFs.
+
+use statrs::distribution::{ContinuousCDF, Normal};
+
+/// A marginal distribution of one uncertain parameter (in file units).
+#[derive(Clone, Debug, PartialEq)]
+pub enum Dist {
+    Uniform {
+        min: f64,
+        max: f64,
+    },
+    Normal {
+        mean: f64,
+        std: f64,
+    },
+    TruncNormal {
+        mean: f64,
+        std: f64,
+        min: f64,
+        max: f64,
+    },
+    /// `ln X ~ N(ln median, sigma^2)`.
+    LogNormal {
+        median: f64,
+        sigma: f64,
+    },
+    Triangular {
+        min: f64,
+        mode: f64,
+        max: f64,
+    },
+}
+
+fn std_normal() -> Normal {
+    Normal::new(0.0, 1.0).expect("a standard normal")
+}
+
+impl Dist {
+    /// The inverse CDF at `u` in (0, 1).
+    pub fn quantile(&self, u: f64) -> f64 {
+        let n = std_normal();
+        match *self {
+            Dist::Uniform { min, max } => min + (max - min) * u,
+            Dist::Normal { mean, std } => mean + std * n.inverse_cdf(u),
+            Dist::TruncNormal { mean, std, min, max } => {
+                let a = n.cdf((min - mean) / std);
+                let b = n.cdf((max - mean) / std);
+                let x = mean + std * n.inverse_cdf(a + u * (b - a));
+                x.clamp(min, max)
+            }
+            Dist::LogNormal { median, sigma } => median * (sigma * n.inverse_cdf(u)).exp(),
+            Dist::Triangular { min, mode, max } => {
+                let fc = (mode - min) / (max - min);
+                if u < fc {
+                    min + ((max - min) * (mode - min) * u).sqrt()
+                } else {
+                    max - ((max - min) * (max - mode) * (1.0 - u)).sqrt()
+                }
+            }
+        }
+    }
+
+    /// The closed support of the distribution.
+    pub fn support(&self) -> (f64, f64) {
+        match *self {
+            Dist::Uniform { min, max } | Dist::TruncNormal { min, max, .. } | Dist::Triangular { min, max, .. } => {
+                (min, max)
+            }
+            Dist::Normal { .. } => (f64::NEG_INFINITY, f64::INFINITY),
+            Dist::LogNormal { .. } => (0.0, f64::INFINITY),
+        }
+    }
+
+    /// Whether the distribution is bounded by construction (draws cannot
+    /// leave its support whatever the sample count).
+    pub fn is_bounded(&self) -> bool {
+        let (a, b) = self.support();
+        a.is_finite() && b.is_finite()
+    }
+
+    /// The mean, for documentation and tests.
+    pub fn mean(&self) -> f64 {
+        match *self {
+            Dist::Uniform { min, max } => 0.5 * (min + max),
+            Dist::Normal { mean, .. } => mean,
+            Dist::TruncNormal { mean, std, min, max } => {
+                let n = std_normal();
+                let (a, b) = ((min - mean) / std, (max - mean) / std);
+                let z = n.cdf(b) - n.cdf(a);
+                let pdf = |x: f64| (-0.5 * x * x).exp() / (2.0 * std::f64::consts::PI).sqrt();
+                mean + std * (pdf(a) - pdf(b)) / z
+            }
+            Dist::LogNormal { median, sigma } => median * (0.5 * sigma * sigma).exp(),
+            Dist::Triangular { min, mode, max } => (min + mode + max) / 3.0,
+        }
+    }
+}
+
+/// One uncertain parameter.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Uncertain {
+    pub key: String,
+    pub dist: Dist,
+}
+
+/// The sampling method.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// Plain Monte Carlo with counter-based random numbers.
+    Mc,
+    /// Latin hypercube: every dimension stratified into N equal bins.
+    Lhs,
+    /// Owen-scrambled Sobol sequence.
+    Sobol,
+    /// Saltelli's design for Sobol indices: per base point the matrices A,
+    /// B and the d matrices AB_j (A with column j from B), N(d+2) runs.
+    Saltelli,
+}
+
+impl Method {
+    pub const NAMES: [&'static str; 4] = ["mc", "lhs", "sobol", "saltelli"];
+
+    pub fn parse(s: &str) -> Option<Method> {
+        match s {
+            "mc" => Some(Method::Mc),
+            "lhs" => Some(Method::Lhs),
+            "sobol" => Some(Method::Sobol),
+            "saltelli" => Some(Method::Saltelli),
+            _ => None,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        Method::NAMES[self as usize]
+    }
+}
+
+/// SplitMix64's finaliser: a bijective 64-bit mixer.
+pub fn mix64(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// A counter-based uniform in (0, 1) for (seed, stream, index).
+pub fn counter_uniform(seed: u64, stream: u64, index: u64) -> f64 {
+    let h = mix64(mix64(mix64(seed ^ 0x9e37_79b9_7f4a_7c15).wrapping_add(stream)).wrapping_add(index));
+    ((h >> 11) as f64 + 0.5) * (1.0 / (1u64 << 53) as f64)
+}
+
+/// The sample design: method, dimensions, count, seed, and the LHS
+/// permutations (the one part that is not a pure function of the index).
+#[derive(Clone, Debug)]
+pub struct Design {
+    pub method: Method,
+    /// Number of uncertain parameters.
+    pub dims: usize,
+    /// Base sample count N (for Saltelli, runs are N(d+2)).
+    pub base: usize,
+    pub seed: u64,
+    lhs_perm: Vec<Vec<u32>>,
+    /// Cholesky factor of the normal-score correlation, if correlated.
+    chol: Option<Vec<Vec<f64>>>,
+}
+
+/// Largest Sobol dimension the scrambled sequence provides.
+pub const SOBOL_MAX_DIMS: usize = sobol_burley::NUM_DIMENSIONS as usize;
+
+impl Design {
+    /// A design; `rank_corr` is a full d x d Spearman matrix or None. The
+    /// matrix must be positive definite (checked by the sweep parser).
+    pub fn new(method: Method, dims: usize, base: usize, seed: u64, rank_corr: Option<&[Vec<f64>]>) -> Design {
+        let lhs_perm = if method == Method::Lhs {
+            (0..dims)
+                .map(|j| {
+                    // Fisher-Yates with counter-based draws: deterministic in (seed, j, N).
+                    let mut p: Vec<u32> = (0..base as u32).collect();
+                    for i in (1..base).rev() {
+                        let r = (counter_uniform(seed, 1000 + j as u64, i as u64) * (i + 1) as f64) as usize;
+                        p.swap(i, r.min(i));
+                    }
+                    p
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let chol = rank_corr.map(|r| cholesky(&normal_correlation(r)).expect("checked positive definite"));
+        Design { method, dims, base, seed, lhs_perm, chol }
+    }
+
+    /// Total number of runs.
+    pub fn runs(&self) -> usize {
+        match self.method {
+            Method::Saltelli => self.base * (self.dims + 2),
+            _ => self.base,
+        }
+    }
+
+    /// The unit-hypercube point of run `i` (before the copula).
+    fn unit_point(&self, i: usize) -> Vec<f64> {
+        let d = self.dims;
+        let seed32 = (mix64(self.seed) & 0xffff_ffff) as u32;
+        let sobol = |index: usize, dim: usize| -> f64 {
+            let u = sobol_burley::sample(index as u32, dim as u32, seed32) as f64;
+            // Centre in the f32 cell: never exactly 0 or 1.
+            ((u * 16_777_216.0).floor() + 0.5) / 16_777_216.0
+        };
+        match self.method {
+            Method::Mc => (0..d).map(|j| counter_uniform(self.seed, j as u64, i as u64)).collect(),
+            Method::Lhs => (0..d)
+                .map(|j| {
+                    let jitter = counter_uniform(self.seed, 2000 + j as u64, i as u64);
+                    (self.lhs_perm[j][i] as f64 + jitter) / self.base as f64
+                })
+                .collect(),
+            Method::Sobol => (0..d).map(|j| sobol(i, j)).collect(),
+            Method::Saltelli => {
+                let (b, r) = (i / (d + 2), i % (d + 2));
+                let a: Vec<f64> = (0..d).map(|j| sobol(b, j)).collect();
+                let bm: Vec<f64> = (0..d).map(|j| sobol(b, d + j)).collect();
+                match r {
+                    0 => a,
+                    1 => bm,
+                    k => {
+                        let mut ab = a;
+                        ab[k - 2] = bm[k - 2];
+                        ab
+                    }
+                }
+            }
+        }
+    }
+
+    /// The point of run `i` in (0, 1)^d with the rank correlation applied.
+    pub fn point(&self, i: usize) -> Vec<f64> {
+        let u = self.unit_point(i);
+        match &self.chol {
+            None => u,
+            Some(l) => {
+                let n = std_normal();
+                let z: Vec<f64> = u.iter().map(|&x| n.inverse_cdf(x)).collect();
+                (0..self.dims)
+                    .map(|r| {
+                        let zr: f64 = (0..=r).map(|c| l[r][c] * z[c]).sum();
+                        n.cdf(zr).clamp(1e-16, 1.0 - 1e-16)
+                    })
+                    .collect()
+            }
+        }
+    }
+}
+
+/// Pearson correlation of normal scores giving Spearman correlation
+/// `rho_s`: `2 sin(pi rho_s / 6)` (Pearson 1907; Kruskal 1958).
+pub fn normal_correlation(rank: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    rank.iter().map(|row| row.iter().map(|&r| 2.0 * (std::f64::consts::PI * r / 6.0).sin()).collect()).collect()
+}
+
+/// Lower Cholesky factor, or None if the matrix is not positive definite.
+pub fn cholesky(a: &[Vec<f64>]) -> Option<Vec<Vec<f64>>> {
+    let n = a.len();
+    let mut l = vec![vec![0.0; n]; n];
+    for i in 0..n {
+        for j in 0..=i {
+            let s: f64 = (0..j).map(|k| l[i][k] * l[j][k]).sum();
+            if i == j {
+                let d = a[i][i] - s;
+                if d <= 1e-12 {
+                    return None;
+                }
+                l[i][j] = d.sqrt();
+            } else {
+                l[i][j] = (a[i][j] - s) / l[j][j];
+            }
+        }
+    }
+    Some(l)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counter_uniforms_are_in_the_open_interval_and_spread() {
+        let n = 100_000;
+        let mean: f64 = (0..n).map(|i| counter_uniform(7, 0, i)).sum::<f64>() / n as f64;
+        assert!((mean - 0.5).abs() < 0.005);
+        assert!((0..n).all(|i| {
+            let u = counter_uniform(7, 3, i);
+            u > 0.0 && u < 1.0
+        }));
+    }
+
+    #[test]
+    fn lhs_puts_one_point_in_every_stratum() {
+        let n = 500;
+        let d = Design::new(Method::Lhs, 3, n, 11, None);
+        for j in 0..3 {
+            let mut seen = vec![false; n];
+            for i in 0..n {
+                let u = d.point(i)[j];
+                let s = (u * n as f64) as usize;
+                assert!(!seen[s], "stratum {s} of dimension {j} hit twice");
+                seen[s] = true;
+            }
+        }
+    }
+
+    #[test]
+    fn sobol_points_stratify_dyadic_intervals() {
+        // A (0, m, d)-net property: the first 2^m points of a scrambled
+        // Sobol sequence put exactly 2^(m-k) points in each interval of
+        // length 2^-k of any one dimension.
+        let d = Design::new(Method::Sobol, 4, 1024, 5, None);
+        let pts: Vec<Vec<f64>> = (0..1024).map(|i| d.point(i)).collect();
+        for j in 0..4 {
+            for k in [1, 4, 10] {
+                let bins = 1usize << k;
+                let mut count = vec![0; bins];
+                for p in &pts {
+                    count[(p[j] * bins as f64) as usize] += 1;
+                }
+                assert!(count.iter().all(|&c| c == 1024 / bins), "dim {j}, 2^{k} bins: {count:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn saltelli_blocks_share_columns() {
+        let d = Design::new(Method::Saltelli, 3, 8, 1, None);
+        assert_eq!(d.runs(), 40);
+        let a = d.point(5 * 5);
+        let b = d.point(5 * 5 + 1);
+        for j in 0..3 {
+            let ab = d.point(5 * 5 + 2 + j);
+            for c in 0..3 {
+                assert_eq!(ab[c], if c == j { b[c] } else { a[c] });
+            }
+        }
+    }
+
+    #[test]
+    fn quantiles_match_known_values() {
+        let n = Dist::Normal { mean: 10.0, std: 2.0 };
+        assert!((n.quantile(0.975) - (10.0 + 2.0 * 1.959964)).abs() < 1e-5);
+        let t = Dist::Triangular { min: 0.0, mode: 1.0, max: 2.0 };
+        assert!((t.quantile(0.5) - 1.0).abs() < 1e-12);
+        let l = Dist::LogNormal { median: 3.0, sigma: 0.5 };
+        assert!((l.quantile(0.5) - 3.0).abs() < 1e-12);
+        let tn = Dist::TruncNormal { mean: 0.0, std: 1.0, min: -1.0, max: 1.0 };
+        assert!(tn.quantile(1e-9) >= -1.0 && tn.quantile(1.0 - 1e-9) <= 1.0);
+        assert!(tn.quantile(0.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn copula_imposes_the_rank_correlation() {
+        let r = vec![vec![1.0, 0.7], vec![0.7, 1.0]];
+        let d = Design::new(Method::Mc, 2, 20_000, 3, Some(&r));
+        let pts: Vec<Vec<f64>> = (0..20_000).map(|i| d.point(i)).collect();
+        let x: Vec<f64> = pts.iter().map(|p| p[0]).collect();
+        let y: Vec<f64> = pts.iter().map(|p| p[1]).collect();
+        let rho = crate::sensitivity::spearman(&x, &y);
+        assert!((rho - 0.7).abs() < 0.02, "spearman {rho}");
+    }
+}

@@ -1,0 +1,351 @@
+//! The sweep sections of a case file, parsed and checked:
+//!
+//! ```toml
+//! [sweep]
+//! samples = 10000          # N (Saltelli: base N, N(d+2) runs)
+//! seed = 1
+//! method = "lhs"           # mc | lhs | sobol | saltelli
+//! confidence = 0.95        # for every interval
+//! coverage = 0.95          # Wilks tolerance coverage
+//! band_interval_s = 30     # spacing of the band samples
+//! max_failed_fraction = 0.01
+//!
+//! [uncertain]
+//! k_fwp = { dist = "uniform", min = 800, max = 1200 }
+//! k_wpa = { dist = "relative", pm = 0.2 }     # uniform +/-20 % of nominal
+//! eta_v = { dist = "truncnormal", mean = 0.92, std = 0.01, min = 0.88, max = 0.96 }
+//!
+//! [[correlation]]
+//! a = "k_fwp"
+//! b = "k_fwa"
+//! rank = 0.5               # Spearman, imposed by a Gaussian copula
+//!
+//! [limits]                 # C, per node id
+//! pump_outlet = 135.0
+//! ```
+
+use crate::case::Case;
+use crate::input::{closest, unknown_key, InputError, Section};
+use crate::model::EHA_NODES;
+use crate::params::{Range, SPECS};
+use crate::sampling::{cholesky, normal_correlation, Dist, Method, Uncertain, SOBOL_MAX_DIMS};
+
+const SWEEP_KEYS: &[&str] =
+    &["samples", "seed", "method", "confidence", "coverage", "band_interval_s", "max_failed_fraction"];
+const DIST_NAMES: &[&str] = &["uniform", "relative", "normal", "truncnormal", "lognormal", "triangular"];
+
+/// Most runs a sweep may ask for.
+pub const MAX_RUNS: u64 = 100_000_000;
+
+/// The sweep part of a file.
+#[derive(Clone, Debug)]
+pub struct SweepSpec {
+    pub samples: u64,
+    pub seed: u64,
+    pub method: Method,
+    pub confidence: f64,
+    pub coverage: f64,
+    pub band_interval_s: f64,
+    pub max_failed_fraction: f64,
+    /// In MODEL.md order.
+    pub uncertain: Vec<Uncertain>,
+    /// Full Spearman matrix over `uncertain`, if any pair is correlated.
+    pub rank_corr: Option<Vec<Vec<f64>>>,
+    /// (node index, node id, limit C).
+    pub limits: Vec<(usize, String, f64)>,
+}
+
+impl SweepSpec {
+    /// The sweep sections of `case` (defaults where absent: a case file with
+    /// no sweep sections is a sweep of identical nominal variants).
+    pub fn parse(case: &Case) -> Result<SweepSpec, InputError> {
+        let file = case.file.as_str();
+        let top = Section::new(file, "", &case.table);
+        let empty = toml::Table::new();
+        let sw = top.table_opt("sweep")?.unwrap_or(Section::new(file, "sweep", &empty));
+        sw.only(SWEEP_KEYS)?;
+        let samples = sw.u64_opt("samples")?.unwrap_or(1000);
+        let seed = sw.u64_opt("seed")?.unwrap_or(1);
+        let method = match sw.str_opt("method")? {
+            None => Method::Lhs,
+            Some(m) => Method::parse(m).ok_or_else(|| {
+                let hint = closest(m, Method::NAMES).map(|s| format!("; did you mean {s:?}?")).unwrap_or_default();
+                sw.err("method", format!("{m:?}: must be one of mc, lhs, sobol, saltelli{hint}"))
+            })?,
+        };
+        let unit = |key: &str, default: f64| -> Result<f64, InputError> {
+            let v = sw.f64_opt(key)?.unwrap_or(default);
+            if !(v > 0.0 && v < 1.0) {
+                return Err(sw.err(key, format!("{v}: must be in (0, 1)")));
+            }
+            Ok(v)
+        };
+        let confidence = unit("confidence", 0.95)?;
+        let coverage = unit("coverage", 0.95)?;
+        let max_failed_fraction = sw.f64_opt("max_failed_fraction")?.unwrap_or(0.01);
+        if !(0.0..=1.0).contains(&max_failed_fraction) {
+            return Err(sw.err("max_failed_fraction", format!("{max_failed_fraction}: must be in [0, 1]")));
+        }
+        let t_end = case.simulation.t_end_s;
+        let band_interval_s =
+            sw.f64_opt("band_interval_s")?.unwrap_or((t_end / 200.0).max(case.simulation.output_interval_s));
+        if band_interval_s <= 0.0 || t_end / band_interval_s > 400.0 {
+            return Err(sw.err(
+                "band_interval_s",
+                format!("{band_interval_s}: must be > 0 and give at most 400 band samples over t_end_s = {t_end}"),
+            ));
+        }
+
+        let uncertain = match top.table_opt("uncertain")? {
+            Some(u) => parse_uncertain(&u, case)?,
+            None => Vec::new(),
+        };
+        let rank_corr = parse_correlation(&top, &uncertain)?;
+        if method == Method::Saltelli {
+            if uncertain.is_empty() {
+                return Err(sw.err("method", "\"saltelli\" needs at least one [uncertain] parameter"));
+            }
+            if rank_corr.is_some() {
+                return Err(sw.err(
+                    "method",
+                    "\"saltelli\" Sobol indices assume independent inputs: remove [[correlation]] or use lhs",
+                ));
+            }
+        }
+        if matches!(method, Method::Sobol | Method::Saltelli) && 2 * uncertain.len() > SOBOL_MAX_DIMS {
+            return Err(sw.err(
+                "method",
+                format!("the Sobol designs support at most {} uncertain parameters", SOBOL_MAX_DIMS / 2),
+            ));
+        }
+        let limits = match top.table_opt("limits")? {
+            Some(l) => parse_limits(&l)?,
+            None => Vec::new(),
+        };
+        let spec = SweepSpec {
+            samples,
+            seed,
+            method,
+            confidence,
+            coverage,
+            band_interval_s,
+            max_failed_fraction,
+            uncertain,
+            rank_corr,
+            limits,
+        };
+        spec.check_samples(file, "sweep.samples")?;
+        Ok(spec)
+    }
+
+    /// Total runs of the design.
+    pub fn runs(&self) -> u64 {
+        match self.method {
+            Method::Saltelli => self.samples * (self.uncertain.len() as u64 + 2),
+            _ => self.samples,
+        }
+    }
+
+    /// The sample count must be usable; `where_` names the file and `key`
+    /// the key or flag that set it.
+    pub fn check_samples(&self, where_: &str, key: &str) -> Result<(), InputError> {
+        if self.samples == 0 {
+            return Err(InputError::new(where_, key, "0: a sweep needs at least one sample"));
+        }
+        if self.method == Method::Saltelli && self.samples < 2 {
+            return Err(InputError::new(where_, key, "the Saltelli design needs at least 2 base samples"));
+        }
+        if self.runs() > MAX_RUNS {
+            let gib = self.runs() as f64 * (self.uncertain.len() as f64 + 32.0) * 8.0 / (1u64 << 30) as f64;
+            return Err(InputError::new(
+                where_,
+                key,
+                format!(
+                    "{} runs exceed the limit of {MAX_RUNS}: the per-variant results alone would need about {gib:.0} GiB; split the sweep with --shard",
+                    self.runs()
+                ),
+            ));
+        }
+        if self.samples > u32::MAX as u64 {
+            return Err(InputError::new(where_, key, "more than 2^32 samples"));
+        }
+        Ok(())
+    }
+}
+
+fn parse_uncertain(sec: &Section, case: &Case) -> Result<Vec<Uncertain>, InputError> {
+    let keys: Vec<&str> = SPECS.iter().map(|s| s.key).collect();
+    for k in sec.table.keys() {
+        if !keys.contains(&k.as_str()) {
+            return Err(unknown_key(sec.file, &sec.path, k, &keys));
+        }
+    }
+    let mut out = Vec::new();
+    // MODEL.md order, so that the design's dimensions do not depend on the
+    // order keys appear in the file.
+    for s in SPECS {
+        let Some(t) = sec.table_opt(s.key)? else { continue };
+        let nominal = case.params.get(s.key).unwrap();
+        let dist = parse_dist(&t, nominal)?;
+        check_support(&t, s.key, &dist, s.range)?;
+        out.push(Uncertain { key: s.key.to_string(), dist });
+    }
+    Ok(out)
+}
+
+fn parse_dist(t: &Section, nominal: f64) -> Result<Dist, InputError> {
+    let name = t.str_opt("dist")?.ok_or_else(|| t.err("dist", format!("missing; one of {}", DIST_NAMES.join(", "))))?;
+    let allowed: &[&str] = match name {
+        "uniform" => &["dist", "min", "max"],
+        "relative" => &["dist", "pm"],
+        "normal" => &["dist", "mean", "std"],
+        "truncnormal" => &["dist", "mean", "std", "min", "max"],
+        "lognormal" => &["dist", "median", "sigma"],
+        "triangular" => &["dist", "min", "mode", "max"],
+        other => {
+            let hint = closest(other, DIST_NAMES.iter().copied())
+                .map(|s| format!("; did you mean {s:?}?"))
+                .unwrap_or_default();
+            return Err(t.err("dist", format!("{other:?}: must be one of {}{hint}", DIST_NAMES.join(", "))));
+        }
+    };
+    t.only(allowed)?;
+    let min_max = |t: &Section| -> Result<(f64, f64), InputError> {
+        let (a, b) = (t.f64("min")?, t.f64("max")?);
+        if a >= b {
+            return Err(t.err("min", format!("{a}: must be below max = {b}")));
+        }
+        Ok((a, b))
+    };
+    let std = |t: &Section, key: &str| -> Result<f64, InputError> {
+        let s = t.f64(key)?;
+        if s <= 0.0 {
+            return Err(t.err(key, format!("{s}: must be > 0")));
+        }
+        Ok(s)
+    };
+    Ok(match name {
+        "uniform" => {
+            let (min, max) = min_max(t)?;
+            Dist::Uniform { min, max }
+        }
+        "relative" => {
+            let pm = t.f64("pm")?;
+            if !(pm > 0.0 && pm < 1.0) {
+                return Err(
+                    t.err("pm", format!("{pm}: the relative half-width must be in (0, 1), e.g. 0.2 for +/-20 %"))
+                );
+            }
+            if nominal == 0.0 {
+                return Err(t.err("pm", "the nominal value is 0: a relative range is empty; use uniform"));
+            }
+            let (a, b) = (nominal * (1.0 - pm), nominal * (1.0 + pm));
+            Dist::Uniform { min: a.min(b), max: a.max(b) }
+        }
+        "normal" => Dist::Normal { mean: t.f64("mean")?, std: std(t, "std")? },
+        "truncnormal" => {
+            let (min, max) = min_max(t)?;
+            Dist::TruncNormal { mean: t.f64("mean")?, std: std(t, "std")?, min, max }
+        }
+        "lognormal" => {
+            let median = t.f64("median")?;
+            if median <= 0.0 {
+                return Err(t.err("median", format!("{median}: must be > 0")));
+            }
+            Dist::LogNormal { median, sigma: std(t, "sigma")? }
+        }
+        "triangular" => {
+            let (min, max) = min_max(t)?;
+            let mode = t.f64("mode")?;
+            if !(min..=max).contains(&mode) {
+                return Err(t.err("mode", format!("{mode}: must lie in [min, max] = [{min}, {max}]")));
+            }
+            Dist::Triangular { min, mode, max }
+        }
+        _ => unreachable!("checked above"),
+    })
+}
+
+/// A bounded distribution must lie in the parameter's physical range. An
+/// unbounded one is checked draw by draw when the plan is made.
+fn check_support(t: &Section, key: &str, dist: &Dist, range: Range) -> Result<(), InputError> {
+    let (lo, hi) = dist.support();
+    let (rlo, rhi) = range.bounds();
+    if dist.is_bounded() {
+        let inside = |v: f64| range.contains(v) || (v == rlo && range.contains(v + 1e-300));
+        if !inside(lo) || !inside(hi) {
+            return Err(t.err(
+                "dist",
+                format!(
+                    "its support [{lo}, {hi}] leaves the range of {key}: {} (from {rlo} to {rhi})",
+                    range.describe()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+fn parse_correlation(top: &Section, uncertain: &[Uncertain]) -> Result<Option<Vec<Vec<f64>>>, InputError> {
+    let Some(v) = top.table.get("correlation") else { return Ok(None) };
+    let arr = match v {
+        toml::Value::Array(a) => a,
+        _ => return Err(top.err("correlation", "expected [[correlation]] entries with a, b and rank")),
+    };
+    if arr.is_empty() {
+        // `correlation = []` clears correlations inherited from a base.
+        return Ok(None);
+    }
+    let d = uncertain.len();
+    let mut m = vec![vec![0.0; d]; d];
+    for (i, row) in m.iter_mut().enumerate() {
+        row[i] = 1.0;
+    }
+    let names: Vec<&str> = uncertain.iter().map(|u| u.key.as_str()).collect();
+    for (i, e) in arr.iter().enumerate() {
+        let path = format!("correlation[{i}]");
+        let t = match e {
+            toml::Value::Table(t) => Section::new(top.file, path, t),
+            _ => return Err(top.err(&path, "expected a table with a, b and rank")),
+        };
+        t.only(&["a", "b", "rank"])?;
+        let idx = |key: &str| -> Result<usize, InputError> {
+            let name = t.str_opt(key)?.ok_or_else(|| t.err(key, "missing; an uncertain parameter name"))?;
+            names.iter().position(|n| *n == name).ok_or_else(|| {
+                let hint =
+                    closest(name, names.iter().copied()).map(|s| format!("; did you mean `{s}`?")).unwrap_or_default();
+                t.err(key, format!("{name:?} is not an [uncertain] parameter{hint}"))
+            })
+        };
+        let (a, b) = (idx("a")?, idx("b")?);
+        if a == b {
+            return Err(t.err("b", "a parameter cannot be correlated with itself"));
+        }
+        let r = t.f64("rank")?;
+        if !(r > -1.0 && r < 1.0) {
+            return Err(t.err("rank", format!("{r}: a rank correlation must be in (-1, 1)")));
+        }
+        m[a][b] = r;
+        m[b][a] = r;
+    }
+    if cholesky(&normal_correlation(&m)).is_none() {
+        return Err(
+            top.err("correlation", "the rank correlations are not consistent (the matrix is not positive definite)")
+        );
+    }
+    Ok(Some(m))
+}
+
+fn parse_limits(sec: &Section) -> Result<Vec<(usize, String, f64)>, InputError> {
+    sec.only(&EHA_NODES)?;
+    let mut out = Vec::new();
+    for (k, node) in EHA_NODES.iter().enumerate() {
+        if let Some(v) = sec.f64_opt(node)? {
+            if !Range::Celsius.contains(v) {
+                return Err(sec.err(node, format!("{v}: must be {}", Range::Celsius.describe())));
+            }
+            out.push((k, node.to_string(), v));
+        }
+    }
+    Ok(out)
+}
