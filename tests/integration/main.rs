@@ -5,3 +5,4 @@ mod cli_simulate;
 mod common;
 mod paper;
 mod physics;
+mod sweep_cli;

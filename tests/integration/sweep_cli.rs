@@ -1,0 +1,248 @@
+//! `run` and `merge` from the command line: determinism across threads and
+//! shards, the files and their columns, failed variants, bad input.
+
+use crate::common::{root, run_in, scratch, stderr};
+use std::path::Path;
+
+fn fixture(name: &str) -> String {
+    root().join("tests/fixtures").join(name).display().to_string()
+}
+
+fn run_ok(dir: &Path, args: &[&str]) -> String {
+    let o = run_in(dir, args);
+    assert!(o.status.success(), "{args:?}: {}", stderr(&o));
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// Files whose bytes must not depend on threads or shards.
+const DATA: &[&str] = &[
+    "variants.csv",
+    "summary.csv",
+    "exceedance.csv",
+    "sensitivity.csv",
+    "bands.csv",
+    "bands.svg",
+    "peaks_histogram.svg",
+    "tornado.svg",
+];
+
+fn same_files(a: &Path, b: &Path) {
+    for f in DATA {
+        let x = std::fs::read(a.join(f)).unwrap_or_else(|_| panic!("{f} missing in {}", a.display()));
+        let y = std::fs::read(b.join(f)).unwrap_or_else(|_| panic!("{f} missing in {}", b.display()));
+        assert!(x == y, "{f} differs between {} and {}", a.display(), b.display());
+    }
+}
+
+#[test]
+fn one_and_two_threads_give_identical_files() {
+    let dir = scratch();
+    let sweep = fixture("small-sweep.toml");
+    run_ok(dir.path(), &["run", &sweep, "--out", "t1", "--threads", "1", "-q"]);
+    run_ok(dir.path(), &["run", &sweep, "--out", "t2", "--threads", "2", "-q"]);
+    same_files(&dir.path().join("t1"), &dir.path().join("t2"));
+}
+
+#[test]
+fn sharded_then_merged_equals_unsharded() {
+    let dir = scratch();
+    let sweep = fixture("small-sweep.toml");
+    run_ok(dir.path(), &["run", &sweep, "--out", "whole", "-q"]);
+    for k in 1..=3 {
+        let shard = format!("{k}/3");
+        let out = format!("s{k}");
+        run_ok(dir.path(), &["run", &sweep, "--shard", &shard, "--out", &out, "-q"]);
+        assert!(dir.path().join(&out).join("bands.bin").exists());
+    }
+    // Shards in any order on the command line.
+    run_ok(dir.path(), &["merge", "s3", "s1", "s2", "--out", "merged"]);
+    same_files(&dir.path().join("whole"), &dir.path().join("merged"));
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("merged/manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["command"], "merge");
+    assert_eq!(m["partial"], false);
+}
+
+#[test]
+fn merge_refuses_an_incomplete_set() {
+    let dir = scratch();
+    let sweep = fixture("small-sweep.toml");
+    run_ok(dir.path(), &["run", &sweep, "--shard", "1/2", "--out", "a", "-q"]);
+    let o = run_in(dir.path(), &["merge", "a", "--out", "m"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("1..=2"), "{}", stderr(&o));
+    assert!(!dir.path().join("m").exists());
+}
+
+#[test]
+fn files_columns_and_statistics_agree() {
+    let dir = scratch();
+    let sweep = fixture("small-sweep.toml");
+    let stdout = run_ok(dir.path(), &["run", &sweep, "--out", "r", "-q"]);
+    assert!(stdout.contains("P(exceed)"), "no summary table: {stdout}");
+    let r = dir.path().join("r");
+    let variants = std::fs::read_to_string(r.join("variants.csv")).unwrap();
+    let header = variants.lines().next().unwrap();
+    // MODEL.md order of the sampled parameters, then per node peak, time, final.
+    assert!(header.starts_with("variant,V_acc,eta_v,eta_hm,k_wca,T_a,peak_pump_inlet_c,t_peak_pump_inlet_s,final_pump_inlet_c,"), "{header}");
+    assert!(header.ends_with("t_cross_pump_outlet_s,t_cross_cylinder_shell_s,status"));
+    assert_eq!(variants.lines().count(), 68);
+    // Exceedance counts equal the rows above the limit.
+    let cols: Vec<&str> = header.split(',').collect();
+    let col = cols.iter().position(|c| *c == "peak_pump_outlet_c").unwrap();
+    let above = variants.lines().skip(1).filter(|l| l.split(',').nth(col).unwrap().parse::<f64>().unwrap() > 95.0).count();
+    let ex = std::fs::read_to_string(r.join("exceedance.csv")).unwrap();
+    let row = ex.lines().find(|l| l.starts_with("pump_outlet,")).unwrap();
+    assert_eq!(row.split(',').nth(3).unwrap(), above.to_string(), "{ex}");
+    // Summary has the named columns.
+    let summary = std::fs::read_to_string(r.join("summary.csv")).unwrap();
+    assert!(summary.starts_with("node,n,mean,std,min,p1,p5,p50,p95,p99,p99_9,max,"));
+    for f in ["report.html", "bands.png", "peaks_histogram.png", "tornado.png", "manifest.json"] {
+        assert!(r.join(f).metadata().unwrap().len() > 1000, "{f}");
+    }
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(r.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["backend"], "cpu");
+    assert_eq!(m["samples"], 67);
+    assert_eq!(m["method"], "lhs");
+    assert!(m["variant_steps_per_s"].as_f64().unwrap() > 0.0);
+    assert_eq!(m["parameters"]["c_p"], 1674.8);
+    let html = std::fs::read_to_string(r.join("report.html")).unwrap();
+    assert!(html.contains("<svg") && html.contains("Exceedance"));
+}
+
+#[test]
+fn saltelli_design_writes_sobol_indices() {
+    let dir = scratch();
+    run_ok(dir.path(), &["run", &fixture("saltelli-sweep.toml"), "--out", "s", "-q"]);
+    let v = std::fs::read_to_string(dir.path().join("s/variants.csv")).unwrap();
+    assert_eq!(v.lines().count(), 1 + 32 * (5 + 2));
+    let sens = std::fs::read_to_string(dir.path().join("s/sensitivity.csv")).unwrap();
+    let row = sens.lines().find(|l| l.starts_with("eta_hm,pump_outlet,")).unwrap();
+    let total: f64 = row.split(',').nth(7).unwrap().parse().unwrap();
+    assert!(total > 0.0 && total < 1.5, "{row}");
+}
+
+#[test]
+fn unstable_variants_are_marked_and_excluded() {
+    let dir = scratch();
+    // A user step just under the nominal bound; a wider speed range makes
+    // some variants unstable at it.
+    let text = std::fs::read_to_string(fixture("small-sweep.toml")).unwrap().replace(
+        "output_interval_s = 10.0",
+        "output_interval_s = 10.0\ndt_s = 0.45",
+    ) + "\n";
+    let text = text.replace("[uncertain]\n", "[uncertain]\nomega = { dist = \"uniform\", min = 12.0, max = 20.0 }\n");
+    let text = text.replace("base = \"../../sweeps/paper-fig6.toml\"", &format!("base = {:?}", root().join("sweeps/paper-fig6.toml").display().to_string()));
+    std::fs::write(dir.path().join("u.toml"), text).unwrap();
+    let o = run_in(dir.path(), &["run", "u.toml", "--out", "u", "-q"]);
+    // More than max_failed_fraction (1 %) failed: exit 1, results written.
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("max_failed_fraction"), "{}", stderr(&o));
+    let v = std::fs::read_to_string(dir.path().join("u/variants.csv")).unwrap();
+    let failed = v.lines().filter(|l| l.contains("failed: unstable step")).count();
+    assert!(failed > 0 && failed < 67, "{failed}");
+    let summary = std::fs::read_to_string(dir.path().join("u/summary.csv")).unwrap();
+    let n: usize = summary.lines().nth(1).unwrap().split(',').nth(1).unwrap().parse().unwrap();
+    assert_eq!(n, 67 - failed);
+}
+
+/// `run` with a sweep file edited by `f`: exit 2, a line naming `needle`,
+/// no panic, no results folder.
+fn assert_bad_sweep(edit: impl Fn(String) -> String, needle: &str) {
+    let dir = scratch();
+    let text = std::fs::read_to_string(fixture("small-sweep.toml")).unwrap();
+    let text = text.replace("base = \"../../sweeps/paper-fig6.toml\"", &format!("base = {:?}", root().join("sweeps/paper-fig6.toml").display().to_string()));
+    std::fs::write(dir.path().join("bad.toml"), edit(text)).unwrap();
+    let o = run_in(dir.path(), &["run", "bad.toml", "--out", "out", "-q"]);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{needle}: {err}");
+    assert!(err.contains(needle), "{needle}: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(!dir.path().join("out").exists());
+    let left = std::fs::read_dir(dir.path()).unwrap().count();
+    assert_eq!(left, 1, "a staging folder was left behind");
+}
+
+#[test]
+fn bad_sweep_unknown_parameter_suggests() {
+    assert_bad_sweep(|t| t.replace("k_wca = {", "k_wcb = {"), "did you mean `k_wca`");
+}
+
+#[test]
+fn bad_sweep_min_not_below_max() {
+    assert_bad_sweep(|t| t.replace("min = 0.88, max = 0.96", "min = 0.96, max = 0.88"), "uncertain.eta_v.min");
+}
+
+#[test]
+fn bad_sweep_negative_std() {
+    assert_bad_sweep(|t| t.replace("std = 3.0", "std = -3.0"), "uncertain.T_a.std");
+}
+
+#[test]
+fn bad_sweep_zero_samples() {
+    assert_bad_sweep(|t| t.replace("samples = 67", "samples = 0"), "sweep.samples");
+}
+
+#[test]
+fn bad_sweep_limit_for_unknown_node() {
+    assert_bad_sweep(|t| t.replace("cylinder_shell = 80.0", "cylinder_shel = 80.0"), "did you mean `cylinder_shell`");
+}
+
+#[test]
+fn bad_sweep_draw_outside_the_physical_range() {
+    assert_bad_sweep(
+        |t| t.replace("eta_hm = { dist = \"truncnormal\", mean = 0.9, std = 0.02, min = 0.85, max = 0.95 }", "eta_hm = { dist = \"normal\", mean = 0.97, std = 0.02 }"),
+        "uncertain.eta_hm",
+    );
+}
+
+#[test]
+fn bad_sweep_truncation_outside_the_range() {
+    assert_bad_sweep(|t| t.replace("min = 0.85, max = 0.95", "min = 0.85, max = 1.05"), "leaves the range of eta_hm");
+}
+
+#[test]
+fn bad_sweep_unknown_method() {
+    assert_bad_sweep(|t| t.replace("method = \"lhs\"", "method = \"lhc\""), "did you mean \"lhs\"");
+}
+
+#[test]
+fn bad_sweep_inconsistent_correlation() {
+    assert_bad_sweep(|t| t.replace("a = \"eta_v\"", "a = \"eta_w\""), "did you mean `eta_v`");
+}
+
+#[test]
+fn bad_flags() {
+    let dir = scratch();
+    let sweep = fixture("small-sweep.toml");
+    for (args, needle) in [
+        (vec!["--shard", "3/2"], "--shard"),
+        (vec!["--shard", "1/0"], "--shard"),
+        (vec!["--samples", "0"], "--samples"),
+        (vec!["--threads", "0"], "--threads"),
+        (vec!["--samples=-5"], "--samples"),
+        (vec!["--backend", "tpu"], "--backend"),
+    ] {
+        let mut a = vec!["run", sweep.as_str(), "--out", "out", "-q"];
+        a.extend(args.iter().copied());
+        let o = run_in(dir.path(), &a);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(needle), "{args:?}: {}", stderr(&o));
+        assert!(!stderr(&o).contains("panicked"));
+        assert!(!dir.path().join("out").exists());
+    }
+}
+
+#[test]
+fn a_case_without_sweep_sections_is_a_sweep_of_nominal_variants() {
+    let dir = scratch();
+    let case = root().join("sweeps/paper-fig6.toml");
+    run_ok(dir.path(), &["run", case.to_str().unwrap(), "--samples", "3", "--out", "n", "-q"]);
+    let v = std::fs::read_to_string(dir.path().join("n/variants.csv")).unwrap();
+    let rows: Vec<&str> = v.lines().skip(1).collect();
+    assert_eq!(rows.len(), 3);
+    // Identical variants apart from the index.
+    let strip = |r: &str| r.split_once(',').unwrap().1.to_string();
+    assert_eq!(strip(rows[0]), strip(rows[2]));
+}
