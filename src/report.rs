@@ -147,8 +147,7 @@ fn saltelli(plan: &Plan, rows: &[Row]) -> (Option<Vec<SobolIndices>>, usize) {
     let d = plan.spec.uncertain.len();
     let block = d + 2;
     let mut dropped = 0;
-    let mut per_node: Vec<SaltelliOutputs> =
-        (0..8).map(|_| (vec![], vec![], vec![vec![]; d])).collect();
+    let mut per_node: Vec<SaltelliOutputs> = (0..8).map(|_| (vec![], vec![], vec![vec![]; d])).collect();
     for b in rows.chunks(block) {
         if b.len() < block || b.iter().any(|r| r.failure.is_some()) {
             dropped += 1;

@@ -113,6 +113,15 @@ fn sobol_estimates(fa: &[f64], fb: &[f64], fab: &[Vec<f64>], pick: &[usize]) -> 
 pub fn sobol_indices(fa: &[f64], fb: &[f64], fab: &[Vec<f64>], resamples: usize, conf: f64, seed: u64) -> SobolIndices {
     let n = fa.len();
     let d = fab.len();
+    // Centre the outputs first: the estimators are shift-invariant in
+    // expectation but not in variance, and a peak temperature of 75 C with
+    // a spread of 3 K would otherwise swamp V_j in noise (SALib does the
+    // same).
+    let c = (fa.iter().sum::<f64>() + fb.iter().sum::<f64>()) / (2 * n) as f64;
+    let fa: Vec<f64> = fa.iter().map(|v| v - c).collect();
+    let fb: Vec<f64> = fb.iter().map(|v| v - c).collect();
+    let fab: Vec<Vec<f64>> = fab.iter().map(|col| col.iter().map(|v| v - c).collect()).collect();
+    let (fa, fb, fab) = (&fa[..], &fb[..], &fab[..]);
     let all: Vec<usize> = (0..n).collect();
     let (first, total) = sobol_estimates(fa, fb, fab, &all);
     let mut boot_first = vec![Vec::with_capacity(resamples); d];

@@ -3,6 +3,7 @@
 
 mod cli_simulate;
 mod common;
+mod docs;
 mod paper;
 mod physics;
 mod sweep_cli;

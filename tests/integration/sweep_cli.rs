@@ -84,13 +84,19 @@ fn files_columns_and_statistics_agree() {
     let variants = std::fs::read_to_string(r.join("variants.csv")).unwrap();
     let header = variants.lines().next().unwrap();
     // MODEL.md order of the sampled parameters, then per node peak, time, final.
-    assert!(header.starts_with("variant,V_acc,eta_v,eta_hm,k_wca,T_a,peak_pump_inlet_c,t_peak_pump_inlet_s,final_pump_inlet_c,"), "{header}");
+    assert!(
+        header.starts_with(
+            "variant,V_acc,eta_v,eta_hm,k_wca,T_a,peak_pump_inlet_c,t_peak_pump_inlet_s,final_pump_inlet_c,"
+        ),
+        "{header}"
+    );
     assert!(header.ends_with("t_cross_pump_outlet_s,t_cross_cylinder_shell_s,status"));
     assert_eq!(variants.lines().count(), 68);
     // Exceedance counts equal the rows above the limit.
     let cols: Vec<&str> = header.split(',').collect();
     let col = cols.iter().position(|c| *c == "peak_pump_outlet_c").unwrap();
-    let above = variants.lines().skip(1).filter(|l| l.split(',').nth(col).unwrap().parse::<f64>().unwrap() > 95.0).count();
+    let above =
+        variants.lines().skip(1).filter(|l| l.split(',').nth(col).unwrap().parse::<f64>().unwrap() > 95.0).count();
     let ex = std::fs::read_to_string(r.join("exceedance.csv")).unwrap();
     let row = ex.lines().find(|l| l.starts_with("pump_outlet,")).unwrap();
     assert_eq!(row.split(',').nth(3).unwrap(), above.to_string(), "{ex}");
@@ -100,7 +106,8 @@ fn files_columns_and_statistics_agree() {
     for f in ["report.html", "bands.png", "peaks_histogram.png", "tornado.png", "manifest.json"] {
         assert!(r.join(f).metadata().unwrap().len() > 1000, "{f}");
     }
-    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(r.join("manifest.json")).unwrap()).unwrap();
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(r.join("manifest.json")).unwrap()).unwrap();
     assert_eq!(m["backend"], "cpu");
     assert_eq!(m["samples"], 67);
     assert_eq!(m["method"], "lhs");
@@ -127,12 +134,15 @@ fn unstable_variants_are_marked_and_excluded() {
     let dir = scratch();
     // A user step just under the nominal bound; a wider speed range makes
     // some variants unstable at it.
-    let text = std::fs::read_to_string(fixture("small-sweep.toml")).unwrap().replace(
-        "output_interval_s = 10.0",
-        "output_interval_s = 10.0\ndt_s = 0.45",
-    ) + "\n";
+    let text = std::fs::read_to_string(fixture("small-sweep.toml"))
+        .unwrap()
+        .replace("output_interval_s = 10.0", "output_interval_s = 10.0\ndt_s = 0.45")
+        + "\n";
     let text = text.replace("[uncertain]\n", "[uncertain]\nomega = { dist = \"uniform\", min = 12.0, max = 20.0 }\n");
-    let text = text.replace("base = \"../../sweeps/paper-fig6.toml\"", &format!("base = {:?}", root().join("sweeps/paper-fig6.toml").display().to_string()));
+    let text = text.replace(
+        "base = \"../../sweeps/paper-fig6.toml\"",
+        &format!("base = {:?}", root().join("sweeps/paper-fig6.toml").display().to_string()),
+    );
     std::fs::write(dir.path().join("u.toml"), text).unwrap();
     let o = run_in(dir.path(), &["run", "u.toml", "--out", "u", "-q"]);
     // More than max_failed_fraction (1 %) failed: exit 1, results written.
@@ -151,7 +161,10 @@ fn unstable_variants_are_marked_and_excluded() {
 fn assert_bad_sweep(edit: impl Fn(String) -> String, needle: &str) {
     let dir = scratch();
     let text = std::fs::read_to_string(fixture("small-sweep.toml")).unwrap();
-    let text = text.replace("base = \"../../sweeps/paper-fig6.toml\"", &format!("base = {:?}", root().join("sweeps/paper-fig6.toml").display().to_string()));
+    let text = text.replace(
+        "base = \"../../sweeps/paper-fig6.toml\"",
+        &format!("base = {:?}", root().join("sweeps/paper-fig6.toml").display().to_string()),
+    );
     std::fs::write(dir.path().join("bad.toml"), edit(text)).unwrap();
     let o = run_in(dir.path(), &["run", "bad.toml", "--out", "out", "-q"]);
     let err = stderr(&o);
@@ -192,7 +205,12 @@ fn bad_sweep_limit_for_unknown_node() {
 #[test]
 fn bad_sweep_draw_outside_the_physical_range() {
     assert_bad_sweep(
-        |t| t.replace("eta_hm = { dist = \"truncnormal\", mean = 0.9, std = 0.02, min = 0.85, max = 0.95 }", "eta_hm = { dist = \"normal\", mean = 0.97, std = 0.02 }"),
+        |t| {
+            t.replace(
+                "eta_hm = { dist = \"truncnormal\", mean = 0.9, std = 0.02, min = 0.85, max = 0.95 }",
+                "eta_hm = { dist = \"normal\", mean = 0.97, std = 0.02 }",
+            )
+        },
         "uncertain.eta_hm",
     );
 }
@@ -245,4 +263,38 @@ fn a_case_without_sweep_sections_is_a_sweep_of_nominal_variants() {
     // Identical variants apart from the index.
     let strip = |r: &str| r.split_once(',').unwrap().1.to_string();
     assert_eq!(strip(rows[0]), strip(rows[2]));
+}
+
+#[test]
+fn slurm_and_kubernetes_scripts_run_shards_that_merge() {
+    let dir = scratch();
+    let sweep = fixture("small-sweep.toml");
+    run_ok(dir.path(), &["run", &sweep, "--out", "whole", "-q"]);
+    let bin = env!("CARGO_BIN_EXE_eha-sweep");
+    for k in 1..=2 {
+        let o = std::process::Command::new("bash")
+            .arg(root().join("scripts/slurm-array.sh"))
+            .args([&sweep, "slurm"])
+            .current_dir(dir.path())
+            .env("SLURM_ARRAY_TASK_ID", k.to_string())
+            .env("SLURM_ARRAY_TASK_COUNT", "2")
+            .env("EHA_SWEEP", bin)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+        let o = std::process::Command::new("sh")
+            .arg(root().join("scripts/k8s-shard.sh"))
+            .args([&sweep, "k8s"])
+            .current_dir(dir.path())
+            .env("JOB_COMPLETION_INDEX", (k - 1).to_string())
+            .env("SHARDS", "2")
+            .env("EHA_SWEEP", bin)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    run_ok(dir.path(), &["merge", "slurm.shard-1-of-2", "slurm.shard-2-of-2", "--out", "m1"]);
+    run_ok(dir.path(), &["merge", "k8s.shard-1-of-2", "k8s.shard-2-of-2", "--out", "m2"]);
+    same_files(&dir.path().join("whole"), &dir.path().join("m1"));
+    same_files(&dir.path().join("whole"), &dir.path().join("m2"));
 }
