@@ -52,6 +52,12 @@ pub trait Backend: Send + Sync {
     fn adapter(&self) -> String;
     /// Integrate every variant of the job, outputs in the job's order.
     fn run(&self, job: &ChunkJob) -> Result<Vec<VariantOutput>, BackendError>;
+    /// Variants per chunk the driver should hand over, for `band_total`
+    /// band samples per variant.
+    fn chunk_size(&self, band_total: usize) -> usize {
+        let _ = band_total;
+        crate::sweep::CHUNK
+    }
 }
 
 /// The rayon CPU backend: f64 RK4, one variant per task.

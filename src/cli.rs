@@ -4,6 +4,7 @@
 use crate::backend::{Backend, CpuBackend};
 use crate::calibrate::calibrate;
 use crate::case::Case;
+use crate::gpu::{GpuBackend, GpuContext};
 use crate::input::InputError;
 use crate::jobs::{self, Overrides};
 use crate::output::{self, OutputDir, OutputError};
@@ -77,6 +78,19 @@ pub enum Command {
         #[arg(long)]
         force: bool,
     },
+    /// The same variants on the GPU and the CPU, compared column by column.
+    Verify {
+        /// Sweep file (TOML).
+        sweep: PathBuf,
+        /// Sample count (overrides [sweep] samples).
+        #[arg(long)]
+        samples: Option<u64>,
+        /// Largest allowed difference of a temperature (K).
+        #[arg(long, default_value_t = 0.05)]
+        tolerance: f64,
+    },
+    /// List the adapters wgpu sees.
+    Adapters,
     /// Refit the case's [calibration] free parameters to its steady-state targets.
     Calibrate {
         /// Case file with a [calibration] section.
@@ -116,6 +130,25 @@ pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Simulate { case, out, force } => cmd_simulate(&case, out, force),
         Command::Calibrate { case, tol } => cmd_calibrate(&case, tol),
+        Command::Verify { sweep, samples, tolerance } => cmd_verify(&sweep, samples, tolerance),
+        Command::Adapters => {
+            let list = crate::gpu::list_adapters();
+            if list.is_empty() {
+                println!("wgpu sees no adapter");
+            }
+            for a in list {
+                println!(
+                    "{} | backend {:?} | type {:?} | driver {} {} | {}",
+                    a.name,
+                    a.backend,
+                    a.device_type,
+                    a.driver,
+                    a.driver_info,
+                    if crate::gpu::is_hardware(&a) { "hardware" } else { "software" }
+                );
+            }
+            Ok(())
+        }
         Command::Run { sweep, out, backend, samples, seed, threads, shard, force, quiet } => {
             cmd_run(&sweep, out, backend, Overrides { samples, seed }, threads, shard.as_deref(), force, quiet)
         }
@@ -143,11 +176,20 @@ fn set_threads(threads: Option<usize>) -> Result<()> {
     Ok(())
 }
 
-/// Pick the backend for `run`.
+/// Pick the backend for `run`: `gpu` takes any adapter (llvmpipe too) and
+/// fails without one; `auto` takes a hardware adapter or the CPU.
 pub fn select_backend(choice: BackendChoice) -> Result<Box<dyn Backend>> {
     match choice {
-        BackendChoice::Cpu | BackendChoice::Auto => Ok(Box::new(CpuBackend)),
-        BackendChoice::Gpu => Err(anyhow::anyhow!("the GPU backend is not built yet; use --backend cpu")),
+        BackendChoice::Cpu => Ok(Box::new(CpuBackend)),
+        BackendChoice::Gpu => {
+            let ctx = GpuContext::new(true)
+                .context("--backend gpu: no usable adapter; run `eha-sweep adapters`, or use --backend cpu")?;
+            Ok(Box::new(GpuBackend::new(ctx)))
+        }
+        BackendChoice::Auto => match GpuContext::new(false) {
+            Ok(ctx) => Ok(Box::new(GpuBackend::new(ctx))),
+            Err(_) => Ok(Box::new(CpuBackend)),
+        },
     }
 }
 
@@ -223,6 +265,46 @@ fn cmd_run(
             100.0 * share,
             plan.spec.max_failed_fraction
         );
+    }
+    Ok(())
+}
+
+fn cmd_verify(path: &Path, samples: Option<u64>, tolerance: f64) -> Result<()> {
+    if !(tolerance.is_finite() && tolerance > 0.0) {
+        return Err(InputError::flag("--tolerance", format!("{tolerance}: must be a number > 0 (K)")).into());
+    }
+    let (case, spec) = jobs::load_sweep(path, &Overrides { samples, seed: None })?;
+    let plan = Plan::new(case, spec, Shard::WHOLE)?;
+    let gpu = select_backend(BackendChoice::Gpu)?;
+    eprintln!(
+        "verify {}: {} runs x {} steps, gpu {} against cpu",
+        plan.case.name,
+        plan.total_runs(),
+        plan.steps(),
+        gpu.adapter()
+    );
+    let (cols, mismatched, tg, tc) = jobs::verify(&plan, gpu.as_ref(), &CpuBackend)?;
+    println!("{:<28} {:>12} {:>12} {:>9}", "column", "max |diff|", "max rel", "variant");
+    let mut worst: f64 = 0.0;
+    for c in &cols {
+        println!(
+            "{:<28} {:>12.3e} {:>12.3e} {:>9}{}",
+            c.column,
+            c.max_abs,
+            c.max_rel,
+            c.variant,
+            if c.checked { "" } else { "  (time: reported, not checked)" }
+        );
+        if c.checked {
+            worst = worst.max(c.max_abs);
+        }
+    }
+    println!("gpu {tg:.2} s, cpu {tc:.2} s; largest temperature difference {worst:.3e} K (tolerance {tolerance} K)");
+    if mismatched > 0 {
+        anyhow::bail!("{mismatched} variants failed on one backend and not on the other");
+    }
+    if worst > tolerance {
+        anyhow::bail!("the backends differ by {worst:.4} K, more than the tolerance {tolerance} K");
     }
     Ok(())
 }

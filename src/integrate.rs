@@ -62,7 +62,7 @@ impl TimeGrid {
         let mut out = Vec::with_capacity(self.steps());
         for s in &self.segments {
             for i in 1..=s.steps {
-                out.push(if i == s.steps { s.t0 + s.h * s.steps as f64 } else { s.t0 + s.h * i as f64 });
+                out.push(s.t0 + s.h * i as f64);
             }
         }
         out
@@ -170,7 +170,8 @@ pub fn integrate<F: FnMut(usize, f64, &[f64; MAX_NODES])>(
                 Some(a) => rk4_step_matrices(a, a, a, n, seg.h, &mut y),
                 None => rk4_step(aff, schedule, seg.sched_seg, t, seg.h, &mut y),
             }
-            let t1 = if i + 1 == seg.steps { seg.t0 + seg.h * seg.steps as f64 } else { t + seg.h };
+            // The same formula as `TimeGrid::step_times` (and the GPU's).
+            let t1 = seg.t0 + seg.h * (i + 1) as f64;
             if !y[..n].iter().all(|v| v.is_finite()) {
                 return Err(t1);
             }

@@ -344,3 +344,57 @@ pub fn print_table(plan_limits: &[(usize, String, f64)], s: &Stats) {
         println!("{} variants failed and are left out of the statistics (see status in variants.csv)", s.failed);
     }
 }
+
+/// The largest difference between two backends in one output column.
+#[derive(Clone, Debug)]
+pub struct ColumnDiff {
+    pub column: String,
+    pub max_abs: f64,
+    pub max_rel: f64,
+    pub variant: u64,
+    /// Whether the tolerance applies (temperatures) or the column is only
+    /// reported (times, which can jump a step on a flat peak).
+    pub checked: bool,
+}
+
+/// Compare the rows of the same variants from two backends.
+pub fn compare_rows(a: &[Row], b: &[Row], limits: &[(usize, String, f64)]) -> Vec<ColumnDiff> {
+    let mut cols: Vec<ColumnDiff> = Vec::new();
+    let mut push = |name: String, checked: bool, get: &dyn Fn(&Row) -> f64| {
+        let mut d = ColumnDiff { column: name, max_abs: 0.0, max_rel: 0.0, variant: 0, checked };
+        for (x, y) in a.iter().zip(b) {
+            if x.failure.is_some() || y.failure.is_some() {
+                continue;
+            }
+            let (u, v) = (get(x), get(y));
+            if u.is_nan() && v.is_nan() {
+                continue;
+            }
+            let abs = if u.is_nan() != v.is_nan() { f64::INFINITY } else { (u - v).abs() };
+            if abs > d.max_abs {
+                d.max_abs = abs;
+                d.max_rel = abs / u.abs().max(v.abs()).max(1e-12);
+                d.variant = x.index;
+            }
+        }
+        cols.push(d);
+    };
+    for (k, node) in EHA_NODES.iter().enumerate() {
+        push(format!("peak_{node}_c"), true, &|r: &Row| r.peak_c[k]);
+        push(format!("final_{node}_c"), true, &|r: &Row| r.final_c[k]);
+        push(format!("t_peak_{node}_s"), false, &|r: &Row| r.t_peak_s[k]);
+    }
+    for (j, (_, node, _)) in limits.iter().enumerate() {
+        push(format!("t_cross_{node}_s"), false, &|r: &Row| r.cross_s[j]);
+    }
+    cols
+}
+
+/// Run the plan on two backends and compare; returns the per-column
+/// differences, the two status mismatches, and each backend's wall time.
+pub fn verify(plan: &Plan, gpu: &dyn Backend, cpu: &dyn Backend) -> Result<(Vec<ColumnDiff>, usize, f64, f64)> {
+    let a = run_plan(plan, gpu, |_| Ok(()), |_| {})?;
+    let b = run_plan(plan, cpu, |_| Ok(()), |_| {})?;
+    let mismatched = a.rows.iter().zip(&b.rows).filter(|(x, y)| x.failure.is_some() != y.failure.is_some()).count();
+    Ok((compare_rows(&a.rows, &b.rows, &plan.spec.limits), mismatched, a.wall_s, b.wall_s))
+}

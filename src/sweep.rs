@@ -211,9 +211,10 @@ pub fn run_plan(
     let mut bands = Bands::new(plan.band_times.len(), n);
     let mut rows_all = Vec::with_capacity(plan.range.len());
     let mut fallback_chunks = Vec::new();
+    let chunk = backend.chunk_size(plan.band_steps.len()).max(1);
     let mut lo = plan.range.start;
     while lo < plan.range.end {
-        let hi = (lo + CHUNK).min(plan.range.end);
+        let hi = (lo + chunk).min(plan.range.end);
         // Assemble each variant, and check its stability at the common step.
         let prepared: Vec<(Params, Affine, Option<Failure>)> = (lo..hi)
             .into_par_iter()

@@ -4,6 +4,7 @@
 mod cli_simulate;
 mod common;
 mod docs;
+mod gpu;
 mod paper;
 mod physics;
 mod sweep_cli;

@@ -1,0 +1,144 @@
+// RK4 integration of many affine systems du/dt = sum_s sig_s(t) (A_s u + b_s),
+// one variant per invocation. The shader knows no physics: the coefficients
+// come from Rust (src/model.rs, shifted to the rise u = T - T_ref in f64),
+// the signals of every RK4 stage from the schedule (src/gpu.rs).
+//
+// The constants MAX_NODES, CONST_COL, SIGW and MAX_LIMITS are prepended by
+// src/gpu.rs from the Rust constants, so they cannot drift apart.
+
+override WG: u32 = 64u;
+
+struct Dispatch {
+    n_variants: u32,
+    n_nodes: u32,
+    n_entries: u32,
+    step_begin: u32,
+    step_end: u32,
+    band_total: u32,
+    n_limits: u32,
+    row_stride: u32,
+    limit_node: array<vec4<u32>, 2>,
+}
+
+struct VState {
+    y: array<f32, 8>,
+    comp: array<f32, 8>,
+    peak: array<f32, 8>,
+    peak_step: array<u32, 8>,
+    limit: array<f32, 8>,
+    cross_step: array<u32, 8>,
+    next_band: u32,
+    status: u32,
+    fail_step: u32,
+    pad: u32,
+}
+
+@group(0) @binding(0) var<uniform> d: Dispatch;
+// Non-zero coefficient slots: signal | row << 8 | column << 16.
+@group(0) @binding(1) var<storage, read> pattern: array<u32>;
+// Coefficients, entry-major: coef[e * n_variants + v], so that neighbouring
+// invocations read neighbouring words.
+@group(0) @binding(2) var<storage, read> coef: array<f32>;
+// Signals of each step's three RK4 stage times: sigtab[(step * 3 + stage) * SIGW + s];
+// slot SIGW - 1 of stage 0 holds the step h.
+@group(0) @binding(3) var<storage, read> sigtab: array<f32>;
+// Global step indices after which a band sample is taken, increasing.
+@group(0) @binding(4) var<storage, read> band_steps: array<u32>;
+@group(0) @binding(5) var<storage, read_write> state: array<VState>;
+// Band samples: bands[(v * band_total + b) * MAX_NODES + k].
+@group(0) @binding(6) var<storage, read_write> bands: array<f32>;
+
+// dy = A(stage) y + b(stage) for variant v, stage signals at sigtab[sbase..].
+fn deriv(v: u32, sbase: u32, y: ptr<function, array<f32, 8>>, dy: ptr<function, array<f32, 8>>) {
+    for (var k = 0u; k < MAX_NODES; k = k + 1u) {
+        (*dy)[k] = 0.0;
+    }
+    for (var e = 0u; e < d.n_entries; e = e + 1u) {
+        let p = pattern[e];
+        let s = p & 0xffu;
+        let row = (p >> 8u) & 0xffu;
+        let col = (p >> 16u) & 0xffu;
+        let c = coef[e * d.n_variants + v] * sigtab[sbase + s];
+        if (col == CONST_COL) {
+            (*dy)[row] = (*dy)[row] + c;
+        } else {
+            (*dy)[row] = (*dy)[row] + c * (*y)[col];
+        }
+    }
+}
+
+fn non_finite(x: f32) -> bool {
+    return (bitcast<u32>(x) & 0x7f800000u) == 0x7f800000u;
+}
+
+@compute @workgroup_size(WG)
+fn integrate(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let v = gid.x + gid.y * d.row_stride;
+    if (v >= d.n_variants) {
+        return;
+    }
+    var st = state[v];
+    if (st.status != 0u) {
+        return;
+    }
+    let n = d.n_nodes;
+    var y = st.y;
+    var comp = st.comp;
+    for (var i = d.step_begin; i < d.step_end; i = i + 1u) {
+        let base = i * 3u * SIGW;
+        let h = sigtab[base + SIGW - 1u];
+        var k1: array<f32, 8>;
+        var k2: array<f32, 8>;
+        var k3: array<f32, 8>;
+        var k4: array<f32, 8>;
+        var tmp: array<f32, 8>;
+        deriv(v, base, &y, &k1);
+        for (var k = 0u; k < n; k = k + 1u) {
+            tmp[k] = y[k] + 0.5 * h * k1[k];
+        }
+        deriv(v, base + SIGW, &tmp, &k2);
+        for (var k = 0u; k < n; k = k + 1u) {
+            tmp[k] = y[k] + 0.5 * h * k2[k];
+        }
+        deriv(v, base + SIGW, &tmp, &k3);
+        for (var k = 0u; k < n; k = k + 1u) {
+            tmp[k] = y[k] + h * k3[k];
+        }
+        deriv(v, base + 2u * SIGW, &tmp, &k4);
+        var bad = false;
+        for (var k = 0u; k < n; k = k + 1u) {
+            // Kahan-compensated update: the increment is a thousandth of the
+            // state, so plain f32 addition would lose its low digits every step.
+            let inc = h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k]) - comp[k];
+            let t = y[k] + inc;
+            comp[k] = (t - y[k]) - inc;
+            y[k] = t;
+            bad = bad || non_finite(t);
+            if (t > st.peak[k]) {
+                st.peak[k] = t;
+                st.peak_step[k] = i + 1u;
+            }
+        }
+        if (bad) {
+            st.status = 1u;
+            st.fail_step = i + 1u;
+            break;
+        }
+        for (var j = 0u; j < d.n_limits; j = j + 1u) {
+            let node = d.limit_node[j / 4u][j % 4u];
+            if (st.cross_step[j] == 0u && y[node] > st.limit[j]) {
+                st.cross_step[j] = i + 1u;
+            }
+        }
+        if (st.next_band < d.band_total && band_steps[st.next_band] == i) {
+            let o = (v * d.band_total + st.next_band) * MAX_NODES;
+            for (var k = 0u; k < n; k = k + 1u) {
+                bands[o + k] = y[k];
+            }
+            st.next_band = st.next_band + 1u;
+        }
+    }
+    st.y = y;
+    st.comp = comp;
+    state[v] = st;
+}

@@ -1,0 +1,237 @@
+//! The WGSL shader through wgpu (Mesa's llvmpipe on a machine without a
+//! GPU): analytic cases, the reference case and sweeps against the CPU,
+//! chunk boundaries, both models. With `CI` set and no adapter, these tests
+//! fail; elsewhere they say that they were skipped.
+
+use eha_sweep::backend::{Backend, ChunkJob, CpuBackend, VariantOutput};
+use eha_sweep::gpu::{GpuBackend, GpuContext};
+use eha_sweep::integrate::TimeGrid;
+use eha_sweep::model::{Affine, ModelKind, COLS, MAX_NODES};
+use eha_sweep::params::to_kelvin;
+use eha_sweep::reference::paper_fig6;
+use eha_sweep::schedule::{sig, Channels, Schedule, NSIG};
+use std::sync::OnceLock;
+
+/// The shared GPU backend, or None (skipped) outside CI.
+fn gpu() -> Option<&'static GpuBackend> {
+    static CTX: OnceLock<Option<GpuBackend>> = OnceLock::new();
+    let b = CTX.get_or_init(|| match GpuContext::new(true) {
+        Ok(ctx) => Some(GpuBackend::new(ctx)),
+        Err(e) => {
+            if std::env::var_os("CI").is_some() {
+                panic!("CI is set and the GPU tests found no adapter: {e}");
+            }
+            None
+        }
+    });
+    if b.is_none() {
+        eprintln!("SKIPPED: no wgpu adapter (install Mesa's llvmpipe, or set CI to make this a failure)");
+    }
+    b.as_ref()
+}
+
+fn job<'a>(
+    systems: &'a [Affine],
+    t0: &'a [f64],
+    sched: &'a Schedule,
+    grid: &'a TimeGrid,
+    bands: &'a [usize],
+    limits: &'a [(usize, f64)],
+) -> ChunkJob<'a> {
+    ChunkJob { systems, t0, schedule: sched, grid, band_steps: bands, limits }
+}
+
+fn max_diff(a: &[VariantOutput], b: &[VariantOutput], n: usize) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let mut worst: f64 = 0.0;
+    for (x, y) in a.iter().zip(b) {
+        assert!(x.failure.is_none() && y.failure.is_none());
+        for k in 0..n {
+            worst = worst.max((x.peak[k] - y.peak[k]).abs()).max((x.last[k] - y.last[k]).abs());
+        }
+        assert_eq!(x.bands.len(), y.bands.len());
+        for (u, v) in x.bands.iter().zip(&y.bands) {
+            worst = worst.max((u - v).abs() as f64);
+        }
+    }
+    worst
+}
+
+/// An affine system with only constant-signal terms.
+fn custom(n: usize, fill: impl Fn(&mut [[f64; COLS]; MAX_NODES])) -> Affine {
+    let mut coef = [[[0.0; COLS]; MAX_NODES]; NSIG];
+    fill(&mut coef[sig::ONE]);
+    Affine { kind: ModelKind::Eha, n, coef, capacity: [1.0; MAX_NODES] }
+}
+
+#[test]
+fn uncoupled_nodes_decay_exponentially() {
+    let Some(g) = gpu() else { return };
+    // dT_k/dt = -l_k (T_k - T_a): T_k(t) = T_a + (T_0 - T_a) exp(-l_k t).
+    let ta = 300.0;
+    let rates = [0.5, 0.2, 0.1, 0.05, 0.02, 0.01, 0.005, 0.001];
+    let sys = custom(8, |a| {
+        for k in 0..8 {
+            a[k][k] = -rates[k];
+            a[k][MAX_NODES] = rates[k] * ta;
+        }
+    });
+    let sched = Schedule::constant();
+    let grid = TimeGrid::new(&sched, 100.0, 0.05);
+    let out = g.run(&job(&[sys], &[380.0], &sched, &grid, &[], &[])).unwrap();
+    for k in 0..8 {
+        let exact = ta + 80.0 * (-rates[k] * 100.0f64).exp();
+        assert!((out[0].last[k] - exact).abs() < 2e-3, "node {k}: {} vs {exact}", out[0].last[k]);
+    }
+}
+
+#[test]
+fn constant_system_matches_its_matrix_exponential() {
+    let Some(g) = gpu() else { return };
+    // T(t) = T_ss + exp(A t) (T_0 - T_ss) for the reference EHA.
+    let p = paper_fig6();
+    let a = Affine::eha(&p);
+    let m = a.eval(&Channels::NOMINAL.signals());
+    let am = nalgebra::DMatrix::from_fn(8, 8, |i, j| m[i][j]);
+    let ss = eha_sweep::integrate::steady_state(&m, 8).unwrap();
+    let t0 = to_kelvin(p.T_0);
+    let t = 300.0;
+    let e = (am * t).exp();
+    let d0 = nalgebra::DVector::from_fn(8, |i, _| t0 - ss[i]);
+    let exact = e * d0;
+    let sched = Schedule::constant();
+    let grid = TimeGrid::new(&sched, t, 0.2);
+    let out = g.run(&job(&[a], &[t0], &sched, &grid, &[], &[])).unwrap();
+    for k in 0..8 {
+        let want = ss[k] + exact[k];
+        assert!((out[0].last[k] - want).abs() < 0.01, "node {k}: {} vs {want}", out[0].last[k]);
+    }
+}
+
+#[test]
+fn reference_case_and_conventional_pump_match_the_cpu() {
+    let Some(g) = gpu() else { return };
+    let p = paper_fig6();
+    let sched = Schedule::constant();
+    let grid = TimeGrid::new(&sched, 5400.0, 0.2);
+    let samples = grid.sample_steps(60.0);
+    for kind in [ModelKind::Eha, ModelKind::Conventional] {
+        let sys = [Affine::new(kind, &p)];
+        let t0 = [to_kelvin(p.T_0)];
+        let lim = [(1usize, to_kelvin(30.0))];
+        let j = job(&sys, &t0, &sched, &grid, &samples, &lim);
+        let a = g.run(&j).unwrap();
+        let b = CpuBackend.run(&j).unwrap();
+        let d = max_diff(&a, &b, kind.node_count());
+        assert!(d < 0.05, "{kind:?}: GPU and CPU differ by {d} K");
+        // The crossing of 30 C at the outlet is seen by both, at the same step.
+        assert_eq!(a[0].cross, b[0].cross);
+    }
+}
+
+#[test]
+fn chunk_boundaries_two_to_the_k_plus_minus_one() {
+    let Some(g) = gpu() else { return };
+    let small = GpuBackend { ctx: GpuContext::new(true).unwrap(), max_chunk: Some(64) };
+    let base = paper_fig6();
+    let sched = Schedule::constant();
+    let grid = TimeGrid::new(&sched, 120.0, 0.2);
+    let bands = grid.sample_steps(10.0);
+    let _ = g;
+    for nv in [63usize, 64, 65, 129] {
+        let systems: Vec<Affine> = (0..nv)
+            .map(|i| {
+                let mut p = base;
+                p.k_wca *= 0.8 + 0.4 * i as f64 / nv as f64;
+                p.eta_v = 0.88 + 0.08 * (i % 7) as f64 / 7.0;
+                Affine::eha(&p)
+            })
+            .collect();
+        let t0: Vec<f64> = (0..nv).map(|i| to_kelvin(20.0 + (i % 5) as f64)).collect();
+        let j = job(&systems, &t0, &sched, &grid, &bands, &[]);
+        let a = small.run(&j).unwrap();
+        let b = CpuBackend.run(&j).unwrap();
+        let d = max_diff(&a, &b, 8);
+        assert!(d < 0.05, "{nv} variants: differ by {d} K");
+        // Every variant is its own: the last one differs from the first.
+        assert!((a[0].last[7] - a[nv - 1].last[7]).abs() > 1e-3);
+    }
+}
+
+#[test]
+fn mission_sweep_matches_the_cpu_variant_by_variant() {
+    let Some(g) = gpu() else { return };
+    let path = crate::common::root().join("sweeps/certification-hot-day.toml");
+    let (case, spec) =
+        eha_sweep::jobs::load_sweep(&path, &eha_sweep::jobs::Overrides { samples: Some(40), seed: None }).unwrap();
+    let plan = eha_sweep::sweep::Plan::new(case, spec, eha_sweep::sweep::Shard::WHOLE).unwrap();
+    let (cols, mismatched, _, _) = eha_sweep::jobs::verify(&plan, g, &CpuBackend).unwrap();
+    assert_eq!(mismatched, 0);
+    for c in cols.iter().filter(|c| c.checked) {
+        assert!(c.max_abs < 0.05, "{}: {} K at variant {}", c.column, c.max_abs, c.variant);
+    }
+}
+
+#[test]
+fn shader_structs_match_the_rust_layout() {
+    // Offsets and sizes of the WGSL structs, from naga's own layout of the
+    // shader, against the #[repr(C)] Rust structs.
+    let module = naga::front::wgsl::parse_str(&eha_sweep::gpu::shader_source()).expect("the shader parses");
+    let find = |name: &str| {
+        module
+            .types
+            .iter()
+            .find(|(_, t)| t.name.as_deref() == Some(name))
+            .map(|(_, t)| t.inner.clone())
+            .unwrap_or_else(|| panic!("no struct {name}"))
+    };
+    use std::mem::{offset_of, size_of};
+    type V = eha_sweep::gpu::VState;
+    type D = eha_sweep::gpu::DispatchUniform;
+    let cases: Vec<(&str, usize, Vec<(&str, usize)>)> = vec![
+        (
+            "VState",
+            size_of::<V>(),
+            vec![
+                ("y", offset_of!(V, y)),
+                ("comp", offset_of!(V, comp)),
+                ("peak", offset_of!(V, peak)),
+                ("peak_step", offset_of!(V, peak_step)),
+                ("limit", offset_of!(V, limit)),
+                ("cross_step", offset_of!(V, cross_step)),
+                ("next_band", offset_of!(V, next_band)),
+                ("status", offset_of!(V, status)),
+                ("fail_step", offset_of!(V, fail_step)),
+                ("pad", offset_of!(V, pad)),
+            ],
+        ),
+        (
+            "Dispatch",
+            size_of::<D>(),
+            vec![
+                ("n_variants", offset_of!(D, n_variants)),
+                ("n_nodes", offset_of!(D, n_nodes)),
+                ("n_entries", offset_of!(D, n_entries)),
+                ("step_begin", offset_of!(D, step_begin)),
+                ("step_end", offset_of!(D, step_end)),
+                ("band_total", offset_of!(D, band_total)),
+                ("n_limits", offset_of!(D, n_limits)),
+                ("row_stride", offset_of!(D, row_stride)),
+                ("limit_node", offset_of!(D, limit_node)),
+            ],
+        ),
+    ];
+    for (name, size, fields) in cases {
+        match find(name) {
+            naga::TypeInner::Struct { members, span } => {
+                assert_eq!(span as usize, size, "{name} size");
+                assert_eq!(members.len(), fields.len(), "{name} member count");
+                for (m, (f, off)) in members.iter().zip(fields) {
+                    assert_eq!(m.name.as_deref(), Some(f), "{name} member order");
+                    assert_eq!(m.offset as usize, off, "{name}.{f} offset");
+                }
+            }
+            other => panic!("{name} is not a struct: {other:?}"),
+        }
+    }
+}
