@@ -188,7 +188,9 @@ fn shader_structs_match_the_rust_layout() {
     use std::mem::{offset_of, size_of};
     type V = eha_sweep::gpu::VState;
     type D = eha_sweep::gpu::DispatchUniform;
-    let cases: Vec<(&str, usize, Vec<(&str, usize)>)> = vec![
+    // (struct, size, [(member, offset)])
+    type Layout = (&'static str, usize, Vec<(&'static str, usize)>);
+    let cases: Vec<Layout> = vec![
         (
             "VState",
             size_of::<V>(),
