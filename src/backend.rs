@@ -60,11 +60,18 @@ pub trait Backend: Send + Sync {
     }
 }
 
-/// The rayon CPU backend: f64 RK4, one variant per task.
+/// The rayon CPU backend: f64 RK4 in blocks of variants with the
+/// vectorised affine-step kernel of [`crate::fast`] where the Jacobian is
+/// constant.
 pub struct CpuBackend;
 
+/// The reference CPU integrator: f64 RK4 one variant at a time through
+/// [`crate::integrate::integrate`], the same code `simulate` runs. Kept as
+/// the baseline of `bench` and the check of the fast kernel.
+pub struct ReferenceBackend;
+
 impl CpuBackend {
-    /// Integrate one variant of the job.
+    /// Integrate one variant of the job with the reference integrator.
     pub fn run_one(job: &ChunkJob, v: usize) -> VariantOutput {
         let aff = &job.systems[v];
         let n = aff.n;
@@ -110,7 +117,25 @@ impl Backend for CpuBackend {
     }
 
     fn adapter(&self) -> String {
-        format!("rayon, {} threads", rayon::current_num_threads())
+        format!("rayon, {} threads, {}", rayon::current_num_threads(), crate::fast::simd_level())
+    }
+
+    fn run(&self, job: &ChunkJob) -> Result<Vec<VariantOutput>, BackendError> {
+        let idx: Vec<usize> = (0..job.systems.len()).collect();
+        let times = job.grid.step_times();
+        let blocks: Vec<Vec<VariantOutput>> =
+            idx.par_chunks(crate::fast::LANES).map(|vars| crate::fast::run_block(job, vars, &times)).collect();
+        Ok(blocks.into_iter().flatten().collect())
+    }
+}
+
+impl Backend for ReferenceBackend {
+    fn name(&self) -> &'static str {
+        "cpu-reference"
+    }
+
+    fn adapter(&self) -> String {
+        format!("rayon, {} threads, scalar reference RK4", rayon::current_num_threads())
     }
 
     fn run(&self, job: &ChunkJob) -> Result<Vec<VariantOutput>, BackendError> {

@@ -65,6 +65,15 @@ pub enum Command {
         /// No progress bar.
         #[arg(long, short)]
         quiet: bool,
+        /// Continue an interrupted run of the same sweep, seed, samples and shard.
+        #[arg(long)]
+        resume: bool,
+        /// Variants per chunk (the unit of checkpoints) [default: the backend's].
+        #[arg(long)]
+        chunk: Option<usize>,
+        /// Least seconds between checkpoints (0: after every chunk).
+        #[arg(long, default_value_t = 10.0)]
+        checkpoint_every: f64,
     },
     /// Join shard folders of one sweep into the files an unsharded run writes.
     Merge {
@@ -88,6 +97,29 @@ pub enum Command {
         /// Largest allowed difference of a temperature (K).
         #[arg(long, default_value_t = 0.05)]
         tolerance: f64,
+    },
+    /// Throughput: run the sweep's variants without writing results.
+    Bench {
+        /// Sweep file (TOML) [default: sweeps/bench-peers.toml].
+        sweep: Option<PathBuf>,
+        /// Which backend to measure.
+        #[arg(long, value_enum, default_value_t = BackendChoice::Cpu)]
+        backend: BackendChoice,
+        /// Variant count (overrides [sweep] samples).
+        #[arg(long)]
+        variants: Option<u64>,
+        /// Fixed RK4 step (s), checked against the stability bound.
+        #[arg(long)]
+        dt: Option<f64>,
+        /// Horizon (s).
+        #[arg(long)]
+        t_end: Option<f64>,
+        /// Worker threads [default: all cores].
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Variants of the reference-integrator baseline measured in the same run (0 = none).
+        #[arg(long, default_value_t = 2000)]
+        baseline: u64,
     },
     /// List the adapters wgpu sees.
     Adapters,
@@ -118,7 +150,7 @@ pub fn exit_status(err: &anyhow::Error) -> u8 {
         if cause.downcast_ref::<InputError>().is_some() {
             return 2;
         }
-        if let Some(OutputError::Exists(_)) = cause.downcast_ref::<OutputError>() {
+        if let Some(OutputError::Exists(_) | OutputError::NothingToResume(_)) = cause.downcast_ref::<OutputError>() {
             return 2;
         }
     }
@@ -131,6 +163,11 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Simulate { case, out, force } => cmd_simulate(&case, out, force),
         Command::Calibrate { case, tol } => cmd_calibrate(&case, tol),
         Command::Verify { sweep, samples, tolerance } => cmd_verify(&sweep, samples, tolerance),
+        Command::Bench { sweep, backend, variants, dt, t_end, threads, baseline } => {
+            set_threads(threads)?;
+            let path = sweep.unwrap_or_else(|| PathBuf::from("sweeps/bench-peers.toml"));
+            cmd_bench(&path, backend, variants, dt, t_end, baseline)
+        }
         Command::Adapters => {
             let list = crate::gpu::list_adapters();
             if list.is_empty() {
@@ -149,8 +186,32 @@ pub fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Run { sweep, out, backend, samples, seed, threads, shard, force, quiet } => {
-            cmd_run(&sweep, out, backend, Overrides { samples, seed }, threads, shard.as_deref(), force, quiet)
+        Command::Run {
+            sweep,
+            out,
+            backend,
+            samples,
+            seed,
+            threads,
+            shard,
+            force,
+            quiet,
+            resume,
+            chunk,
+            checkpoint_every,
+        } => {
+            if chunk == Some(0) {
+                return Err(InputError::flag("--chunk", "0: a chunk needs at least one variant").into());
+            }
+            if !(checkpoint_every.is_finite() && checkpoint_every >= 0.0) {
+                return Err(InputError::flag(
+                    "--checkpoint-every",
+                    format!("{checkpoint_every}: must be a number of seconds >= 0"),
+                )
+                .into());
+            }
+            let opts = jobs::RunOptions { force, quiet, resume, chunk, checkpoint_every_s: checkpoint_every };
+            cmd_run(&sweep, out, backend, Overrides { samples, seed }, threads, shard.as_deref(), opts)
         }
         Command::Merge { dirs, out, force } => {
             let rep = jobs::merge(&dirs, &out, force)?;
@@ -201,9 +262,9 @@ fn cmd_run(
     ov: Overrides,
     threads: Option<usize>,
     shard: Option<&str>,
-    force: bool,
-    quiet: bool,
+    opts: jobs::RunOptions,
 ) -> Result<()> {
+    let quiet = opts.quiet;
     // Every flag and the whole file are checked before any work starts.
     let shard = match shard {
         Some(s) => Shard::parse(s)?,
@@ -219,7 +280,7 @@ fn cmd_run(
             PathBuf::from(format!("{}.shard-{}-of-{}", base.display(), shard.k, shard.n))
         }
     });
-    if target.exists() && !force {
+    if target.exists() && !opts.force {
         return Err(OutputError::Exists(target).into());
     }
     let plan = Plan::new(case, spec, shard)?;
@@ -242,7 +303,7 @@ fn cmd_run(
             backend.adapter()
         );
     }
-    let rep = jobs::run_sweep(&plan, backend.as_ref(), &target, force, quiet)?;
+    let rep = jobs::run_sweep(&plan, backend.as_ref(), &target, opts)?;
     if let Some(s) = &rep.stats {
         jobs::print_table(&plan.spec.limits, s);
     }
@@ -306,6 +367,86 @@ fn cmd_verify(path: &Path, samples: Option<u64>, tolerance: f64) -> Result<()> {
     if worst > tolerance {
         anyhow::bail!("the backends differ by {worst:.4} K, more than the tolerance {tolerance} K");
     }
+    Ok(())
+}
+
+/// One timed pass of a backend over a plan (no results written).
+fn time_backend(plan: &Plan, backend: &dyn Backend) -> Result<(f64, usize)> {
+    let out = crate::sweep::run_plan(plan, backend, |_| Ok(()), |_| {})?;
+    let failed = out.rows.iter().filter(|r| r.failure.is_some()).count();
+    Ok((out.wall_s, failed))
+}
+
+fn cmd_bench(
+    path: &Path,
+    choice: BackendChoice,
+    variants: Option<u64>,
+    dt: Option<f64>,
+    t_end: Option<f64>,
+    baseline: u64,
+) -> Result<()> {
+    let (mut case, spec) = jobs::load_sweep(path, &Overrides { samples: variants, seed: None })?;
+    if let Some(t) = t_end {
+        if !(t.is_finite() && t > 0.0) {
+            return Err(InputError::flag("--t-end", format!("{t}: must be a number of seconds > 0")).into());
+        }
+        case.simulation.t_end_s = t;
+    }
+    if let Some(h) = dt {
+        if !(h.is_finite() && h > 0.0 && h <= case.simulation.t_end_s) {
+            return Err(InputError::flag("--dt", format!("{h}: must be > 0 and at most the horizon")).into());
+        }
+        case.simulation.dt_s = Some(h);
+    }
+    if let Some(h) = case.simulation.dt_s {
+        let stable = case.stable_step(&case.params);
+        if h > stable {
+            return Err(InputError::flag(
+                "--dt",
+                format!("{h} s is not a stable RK4 step: the largest stable step is {stable:.4} s"),
+            )
+            .into());
+        }
+    }
+    let backend = select_backend(choice)?;
+    let plan = Plan::new(case.clone(), spec.clone(), Shard::WHOLE)?;
+    let steps = plan.steps();
+    eprintln!(
+        "bench {}: {} variants x {} steps on {} ({})",
+        plan.case.name,
+        plan.total_runs(),
+        steps,
+        backend.name(),
+        backend.adapter()
+    );
+    // Warm-up (pipeline compile, page faults) on a small plan, not timed.
+    let mut warm_spec = spec.clone();
+    warm_spec.samples = spec.samples.min(64);
+    let warm = Plan::new(case.clone(), warm_spec, Shard::WHOLE)?;
+    time_backend(&warm, backend.as_ref())?;
+    let (wall, failed) = time_backend(&plan, backend.as_ref())?;
+    let vsps = steps as f64 * plan.total_runs() as f64 / wall;
+    if baseline > 0 {
+        let mut bspec = spec.clone();
+        bspec.samples = baseline.min(spec.samples);
+        let bplan = Plan::new(case, bspec, Shard::WHOLE)?;
+        let (bw, _) = time_backend(&bplan, &crate::backend::ReferenceBackend)?;
+        let bv = steps as f64 * bplan.total_runs() as f64 / bw;
+        println!(
+            "baseline (reference scalar RK4, {} variants): variant_steps_per_s={bv:.4e}; ratio {:.2}x",
+            bplan.total_runs(),
+            vsps / bv
+        );
+    }
+    if failed > 0 {
+        println!("{failed} variants failed");
+    }
+    println!(
+        "variant_steps_per_s={vsps:.4e} backend={} adapter={:?} variants={} steps={steps} wall_s={wall:.3}",
+        backend.name(),
+        backend.adapter(),
+        plan.total_runs()
+    );
     Ok(())
 }
 

@@ -183,10 +183,10 @@ pub fn integrate<F: FnMut(usize, f64, &[f64; MAX_NODES])>(
     Ok(ext)
 }
 
-/// `|R(z)|` of classic RK4.
-pub fn rk4_amplification(z: Complex<f64>) -> f64 {
+/// `|R(z)|^2` of classic RK4, `R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24`.
+pub fn rk4_amplification_sq(z: Complex<f64>) -> f64 {
     let one = Complex::new(1.0, 0.0);
-    (one + z * (one + z * (one / 2.0 + z * (one / 6.0 + z / 24.0)))).norm()
+    (one + z * (one + z * (one / 2.0 + z * (one / 6.0 + z / 24.0)))).norm_sqr()
 }
 
 /// The largest `h` such that `|R(h*lambda)| <= 1` on all of `(0, h]`.
@@ -197,22 +197,25 @@ pub fn stable_step_for(lambda: Complex<f64>) -> f64 {
     if mag == 0.0 || lambda.re >= 0.0 {
         return f64::INFINITY;
     }
-    // RK4's stability region lies inside |z| < 3: scan the ray, then bisect.
+    let unstable = |h: f64| rk4_amplification_sq(lambda * h) > 1.0 + 1e-12;
+    // RK4's stability region lies inside |z| < 3: scan the ray coarsely (the
+    // region's boundary crosses a ray once for the eigenvalues of these
+    // dissipative systems), then bisect.
     let hi_h = 3.0 / mag;
-    let scan = 600;
+    let scan = 48;
     let mut lo = 0.0;
     let mut hi = hi_h;
     for i in 1..=scan {
         let h = hi_h * i as f64 / scan as f64;
-        if rk4_amplification(lambda * h) > 1.0 + 1e-13 {
+        if unstable(h) {
             hi = h;
             break;
         }
         lo = h;
     }
-    for _ in 0..60 {
+    for _ in 0..52 {
         let mid = 0.5 * (lo + hi);
-        if rk4_amplification(lambda * mid) > 1.0 + 1e-13 {
+        if unstable(mid) {
             hi = mid;
         } else {
             lo = mid;
@@ -248,6 +251,26 @@ pub fn stable_step(aff: &Affine, schedule: &Schedule, t_end: f64) -> f64 {
         h = h.min(stable_step_matrix(&aff.eval(&ch.signals()), aff.n));
     }
     h
+}
+
+/// Whether `dt` is a stable RK4 step over the schedule: `Ok`, or the
+/// largest stable step. Cheaper than [`stable_step`] when it holds: one
+/// evaluation of `R` per eigenvalue (the stable steps along each
+/// eigenvalue's ray form one interval from 0 for these dissipative systems).
+pub fn check_step(aff: &Affine, schedule: &Schedule, t_end: f64, dt: f64) -> Result<(), f64> {
+    let mut seen: Vec<[u64; 3]> = Vec::new();
+    for ch in schedule.probe_points(t_end) {
+        let key = [ch.omega_frac.to_bits(), ch.p_high_frac.to_bits(), ch.dp_frac_dt.to_bits()];
+        if seen.contains(&key) {
+            continue;
+        }
+        seen.push(key);
+        let ev = eigenvalues(&aff.eval(&ch.signals()), aff.n);
+        if ev.iter().any(|&l| l.re < 0.0 && rk4_amplification_sq(l * dt) > 1.0 + 1e-12) {
+            return Err(stable_step(aff, schedule, t_end));
+        }
+    }
+    Ok(())
 }
 
 /// The automatic step: half the stability bound (so the fast oil modes are

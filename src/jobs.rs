@@ -14,6 +14,7 @@ use anyhow::{bail, Context, Result};
 use serde_json::{json, Value};
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 /// The files of a complete sweep folder.
 pub const SWEEP_FILES: &[&str] = &[
@@ -126,20 +127,129 @@ fn write_complete(
     Ok(stats)
 }
 
-/// Run a planned sweep (or one shard of it) on `backend` into `out`.
-pub fn run_sweep(plan: &Plan, backend: &dyn Backend, out: &Path, force: bool, quiet: bool) -> Result<RunReport> {
-    let dir = OutputDir::create(out, force)?;
+/// How `run` treats its results folder.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct RunOptions {
+    pub force: bool,
+    pub quiet: bool,
+    /// Continue the interrupted run in the staging folder.
+    pub resume: bool,
+    /// Variants per chunk (None: the backend's choice).
+    pub chunk: Option<usize>,
+    /// Least time between checkpoints (s); 0 = after every chunk.
+    pub checkpoint_every_s: f64,
+}
+
+/// FNV-1a, to fingerprint what a checkpoint belongs to.
+fn fnv1a(s: &str) -> u64 {
+    s.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+}
+
+/// What must not change between an interrupted run and its resumption.
+fn fingerprint(plan: &Plan, backend: &dyn Backend) -> String {
+    format!(
+        "{:016x}",
+        fnv1a(&format!(
+            "{}|{}|{}|{}|{}|{}/{}|{}|{}",
+            plan.case.text,
+            plan.spec.seed,
+            plan.spec.samples,
+            plan.spec.method.name(),
+            plan.dt,
+            plan.shard.k,
+            plan.shard.n,
+            backend.name(),
+            env!("CARGO_PKG_VERSION")
+        ))
+    )
+}
+
+/// Run a planned sweep (or one shard of it) on `backend` into `out`,
+/// checkpointing finished chunks so that an interrupted run can resume.
+pub fn run_sweep(plan: &Plan, backend: &dyn Backend, out: &Path, opts: RunOptions) -> Result<RunReport> {
+    let dir = OutputDir::resumable(out, opts.force, opts.resume)?;
     let csv_path = dir.path().join("variants.csv");
-    let mut csv =
-        std::io::BufWriter::new(std::fs::File::create(&csv_path).with_context(|| csv_path.display().to_string())?);
-    csv.write_all(variants_header(&plan.spec).as_bytes())?;
-    let bar = progress_bar(plan.range.len() as u64, quiet);
-    let outcome = run_plan(plan, backend, |rows| csv.write_all(variants_rows(rows).as_bytes()), |n| bar.inc(n))?;
+    let print = fingerprint(plan, backend);
+    let mut resumed_rows = 0;
+    let mut earlier_fallback: Vec<String> = Vec::new();
+    let resume = if opts.resume {
+        let cp_path = dir.path().join("checkpoint.json");
+        let cp: Value = serde_json::from_str(&std::fs::read_to_string(&cp_path)?)
+            .with_context(|| format!("{}: unreadable checkpoint", cp_path.display()))?;
+        if cp["fingerprint"].as_str() != Some(print.as_str()) {
+            bail!(InputError::flag(
+                "--resume",
+                format!(
+                    "the checkpoint in {} is of another sweep, seed, sample count, shard or backend",
+                    dir.path().display()
+                )
+            ));
+        }
+        let bytes = cp["csv_bytes"].as_u64().unwrap_or(0);
+        let f = std::fs::OpenOptions::new().write(true).open(&csv_path)?;
+        f.set_len(bytes)?;
+        drop(f);
+        let rows = read_variants(&csv_path, &plan.spec).map_err(anyhow::Error::msg)?;
+        if rows.len() as u64 != cp["rows"].as_u64().unwrap_or(u64::MAX) {
+            bail!("{}: the checkpoint and variants.csv disagree; run without --resume", dir.path().display());
+        }
+        let mut bf = std::fs::File::open(dir.path().join("bands.bin"))?;
+        let bands = Bands::read_from(&mut bf).map_err(anyhow::Error::msg)?;
+        earlier_fallback = cp["fallback_chunks"]
+            .as_array()
+            .map(|a| a.iter().filter_map(|v| v.as_str().map(str::to_string)).collect())
+            .unwrap_or_default();
+        resumed_rows = rows.len();
+        Some(crate::sweep::Resume { rows, bands })
+    } else {
+        None
+    };
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&csv_path)
+        .with_context(|| csv_path.display().to_string())?;
+    let mut csv = std::io::BufWriter::new(file);
+    if resume.is_none() {
+        csv.write_all(variants_header(&plan.spec).as_bytes())?;
+    }
+    let bar = progress_bar(plan.range.len() as u64, opts.quiet);
+    let mut rows_done = resumed_rows;
+    let mut last_cp = Instant::now();
+    let outcome = crate::sweep::run_plan_from(
+        plan,
+        backend,
+        resume,
+        opts.chunk,
+        |rows, bands, fallback| {
+            csv.write_all(variants_rows(rows).as_bytes())?;
+            rows_done += rows.len();
+            if last_cp.elapsed().as_secs_f64() >= opts.checkpoint_every_s && rows_done < plan.range.len() {
+                csv.flush()?;
+                let bytes = csv.get_ref().metadata()?.len();
+                let mut buf = Vec::new();
+                bands.write_to(&mut buf)?;
+                dir.write_atomic("bands.bin", buf).map_err(std::io::Error::other)?;
+                let all_fallback: Vec<&String> = earlier_fallback.iter().chain(fallback).collect();
+                let cp = json!({"fingerprint": print, "rows": rows_done, "csv_bytes": bytes, "fallback_chunks": all_fallback});
+                dir.write_atomic("checkpoint.json", cp.to_string()).map_err(std::io::Error::other)?;
+                last_cp = Instant::now();
+            }
+            Ok(())
+        },
+        |n| bar.inc(n),
+    )?;
     bar.finish_and_clear();
     csv.flush()?;
     drop(csv);
+    let mut outcome = outcome;
+    earlier_fallback.append(&mut outcome.fallback_chunks);
+    outcome.fallback_chunks = earlier_fallback;
+    for f in ["checkpoint.json", "bands.bin"] {
+        let _ = std::fs::remove_file(dir.path().join(f));
+    }
     let failed = outcome.rows.iter().filter(|r| r.failure.is_some()).count();
-    let steps = plan.steps() as f64 * outcome.rows.len() as f64;
+    let steps = plan.steps() as f64 * (outcome.rows.len() - resumed_rows) as f64;
     let vsps = steps / outcome.wall_s.max(1e-9);
     let adapter = backend.adapter();
     let info = vec![

@@ -18,6 +18,7 @@ pub mod bands;
 pub mod calibrate;
 pub mod case;
 pub mod cli;
+pub mod fast;
 pub mod gpu;
 pub mod input;
 pub mod integrate;

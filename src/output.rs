@@ -123,6 +123,8 @@ pub struct OutputDir {
     staging: PathBuf,
     force: bool,
     committed: bool,
+    /// Keep the staging folder when dropped uncommitted (resumable runs).
+    keep: bool,
 }
 
 impl OutputDir {
@@ -143,7 +145,46 @@ impl OutputDir {
             let _ = std::fs::remove_dir_all(&staging);
         }
         std::fs::create_dir(&staging).map_err(|e| OutputError::Io(staging.clone(), e))?;
-        Ok(OutputDir { target: target.to_path_buf(), staging, force, committed: false })
+        Ok(OutputDir { target: target.to_path_buf(), staging, force, committed: false, keep: false })
+    }
+
+    /// Like [`create`](OutputDir::create), with a staging folder whose name
+    /// does not depend on the process (`.<name>.incomplete`), kept when the
+    /// job fails or is interrupted so that `--resume` can continue it. With
+    /// `resume` the existing staging folder is reused (an error if there is
+    /// none); without it an old one is removed.
+    pub fn resumable(target: &Path, force: bool, resume: bool) -> Result<OutputDir, OutputError> {
+        if target.exists() && !force {
+            return Err(OutputError::Exists(target.to_path_buf()));
+        }
+        let name = target.file_name().and_then(|s| s.to_str()).unwrap_or("results");
+        let parent = match target.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        let staging = parent.join(format!(".{name}.incomplete"));
+        if resume {
+            if !staging.join("checkpoint.json").exists() {
+                return Err(OutputError::NothingToResume(staging));
+            }
+        } else {
+            std::fs::create_dir_all(&parent).map_err(|e| OutputError::Io(parent.clone(), e))?;
+            if staging.exists() {
+                std::fs::remove_dir_all(&staging).map_err(|e| OutputError::Io(staging.clone(), e))?;
+            }
+            std::fs::create_dir(&staging).map_err(|e| OutputError::Io(staging.clone(), e))?;
+        }
+        // Kept on failure: `committed` doubles as "do not remove".
+        Ok(OutputDir { target: target.to_path_buf(), staging, force, committed: false, keep: true })
+    }
+
+    /// Write a file atomically inside the staging folder (temporary name,
+    /// then rename), for checkpoints.
+    pub fn write_atomic(&self, name: &str, bytes: impl AsRef<[u8]>) -> Result<(), OutputError> {
+        let tmp = self.staging.join(format!("{name}.tmp"));
+        std::fs::write(&tmp, bytes).map_err(|e| OutputError::Io(tmp.clone(), e))?;
+        let p = self.staging.join(name);
+        std::fs::rename(&tmp, &p).map_err(|e| OutputError::Io(p, e))
     }
 
     /// Where files are being written.
@@ -173,7 +214,7 @@ impl OutputDir {
 
 impl Drop for OutputDir {
     fn drop(&mut self) {
-        if !self.committed {
+        if !self.committed && !self.keep {
             let _ = std::fs::remove_dir_all(&self.staging);
         }
     }
@@ -184,6 +225,8 @@ impl Drop for OutputDir {
 pub enum OutputError {
     #[error("{0}: the results folder exists; pass --force to replace it, or --out to write elsewhere")]
     Exists(PathBuf),
+    #[error("{0}: nothing to resume (no checkpoint); run without --resume")]
+    NothingToResume(PathBuf),
     #[error("{0}: cannot write: {1}")]
     Io(PathBuf, #[source] std::io::Error),
 }

@@ -93,13 +93,21 @@ pub struct Row {
     pub failure: Option<Failure>,
 }
 
-/// Round as the CSV writes (`decimals` places), so that a value read back
-/// from the CSV is bit-identical to the one the statistics used.
+/// Round to `decimals` places so that the value `variants.csv` shows reads
+/// back bit-identical to the one the statistics used: `N / 10^d` with `N`
+/// an integer is the double nearest that decimal, which prints with `d`
+/// decimals as exactly that decimal.
 pub fn rounded(x: f64, decimals: usize) -> f64 {
     if !x.is_finite() {
         return f64::NAN;
     }
-    format!("{x:.decimals$}").parse().unwrap_or(f64::NAN)
+    let scale = 10f64.powi(decimals as i32);
+    let r = (x * scale).round() / scale;
+    if r == 0.0 {
+        0.0 // no negative zero in the CSV
+    } else {
+        r
+    }
 }
 
 impl Plan {
@@ -206,13 +214,36 @@ pub fn run_plan(
     mut sink: impl FnMut(&[Row]) -> std::io::Result<()>,
     progress: impl Fn(u64),
 ) -> Result<Outcome, anyhow::Error> {
+    run_plan_from(plan, backend, None, None, |rows, _, _| sink(rows), progress)
+}
+
+/// Where a resumed run starts: the rows and bands of the chunks already done.
+pub struct Resume {
+    pub rows: Vec<Row>,
+    pub bands: Bands,
+}
+
+/// [`run_plan`] with a resume point, a chunk size (None: the backend's),
+/// and a sink that also sees the bands and the fallback notes after each
+/// chunk (for checkpoints).
+pub fn run_plan_from(
+    plan: &Plan,
+    backend: &dyn Backend,
+    resume: Option<Resume>,
+    chunk: Option<usize>,
+    mut sink: impl FnMut(&[Row], &Bands, &[String]) -> std::io::Result<()>,
+    progress: impl Fn(u64),
+) -> Result<Outcome, anyhow::Error> {
     let start = std::time::Instant::now();
     let n = ModelKind::Eha.node_count();
-    let mut bands = Bands::new(plan.band_times.len(), n);
-    let mut rows_all = Vec::with_capacity(plan.range.len());
+    let (mut rows_all, mut bands) = match resume {
+        Some(r) => (r.rows, r.bands),
+        None => (Vec::with_capacity(plan.range.len()), Bands::new(plan.band_times.len(), n)),
+    };
     let mut fallback_chunks = Vec::new();
-    let chunk = backend.chunk_size(plan.band_steps.len()).max(1);
-    let mut lo = plan.range.start;
+    let chunk = chunk.unwrap_or_else(|| backend.chunk_size(plan.band_steps.len())).max(1);
+    let mut lo = plan.range.start + rows_all.len();
+    progress(rows_all.len() as u64);
     while lo < plan.range.end {
         let hi = (lo + chunk).min(plan.range.end);
         // Assemble each variant, and check its stability at the common step.
@@ -222,8 +253,9 @@ pub fn run_plan(
                 let p = plan.params(i);
                 let aff = Affine::eha(&p);
                 let failure = if plan.case.simulation.dt_s.is_some() {
-                    let s = crate::integrate::stable_step(&aff, &plan.case.schedule, plan.case.simulation.t_end_s);
-                    (plan.dt > s).then(|| format!("unstable step: dt {} s > largest stable step {:.4} s", plan.dt, s))
+                    crate::integrate::check_step(&aff, &plan.case.schedule, plan.case.simulation.t_end_s, plan.dt)
+                        .err()
+                        .map(|s| format!("unstable step: dt {} s > largest stable step {:.4} s", plan.dt, s))
                 } else {
                     None
                 };
@@ -272,8 +304,8 @@ pub fn run_plan(
             };
             chunk_rows.push(row);
         }
-        sink(&chunk_rows)?;
-        rows_all.extend(chunk_rows);
+        rows_all.extend_from_slice(&chunk_rows);
+        sink(&chunk_rows, &bands, &fallback_chunks)?;
         progress((hi - lo) as u64);
         lo = hi;
     }
@@ -433,9 +465,12 @@ mod tests {
 
     #[test]
     fn rounding_reads_back_identically() {
-        for x in [117.123456789, -0.00004, 1e-9, 385.99995] {
+        for i in 0..200_000 {
+            let x = -50.0 + i as f64 * 0.001_234_567;
             let r = rounded(x, 4);
-            assert_eq!(format!("{r:.4}").parse::<f64>().unwrap(), r);
+            assert_eq!(format!("{r:.4}").parse::<f64>().unwrap(), r, "{x}");
+            let t = rounded(x * 10.0, 3);
+            assert_eq!(format!("{t:.3}").parse::<f64>().unwrap(), t, "{x}");
         }
     }
 }

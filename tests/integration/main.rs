@@ -4,6 +4,7 @@
 mod cli_simulate;
 mod common;
 mod docs;
+mod fast;
 mod gpu;
 mod paper;
 mod physics;

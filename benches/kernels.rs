@@ -1,0 +1,59 @@
+//! Criterion benchmarks of every kernel, so that a regression is visible:
+//! the vectorised CPU block kernel, the reference RK4, the GPU kernel (when
+//! wgpu finds an adapter), model assembly and the stability bound.
+//! Throughput is reported in variant-steps.
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use eha_sweep::backend::{Backend, ChunkJob, CpuBackend};
+use eha_sweep::integrate::{stable_step, TimeGrid};
+use eha_sweep::model::Affine;
+use eha_sweep::params::to_kelvin;
+use eha_sweep::reference::paper_fig6;
+use eha_sweep::schedule::Schedule;
+
+fn systems(n: usize) -> Vec<Affine> {
+    (0..n)
+        .map(|i| {
+            let mut p = paper_fig6();
+            p.k_wca *= 0.8 + 0.4 * (i as f64 / n as f64);
+            p.eta_v = 0.88 + 0.08 * ((i * 7) % n) as f64 / n as f64;
+            Affine::eha(&p)
+        })
+        .collect()
+}
+
+fn kernels(c: &mut Criterion) {
+    let sched = Schedule::constant();
+    let grid = TimeGrid::new(&sched, 60.0, 0.25);
+    let steps = grid.steps() as u64;
+    let sys = systems(256);
+    let t0 = vec![to_kelvin(20.0); sys.len()];
+    let job = ChunkJob { systems: &sys, t0: &t0, schedule: &sched, grid: &grid, band_steps: &[], limits: &[] };
+
+    let mut g = c.benchmark_group("kernel");
+    g.sample_size(10);
+    g.throughput(Throughput::Elements(steps * 8));
+    g.bench_function("cpu_block_8_variants", |b| {
+        let times = grid.step_times();
+        b.iter(|| eha_sweep::fast::run_block(&job, &[0, 1, 2, 3, 4, 5, 6, 7], &times))
+    });
+    g.throughput(Throughput::Elements(steps));
+    g.bench_function("cpu_reference_1_variant", |b| b.iter(|| CpuBackend::run_one(&job, 0)));
+    g.throughput(Throughput::Elements(steps * sys.len() as u64));
+    g.bench_function("cpu_backend_256_variants", |b| b.iter(|| CpuBackend.run(&job).unwrap()));
+    if let Ok(ctx) = eha_sweep::gpu::GpuContext::new(true) {
+        let gpu = eha_sweep::gpu::GpuBackend::new(ctx);
+        g.bench_function("gpu_256_variants", |b| b.iter(|| gpu.run(&job).unwrap()));
+    }
+    g.finish();
+
+    let mut g = c.benchmark_group("setup");
+    let p = paper_fig6();
+    g.bench_function("assemble_eha", |b| b.iter(|| Affine::eha(&p)));
+    let a = Affine::eha(&p);
+    g.bench_function("stable_step", |b| b.iter(|| stable_step(&a, &sched, 60.0)));
+    g.finish();
+}
+
+criterion_group!(benches, kernels);
+criterion_main!(benches);

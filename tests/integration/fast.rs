@@ -1,0 +1,72 @@
+//! The throughput kernel against the reference RK4: same results, on a
+//! constant operating point and on a mission with ramps, any block padding,
+//! and the same bits on every instruction set.
+
+use eha_sweep::backend::{Backend, ChunkJob, CpuBackend, ReferenceBackend, VariantOutput};
+use eha_sweep::jobs::{load_sweep, Overrides};
+use eha_sweep::model::Affine;
+use eha_sweep::sweep::{Plan, Shard};
+
+fn plan(file: &str, samples: u64) -> Plan {
+    let path = crate::common::root().join(file);
+    let (case, spec) = load_sweep(&path, &Overrides { samples: Some(samples), seed: None }).unwrap();
+    Plan::new(case, spec, Shard::WHOLE).unwrap()
+}
+
+fn outputs(plan: &Plan, backend: &dyn Backend) -> Vec<VariantOutput> {
+    let n = plan.total_runs();
+    let systems: Vec<Affine> = (0..n).map(|i| Affine::eha(&plan.params(i))).collect();
+    let t0: Vec<f64> = (0..n).map(|i| eha_sweep::params::to_kelvin(plan.params(i).T_0)).collect();
+    let job = ChunkJob {
+        systems: &systems,
+        t0: &t0,
+        schedule: &plan.case.schedule,
+        grid: &plan.grid,
+        band_steps: &plan.band_steps,
+        limits: &plan.limits_k,
+    };
+    backend.run(&job).unwrap()
+}
+
+fn assert_close(a: &[VariantOutput], b: &[VariantOutput], tol: f64) {
+    assert_eq!(a.len(), b.len());
+    for (v, (x, y)) in a.iter().zip(b).enumerate() {
+        for k in 0..8 {
+            assert!((x.peak[k] - y.peak[k]).abs() < tol, "variant {v} node {k} peak {} vs {}", x.peak[k], y.peak[k]);
+            assert!((x.last[k] - y.last[k]).abs() < tol, "variant {v} node {k} final");
+        }
+        assert_eq!(x.cross, y.cross, "variant {v} crossing times");
+        assert_eq!(x.bands.len(), y.bands.len());
+        for (p, q) in x.bands.iter().zip(&y.bands) {
+            assert!((p - q).abs() < 1e-3, "variant {v} band {p} vs {q}");
+        }
+    }
+}
+
+#[test]
+fn constant_operating_point_matches_the_reference() {
+    // 13 variants: one full block of 8 and a padded block of 5.
+    let p = plan("tests/fixtures/small-sweep.toml", 13);
+    let fast = outputs(&p, &CpuBackend);
+    let reference = outputs(&p, &ReferenceBackend);
+    assert_close(&fast, &reference, 1e-9);
+}
+
+#[test]
+fn mission_with_ramps_matches_the_reference() {
+    let p = plan("sweeps/certification-hot-day.toml", 11);
+    let fast = outputs(&p, &CpuBackend);
+    let reference = outputs(&p, &ReferenceBackend);
+    assert_close(&fast, &reference, 1e-9);
+}
+
+#[test]
+fn every_instruction_set_gives_the_same_bits() {
+    use std::sync::atomic::Ordering;
+    let p = plan("tests/fixtures/small-sweep.toml", 16);
+    let native = outputs(&p, &CpuBackend);
+    eha_sweep::fast::FORCE_PORTABLE.store(true, Ordering::Relaxed);
+    let portable = outputs(&p, &CpuBackend);
+    eha_sweep::fast::FORCE_PORTABLE.store(false, Ordering::Relaxed);
+    assert_eq!(native, portable, "simd level {}", eha_sweep::fast::simd_level());
+}
