@@ -8,4 +8,5 @@ mod fast;
 mod gpu;
 mod paper;
 mod physics;
+mod reliability;
 mod sweep_cli;

@@ -1,0 +1,231 @@
+//! No lost results and no silent bad numbers: interrupt and resume, a
+//! failing backend chunk, a fuzzed parser, and a table of bad inputs.
+
+use crate::common::{root, run_in, scratch, stderr};
+use eha_sweep::backend::{Backend, BackendError, ChunkJob, CpuBackend, VariantOutput};
+use eha_sweep::jobs::{load_sweep, run_sweep, Overrides, RunOptions};
+use eha_sweep::sweep::{Plan, Shard};
+use proptest::prelude::*;
+use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+fn fixture(name: &str) -> String {
+    root().join("tests/fixtures").join(name).display().to_string()
+}
+
+const DATA: &[&str] = &["variants.csv", "summary.csv", "exceedance.csv", "sensitivity.csv", "bands.csv"];
+
+fn same_files(a: &Path, b: &Path) {
+    for f in DATA {
+        let x = std::fs::read(a.join(f)).unwrap();
+        let y = std::fs::read(b.join(f)).unwrap();
+        assert!(x == y, "{f} differs between {} and {}", a.display(), b.display());
+    }
+}
+
+#[test]
+fn interrupted_run_resumes_to_identical_files() {
+    let dir = scratch();
+    let sweep = fixture("resume-sweep.toml");
+    let args = ["run", sweep.as_str(), "--out", "r", "-q", "--chunk", "32", "--checkpoint-every", "0"];
+    let mut child = crate::common::bin().current_dir(dir.path()).args(args).spawn().unwrap();
+    let cp = dir.path().join(".r.incomplete/checkpoint.json");
+    let t = std::time::Instant::now();
+    while !cp.exists() {
+        assert!(t.elapsed().as_secs() < 60, "no checkpoint appeared");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    // Let a few more chunks finish, then interrupt.
+    std::thread::sleep(std::time::Duration::from_millis(150));
+    let st = std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(st.success());
+    let status = child.wait().unwrap();
+    assert!(!status.success(), "the run finished before it was interrupted; make the fixture longer");
+    // No folder that looks complete; a marked incomplete one with a checkpoint.
+    assert!(!dir.path().join("r").exists());
+    assert!(cp.exists());
+    let o = run_in(dir.path(), &["run", &sweep, "--out", "r", "-q", "--chunk", "32", "--resume"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!dir.path().join(".r.incomplete").exists());
+    let o = run_in(dir.path(), &["run", &sweep, "--out", "whole", "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    same_files(&dir.path().join("r"), &dir.path().join("whole"));
+    // Nothing left to resume now.
+    let o = run_in(dir.path(), &["run", &sweep, "--out", "r2", "-q", "--resume"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("nothing to resume"), "{}", stderr(&o));
+}
+
+/// A backend that fails its first `fail` calls, then computes on the CPU.
+struct Flaky {
+    fail: usize,
+    calls: AtomicUsize,
+}
+
+impl Backend for Flaky {
+    fn name(&self) -> &'static str {
+        "gpu"
+    }
+    fn adapter(&self) -> String {
+        "injected faults".into()
+    }
+    fn chunk_size(&self, _: usize) -> usize {
+        20
+    }
+    fn run(&self, job: &ChunkJob) -> Result<Vec<VariantOutput>, BackendError> {
+        if self.calls.fetch_add(1, Ordering::SeqCst) < self.fail {
+            return Err(BackendError { backend: "gpu".into(), message: "device lost (injected)".into() });
+        }
+        CpuBackend.run(job)
+    }
+}
+
+fn small_plan() -> Plan {
+    let (case, spec) = load_sweep(Path::new(&fixture("small-sweep.toml")), &Overrides::default()).unwrap();
+    Plan::new(case, spec, Shard::WHOLE).unwrap()
+}
+
+#[test]
+fn a_failing_chunk_is_retried_then_computed_on_the_cpu() {
+    let dir = scratch();
+    let plan = small_plan();
+    // Two failures: the first chunk fails and fails its retry.
+    let flaky = Flaky { fail: 2, calls: AtomicUsize::new(0) };
+    let opts = RunOptions { quiet: true, ..Default::default() };
+    let rep = run_sweep(&plan, &flaky, &dir.path().join("f"), opts).unwrap();
+    assert_eq!(rep.fallback_chunks.len(), 1, "{:?}", rep.fallback_chunks);
+    assert!(rep.fallback_chunks[0].contains("device lost (injected)"));
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("f/manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["fallback_chunks"].as_array().unwrap().len(), 1);
+    assert!(m["fallback_chunks"][0].as_str().unwrap().contains("computed on the cpu backend"));
+    // The results are those of a clean CPU run.
+    let clean = run_sweep(&plan, &CpuBackend, &dir.path().join("c"), opts).unwrap();
+    assert!(clean.fallback_chunks.is_empty());
+    same_files(&dir.path().join("f"), &dir.path().join("c"));
+    // One failure: the retry succeeds, no fallback.
+    let once = Flaky { fail: 1, calls: AtomicUsize::new(0) };
+    let rep = run_sweep(&plan, &once, &dir.path().join("o"), opts).unwrap();
+    assert!(rep.fallback_chunks.is_empty());
+}
+
+fn toml_value() -> impl Strategy<Value = String> {
+    prop_oneof![
+        any::<f64>().prop_map(|x| format!("{x:?}")),
+        any::<i64>().prop_map(|x| x.to_string()),
+        Just("nan".to_string()),
+        Just("-inf".to_string()),
+        Just("true".to_string()),
+        "[a-z_ ]{0,8}".prop_map(|s| format!("{s:?}")),
+        proptest::collection::vec(-10.0f64..1e4, 0..5).prop_map(|v| format!("{v:?}")),
+        Just("{ dist = \"uniform\", min = 1, max = 0 }".to_string()),
+        Just("{ dist = \"normal\", mean = 0.9, std = 0.5 }".to_string()),
+        Just("{ dist = \"relative\", pm = 2 }".to_string()),
+    ]
+}
+
+fn toml_key() -> impl Strategy<Value = String> {
+    let mut keys: Vec<String> = eha_sweep::params::SPECS.iter().map(|s| s.key.to_string()).collect();
+    keys.extend(
+        ["t_end_s", "dt_s", "samples", "seed", "method", "time_s", "omega_frac", "pump_outlet", "dist", "name", "base", "x"]
+            .iter()
+            .map(|s| s.to_string()),
+    );
+    proptest::sample::select(keys)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 1500, ..ProptestConfig::default() })]
+    /// The parsers never panic on arbitrary TOML-ish input built from the
+    /// real keys, sections and edge values, or on raw bytes.
+    #[test]
+    fn sweep_parser_never_panics(
+        sections in proptest::collection::vec(
+            (proptest::sample::select(vec!["", "[parameters]", "[simulation]", "[schedule]", "[sweep]", "[uncertain]", "[limits]", "[[correlation]]", "[calibration]"]),
+             proptest::collection::vec((toml_key(), toml_value()), 0..6)),
+            0..6),
+        junk in "\\PC{0,40}",
+        keep_reference in any::<bool>(),
+    ) {
+        let mut text = if keep_reference { eha_sweep::reference::PAPER_FIG6_TOML.to_string() } else { String::new() };
+        for (head, kvs) in &sections {
+            text.push('\n');
+            text.push_str(head);
+            text.push('\n');
+            for (k, v) in kvs {
+                text.push_str(&format!("{k} = {v}\n"));
+            }
+        }
+        for t in [text.clone(), format!("{text}\n{junk}")] {
+            if let Ok(case) = eha_sweep::case::Case::parse("fuzz.toml", &t) {
+                let _ = eha_sweep::sweep_spec::SweepSpec::parse(&case);
+            }
+        }
+    }
+}
+
+/// A table of bad inputs beyond the other suites: each exits with the
+/// given status, names the problem, does not panic, and leaves no folder.
+#[test]
+fn bad_inputs_table() {
+    let reference = std::fs::read_to_string(root().join("sweeps/paper-fig6.toml")).unwrap();
+    let with_abs_base = |extra: &str| {
+        format!("base = {:?}\n{extra}\n", root().join("sweeps/paper-fig6.toml").display().to_string())
+    };
+    let cases: Vec<(&str, String, Vec<&str>, i32, &str)> = vec![
+        ("p_case above p_high", reference.replace("p_low = 0.15e6", "p_low = 0.15e6\np_case = 30e6"), vec![], 2, "parameters.p_case"),
+        ("alpha_p too large", reference.replace("alpha_p = 6e-4", "alpha_p = 2e-3"), vec![], 2, "parameters.alpha_p"),
+        ("zero output interval", reference.replace("output_interval_s = 10.0", "output_interval_s = 0"), vec![], 2, "simulation.output_interval_s"),
+        ("negative horizon", reference.replace("t_end_s = 5400.0", "t_end_s = -5"), vec![], 2, "simulation.t_end_s"),
+        ("bad name", reference.replace("name = \"paper-fig6\"", "name = \"my case\""), vec![], 2, "`name`"),
+        ("missing base", "base = \"nowhere.toml\"\n".to_string(), vec![], 2, "nowhere.toml"),
+        ("phi above one on the schedule", with_abs_base("[schedule]\ntime_s = [0, 10]\nphi_frac = [1.0, 1.2]"), vec![], 2, "schedule.phi_frac[1]"),
+        ("ambient below absolute zero", with_abs_base("[schedule]\ntime_s = [0, 10]\nT_a_offset = [0, -400]"), vec![], 2, "schedule.T_a_offset"),
+        ("pressure below case pressure", with_abs_base("[schedule]\ntime_s = [0, 10]\np_high_frac = [1, 0.001]"), vec![], 2, "schedule.p_high_frac[1]"),
+        ("unknown distribution", with_abs_base("[uncertain]\neta_v = { dist = \"gauss\", mean = 0.9, std = 0.01 }"), vec!["run"], 2, "uncertain.eta_v.dist"),
+        ("relative width too large", with_abs_base("[uncertain]\nk_fwp = { dist = \"relative\", pm = 1.5 }"), vec!["run"], 2, "uncertain.k_fwp.pm"),
+        ("triangular mode outside", with_abs_base("[uncertain]\nk_fwp = { dist = \"triangular\", min = 1, mode = 5, max = 2 }"), vec!["run"], 2, "uncertain.k_fwp.mode"),
+        ("lognormal median negative", with_abs_base("[uncertain]\nk_fwp = { dist = \"lognormal\", median = -1, sigma = 0.1 }"), vec!["run"], 2, "uncertain.k_fwp.median"),
+        ("correlation of one", with_abs_base("[uncertain]\nk_fwp = { dist = \"relative\", pm = 0.1 }\nk_fwc = { dist = \"relative\", pm = 0.1 }\n[[correlation]]\na = \"k_fwp\"\nb = \"k_fwc\"\nrank = 1.0"), vec!["run"], 2, "correlation[0].rank"),
+        ("correlated with itself", with_abs_base("[uncertain]\nk_fwp = { dist = \"relative\", pm = 0.1 }\n[[correlation]]\na = \"k_fwp\"\nb = \"k_fwp\"\nrank = 0.5"), vec!["run"], 2, "correlation[0].b"),
+        ("saltelli with correlation", with_abs_base("[sweep]\nmethod = \"saltelli\"\n[uncertain]\nk_fwp = { dist = \"relative\", pm = 0.1 }\nk_fwc = { dist = \"relative\", pm = 0.1 }\n[[correlation]]\na = \"k_fwp\"\nb = \"k_fwc\"\nrank = 0.5"), vec!["run"], 2, "sweep.method"),
+        ("confidence out of range", with_abs_base("[sweep]\nconfidence = 1.5"), vec!["run"], 2, "sweep.confidence"),
+        ("coverage zero", with_abs_base("[sweep]\ncoverage = 0"), vec!["run"], 2, "sweep.coverage"),
+        ("failed fraction above one", with_abs_base("[sweep]\nmax_failed_fraction = 2"), vec!["run"], 2, "sweep.max_failed_fraction"),
+        ("too many band samples", with_abs_base("[sweep]\nband_interval_s = 0.5"), vec!["run"], 2, "sweep.band_interval_s"),
+        ("sample count beyond memory", with_abs_base("[sweep]\nsamples = 1000000000000"), vec!["run"], 2, "GiB"),
+        ("negative seed", with_abs_base("[sweep]\nseed = -3"), vec!["run"], 2, "sweep.seed"),
+        ("verify tolerance zero", reference.clone(), vec!["verify", "--tolerance", "0"], 2, "--tolerance"),
+        ("checkpoint interval negative", reference.clone(), vec!["run", "--checkpoint-every=-1"], 2, "--checkpoint-every"),
+        ("chunk zero", reference.clone(), vec!["run", "--chunk", "0"], 2, "--chunk"),
+        ("bench step negative", reference.clone(), vec!["bench", "--dt=-0.1"], 2, "--dt"),
+        ("bench step unstable", reference.clone(), vec!["bench", "--dt", "5", "--variants", "8"], 2, "largest stable step"),
+        ("calibrate without section", reference.replace("[calibration]", "[calibration_unused]").replace("targets = {", "#").replace("free = [", "#"), vec!["calibrate"], 2, "calibration"),
+    ];
+    for (what, text, cmd, code, needle) in cases {
+        let dir = scratch();
+        std::fs::write(dir.path().join("case.toml"), &text).unwrap();
+        let mut args: Vec<&str> = match cmd.first() {
+            None => vec!["simulate", "case.toml", "--out", "out"],
+            Some(&"run") => vec!["run", "case.toml", "--out", "out", "-q"],
+            Some(&c) => vec![c, "case.toml"],
+        };
+        args.extend(cmd.iter().skip(1));
+        let o = run_in(dir.path(), &args);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(code), "{what}: {err}");
+        assert!(err.contains(needle), "{what}: expected {needle:?} in: {err}");
+        assert!(!err.contains("panicked"), "{what}: {err}");
+        assert!(!dir.path().join("out").exists(), "{what}: left a results folder");
+    }
+}
+
+#[test]
+fn unwritable_output_folder_is_an_environment_error() {
+    let dir = scratch();
+    std::fs::write(dir.path().join("file"), "not a folder").unwrap();
+    let sweep = fixture("small-sweep.toml");
+    let o = run_in(dir.path(), &["run", &sweep, "--out", "file/out", "-q"]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("file"), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("panicked"));
+}
