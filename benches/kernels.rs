@@ -24,11 +24,15 @@ fn systems(n: usize) -> Vec<Affine> {
 
 fn kernels(c: &mut Criterion) {
     let sched = Schedule::constant();
-    let grid = TimeGrid::new(&sched, 60.0, 0.25);
+    // The bench-peers horizon: 3600 s in 0.25 s steps.
+    let grid = TimeGrid::new(&sched, 3600.0, 0.25);
     let steps = grid.steps() as u64;
     let sys = systems(256);
     let t0 = vec![to_kelvin(20.0); sys.len()];
     let job = ChunkJob { systems: &sys, t0: &t0, schedule: &sched, grid: &grid, band_steps: &[], limits: &[] };
+    // The GPU on a software adapter is slow: a one-minute horizon there.
+    let short = TimeGrid::new(&sched, 60.0, 0.25);
+    let short_job = ChunkJob { systems: &sys, t0: &t0, schedule: &sched, grid: &short, band_steps: &[], limits: &[] };
 
     let mut g = c.benchmark_group("kernel");
     g.sample_size(10);
@@ -43,7 +47,8 @@ fn kernels(c: &mut Criterion) {
     g.bench_function("cpu_backend_256_variants", |b| b.iter(|| CpuBackend.run(&job).unwrap()));
     if let Ok(ctx) = eha_sweep::gpu::GpuContext::new(true) {
         let gpu = eha_sweep::gpu::GpuBackend::new(ctx);
-        g.bench_function("gpu_256_variants", |b| b.iter(|| gpu.run(&job).unwrap()));
+        g.throughput(Throughput::Elements(short.steps() as u64 * sys.len() as u64));
+        g.bench_function("gpu_256_variants_60s", |b| b.iter(|| gpu.run(&short_job).unwrap()));
     }
     g.finish();
 
