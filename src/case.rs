@@ -34,7 +34,26 @@ pub const TOP_KEYS: &[&str] = &[
     "limits",
 ];
 
-const SIM_KEYS: &[&str] = &["t_end_s", "dt_s", "output_interval_s", "conventional"];
+const SIM_KEYS: &[&str] = &["t_end_s", "dt_s", "output_interval_s", "conventional", "integrator"];
+
+/// How the variants are stepped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Integrator {
+    /// Classic RK4 at the step `dt` everywhere.
+    Rk4,
+    /// The exact exponential map at the output resolution where the
+    /// Jacobian is constant, RK4 where the flow or pressure ramps.
+    Exact,
+}
+
+impl Integrator {
+    pub fn name(self) -> &'static str {
+        match self {
+            Integrator::Rk4 => "rk4",
+            Integrator::Exact => "exact",
+        }
+    }
+}
 
 /// Simulation settings of a case.
 #[derive(Clone, Debug, PartialEq)]
@@ -47,6 +66,7 @@ pub struct Simulation {
     pub output_interval_s: f64,
     /// Whether `simulate` also runs the conventional pump.
     pub conventional: bool,
+    pub integrator: Integrator,
 }
 
 /// Steady-state calibration targets.
@@ -171,8 +191,16 @@ impl Case {
 
     /// The time grid of the nominal case.
     pub fn grid(&self) -> TimeGrid {
-        let dt = self.step(&self.params).expect("checked at parse time");
-        TimeGrid::new(&self.schedule, self.simulation.t_end_s, dt)
+        self.grid_with(self.step(&self.params).expect("checked at parse time"))
+    }
+
+    /// The case's time grid for RK4 step `dt` (and its integrator).
+    pub fn grid_with(&self, dt: f64) -> TimeGrid {
+        let sim = &self.simulation;
+        match sim.integrator {
+            Integrator::Rk4 => TimeGrid::new(&self.schedule, sim.t_end_s, dt),
+            Integrator::Exact => TimeGrid::with_exact(&self.schedule, sim.t_end_s, dt, sim.output_interval_s.max(dt)),
+        }
     }
 
     /// The operating point at the end of the horizon (for the steady state).
@@ -275,7 +303,12 @@ fn parse_simulation(sec: &Section) -> Result<Simulation, InputError> {
         return Err(sec.err("output_interval_s", format!("{output_interval_s}: more than 1e6 samples over t_end_s")));
     }
     let conventional = sec.bool_opt("conventional")?.unwrap_or(false);
-    Ok(Simulation { t_end_s, dt_s, output_interval_s, conventional })
+    let integrator = match sec.str_opt("integrator")? {
+        None | Some("rk4") => Integrator::Rk4,
+        Some("exact") => Integrator::Exact,
+        Some(other) => return Err(sec.err("integrator", format!("{other:?}: must be \"rk4\" or \"exact\""))),
+    };
+    Ok(Simulation { t_end_s, dt_s, output_interval_s, conventional, integrator })
 }
 
 fn parse_schedule(sec: &Section) -> Result<Schedule, InputError> {

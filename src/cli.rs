@@ -120,6 +120,9 @@ pub enum Command {
         /// Variants of the reference-integrator baseline measured in the same run (0 = none).
         #[arg(long, default_value_t = 2000)]
         baseline: u64,
+        /// Integrator (overrides [simulation] integrator): rk4 or exact.
+        #[arg(long)]
+        integrator: Option<String>,
     },
     /// List the adapters wgpu sees.
     Adapters,
@@ -163,10 +166,16 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Simulate { case, out, force } => cmd_simulate(&case, out, force),
         Command::Calibrate { case, tol } => cmd_calibrate(&case, tol),
         Command::Verify { sweep, samples, tolerance } => cmd_verify(&sweep, samples, tolerance),
-        Command::Bench { sweep, backend, variants, dt, t_end, threads, baseline } => {
+        Command::Bench { sweep, backend, variants, dt, t_end, threads, baseline, integrator } => {
             set_threads(threads)?;
             let path = sweep.unwrap_or_else(|| PathBuf::from("sweeps/bench-peers.toml"));
-            cmd_bench(&path, backend, variants, dt, t_end, baseline)
+            let integrator = match integrator.as_deref() {
+                None => None,
+                Some("rk4") => Some(crate::case::Integrator::Rk4),
+                Some("exact") => Some(crate::case::Integrator::Exact),
+                Some(o) => return Err(InputError::flag("--integrator", format!("{o:?}: must be rk4 or exact")).into()),
+            };
+            cmd_bench(&path, backend, variants, dt, t_end, baseline, integrator)
         }
         Command::Adapters => {
             let list = crate::gpu::list_adapters();
@@ -237,6 +246,22 @@ fn set_threads(threads: Option<usize>) -> Result<()> {
     Ok(())
 }
 
+/// `integrator = "exact"` runs on the CPU: `--backend gpu` is refused,
+/// `auto` becomes `cpu`.
+fn exact_needs_cpu(case: &Case, choice: BackendChoice) -> Result<BackendChoice> {
+    if case.simulation.integrator != crate::case::Integrator::Exact {
+        return Ok(choice);
+    }
+    match choice {
+        BackendChoice::Gpu => Err(InputError::flag(
+            "--backend",
+            format!("gpu: {} sets integrator = \"exact\", which runs on the CPU backend; use --backend cpu", case.file),
+        )
+        .into()),
+        _ => Ok(BackendChoice::Cpu),
+    }
+}
+
 /// Pick the backend for `run`: `gpu` takes any adapter (llvmpipe too) and
 /// fails without one; `auto` takes a hardware adapter or the CPU.
 pub fn select_backend(choice: BackendChoice) -> Result<Box<dyn Backend>> {
@@ -283,6 +308,7 @@ fn cmd_run(
     if target.exists() && !opts.force {
         return Err(OutputError::Exists(target).into());
     }
+    let backend = exact_needs_cpu(&case, backend)?;
     let plan = Plan::new(case, spec, shard)?;
     let backend = select_backend(backend)?;
     if !quiet {
@@ -335,6 +361,7 @@ fn cmd_verify(path: &Path, samples: Option<u64>, tolerance: f64) -> Result<()> {
         return Err(InputError::flag("--tolerance", format!("{tolerance}: must be a number > 0 (K)")).into());
     }
     let (case, spec) = jobs::load_sweep(path, &Overrides { samples, seed: None })?;
+    exact_needs_cpu(&case, BackendChoice::Gpu)?;
     let plan = Plan::new(case, spec, Shard::WHOLE)?;
     let gpu = select_backend(BackendChoice::Gpu)?;
     eprintln!(
@@ -384,8 +411,13 @@ fn cmd_bench(
     dt: Option<f64>,
     t_end: Option<f64>,
     baseline: u64,
+    integrator: Option<crate::case::Integrator>,
 ) -> Result<()> {
     let (mut case, spec) = jobs::load_sweep(path, &Overrides { samples: variants, seed: None })?;
+    if let Some(i) = integrator {
+        case.simulation.integrator = i;
+    }
+    let choice = exact_needs_cpu(&case, choice)?;
     if let Some(t) = t_end {
         if !(t.is_finite() && t > 0.0) {
             return Err(InputError::flag("--t-end", format!("{t}: must be a number of seconds > 0")).into());
@@ -442,10 +474,11 @@ fn cmd_bench(
         println!("{failed} variants failed");
     }
     println!(
-        "variant_steps_per_s={vsps:.4e} backend={} adapter={:?} variants={} steps={steps} wall_s={wall:.3}",
+        "variant_steps_per_s={vsps:.4e} backend={} adapter={:?} variants={} steps={steps} wall_s={wall:.3} integrator={}",
         backend.name(),
         backend.adapter(),
-        plan.total_runs()
+        plan.total_runs(),
+        plan.case.simulation.integrator.name()
     );
     Ok(())
 }

@@ -50,12 +50,16 @@ struct StepMap {
 /// Whether the Jacobian is constant on this grid segment (the flow and
 /// pressure channels do not move).
 pub fn is_affine_segment(job: &ChunkJob, seg: &Segment) -> bool {
-    let s = job.schedule;
-    let k = seg.sched_seg;
-    if k + 1 >= s.time_s.len() {
-        return true;
+    job.schedule.jacobian_constant_on(seg.sched_seg)
+}
+
+fn exact_step_map(aff: &Affine, job: &ChunkJob, seg: &Segment) -> StepMap {
+    let (e, c0, c1) = crate::integrate::exact_map(aff, job.schedule, seg);
+    let mut m = [[0.0; MAX_NODES]; MAX_NODES];
+    for k in 0..MAX_NODES {
+        m[k].copy_from_slice(&e[k][..MAX_NODES]);
     }
-    s.omega_frac[k] == s.omega_frac[k + 1] && s.p_high_frac[k] == s.p_high_frac[k + 1]
+    StepMap { m, c0, c1 }
 }
 
 fn step_map(aff: &Affine, job: &ChunkJob, seg: &Segment) -> StepMap {
@@ -321,8 +325,17 @@ pub fn run_block(job: &ChunkJob, vars: &[usize], times: &[f64]) -> Vec<VariantOu
     for seg in &job.grid.segments {
         let seg_first = step_index;
         let seg_end = step_index + seg.steps as u64;
-        if is_affine_segment(job, seg) {
-            let maps: Vec<StepMap> = lane_var.iter().map(|&v| step_map(&job.systems[v], job, seg)).collect();
+        if seg.exact || is_affine_segment(job, seg) {
+            let maps: Vec<StepMap> = lane_var
+                .iter()
+                .map(|&v| {
+                    if seg.exact {
+                        exact_step_map(&job.systems[v], job, seg)
+                    } else {
+                        step_map(&job.systems[v], job, seg)
+                    }
+                })
+                .collect();
             let mut m = [[[0.0; LANES]; MAX_NODES]; MAX_NODES];
             let mut c0 = [[0.0; LANES]; MAX_NODES];
             let mut c1 = [[0.0; LANES]; MAX_NODES];

@@ -553,6 +553,9 @@ impl Backend for GpuBackend {
 
     fn run(&self, job: &ChunkJob) -> Result<Vec<VariantOutput>, BackendError> {
         let err = |message: String| BackendError { backend: "gpu".into(), message };
+        if job.grid.segments.iter().any(|s| s.exact) {
+            return Err(err("integrator = \"exact\" runs on the CPU backend only".into()));
+        }
         let max = self.chunk_limit(job.band_steps.len());
         let mut out = Vec::with_capacity(job.systems.len());
         let mut lo = 0;

@@ -7,7 +7,7 @@
 //! eigenvalues and the RK4 stability polynomial
 //! `R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24`.
 
-use crate::model::{apply, Affine, Matrix, MAX_NODES};
+use crate::model::{apply, Affine, Matrix, COLS, MAX_NODES};
 use crate::schedule::Schedule;
 use nalgebra::{Complex, DMatrix, DVector};
 
@@ -22,6 +22,9 @@ pub struct Segment {
     pub steps: usize,
     /// The schedule segment this stretch lies in.
     pub sched_seg: usize,
+    /// Stepped with the exact exponential map instead of RK4 (constant
+    /// Jacobian, `integrator = "exact"`).
+    pub exact: bool,
 }
 
 /// The time grid shared by every variant of a case: uniform steps of at
@@ -47,9 +50,32 @@ impl TimeGrid {
             let len = w[1] - w[0];
             // A tolerance keeps 3600/0.25 at 14400 steps, not 14401.
             let steps = ((len / dt) * (1.0 - 1e-12)).ceil().max(1.0) as usize;
-            segments.push(Segment { t0: w[0], h: len / steps as f64, steps, sched_seg: schedule.segment(w[0]) });
+            segments.push(Segment {
+                t0: w[0],
+                h: len / steps as f64,
+                steps,
+                sched_seg: schedule.segment(w[0]),
+                exact: false,
+            });
         }
         TimeGrid { segments, t_end, dt }
+    }
+
+    /// A grid for `integrator = "exact"`: stretches with a constant Jacobian
+    /// are stepped exactly with steps of at most `coarse` (the output
+    /// resolution); the others with RK4 steps of at most `dt`.
+    pub fn with_exact(schedule: &Schedule, t_end: f64, dt: f64, coarse: f64) -> TimeGrid {
+        let mut g = TimeGrid::new(schedule, t_end, dt);
+        for s in g.segments.iter_mut() {
+            if schedule.jacobian_constant_on(s.sched_seg) {
+                let len = s.h * s.steps as f64;
+                let steps = ((len / coarse) * (1.0 - 1e-12)).ceil().max(1.0) as usize;
+                s.steps = steps;
+                s.h = len / steps as f64;
+                s.exact = true;
+            }
+        }
+        g
     }
 
     /// Total number of steps.
@@ -147,6 +173,39 @@ pub fn rk4_step_matrices(a0: &Matrix, am: &Matrix, a1: &Matrix, n: usize, h: f64
     }
 }
 
+/// The exact one-step map of a stretch with a constant Jacobian:
+/// `y_{n+1} = E y_n + c0 + n c1` with `E = exp(A h)`, from the exponential
+/// of the augmented system `d/dt [y, 1, tau] = [A y + b0 + b1 tau, 0, 1]`
+/// (`b(t)` is affine in time there). Returns (E, c0, c1).
+pub fn exact_map(aff: &Affine, schedule: &Schedule, seg: &Segment) -> (Matrix, [f64; MAX_NODES], [f64; MAX_NODES]) {
+    let n = aff.n;
+    let len = seg.h * seg.steps as f64;
+    let a0 = matrix_at(aff, schedule, seg.sched_seg, seg.t0);
+    let a1 = matrix_at(aff, schedule, seg.sched_seg, seg.t0 + len);
+    let m = n + 2;
+    let mut z = DMatrix::<f64>::zeros(m, m);
+    for i in 0..n {
+        for j in 0..n {
+            z[(i, j)] = a0[i][j];
+        }
+        z[(i, n)] = a0[i][MAX_NODES];
+        z[(i, n + 1)] = (a1[i][MAX_NODES] - a0[i][MAX_NODES]) / len;
+    }
+    z[(n + 1, n)] = 1.0;
+    let phi = (z * seg.h).exp();
+    let mut e = [[0.0; COLS]; MAX_NODES];
+    let mut c0 = [0.0; MAX_NODES];
+    let mut c1 = [0.0; MAX_NODES];
+    for i in 0..n {
+        for j in 0..n {
+            e[i][j] = phi[(i, j)];
+        }
+        c0[i] = phi[(i, n)];
+        c1[i] = phi[(i, n + 1)] * seg.h;
+    }
+    (e, c0, c1)
+}
+
 /// Integrate from `y0` over the grid, calling `observe(step_index, t, y)`
 /// after every step. Returns the extremes, or the time the state stopped
 /// being finite.
@@ -164,11 +223,19 @@ pub fn integrate<F: FnMut(usize, f64, &[f64; MAX_NODES])>(
     let a_const = if constant { Some(aff.eval(&schedule.channels(0.0).signals())) } else { None };
     let mut index = 0;
     for seg in &grid.segments {
+        let exact = seg.exact.then(|| exact_map(aff, schedule, seg));
         for i in 0..seg.steps {
             let t = seg.t0 + seg.h * i as f64;
-            match &a_const {
-                Some(a) => rk4_step_matrices(a, a, a, n, seg.h, &mut y),
-                None => rk4_step(aff, schedule, seg.sched_seg, t, seg.h, &mut y),
+            match (&exact, &a_const) {
+                (Some((e, c0, c1)), _) => {
+                    let mut next = [0.0; MAX_NODES];
+                    for k in 0..n {
+                        next[k] = c0[k] + i as f64 * c1[k] + (0..n).map(|j| e[k][j] * y[j]).sum::<f64>();
+                    }
+                    y = next;
+                }
+                (None, Some(a)) => rk4_step_matrices(a, a, a, n, seg.h, &mut y),
+                (None, None) => rk4_step(aff, schedule, seg.sched_seg, t, seg.h, &mut y),
             }
             // The same formula as `TimeGrid::step_times` (and the GPU's).
             let t1 = seg.t0 + seg.h * (i + 1) as f64;

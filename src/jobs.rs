@@ -89,7 +89,7 @@ fn manifest(plan: &Plan, backend: &str, adapter: &str, extra: Vec<(&str, Value)>
     );
     m.insert("backend".into(), json!(backend));
     m.insert("adapter".into(), json!(adapter));
-    m.insert("integrator".into(), json!("rk4"));
+    m.insert("integrator".into(), json!(plan.case.simulation.integrator.name()));
     m.insert("dt_s".into(), json!(plan.dt));
     m.insert("steps".into(), json!(plan.steps()));
     m.insert("band_interval_s".into(), json!(plan.spec.band_interval_s));
@@ -265,7 +265,10 @@ pub fn run_sweep(plan: &Plan, backend: &dyn Backend, out: &Path, opts: RunOption
             ),
         ),
         ("backend".to_string(), format!("{} ({adapter})", backend.name())),
-        ("integrator".to_string(), format!("RK4, dt = {} s, {} steps", plan.dt, plan.steps())),
+        (
+            "integrator".to_string(),
+            format!("{}, dt = {} s, {} steps", plan.case.simulation.integrator.name(), plan.dt, plan.steps()),
+        ),
         ("wall time".to_string(), format!("{:.2} s ({vsps:.3e} variant-steps/s)", outcome.wall_s)),
     ];
     let extra = vec![
@@ -403,7 +406,10 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<RunReport> {
             ),
         ),
         ("backend".to_string(), format!("{backend} ({adapter})")),
-        ("integrator".to_string(), format!("RK4, dt = {} s, {} steps", plan.dt, plan.steps())),
+        (
+            "integrator".to_string(),
+            format!("{}, dt = {} s, {} steps", plan.case.simulation.integrator.name(), plan.dt, plan.steps()),
+        ),
         ("wall time".to_string(), format!("{wall:.2} s summed over {n} shards")),
     ];
     let stats = write_complete(&dir, &plan, &rows, &bands, &info)?;

@@ -95,7 +95,7 @@ pub fn manifest_base(case: &Case, command: &str) -> Map<String, Value> {
 /// The manifest of `simulate`.
 pub fn simulate_manifest(case: &Case, sim: &Simulation, wall_s: f64) -> String {
     let mut m = manifest_base(case, "simulate");
-    m.insert("integrator".into(), json!("rk4"));
+    m.insert("integrator".into(), json!(case.simulation.integrator.name()));
     m.insert("dt_s".into(), json!(sim.dt_s));
     m.insert("stable_step_s".into(), json!(sim.stable_step_s));
     m.insert("steps".into(), json!(sim.steps));

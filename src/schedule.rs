@@ -151,6 +151,16 @@ impl Schedule {
         self.channels_on(self.segment(t), t)
     }
 
+    /// Whether the Jacobian is constant on knot segment `seg`: the flow and
+    /// pressure channels do not move there (the ambient and load-share
+    /// channels only shift the constant term, linearly in time).
+    pub fn jacobian_constant_on(&self, seg: usize) -> bool {
+        if seg + 1 >= self.time_s.len() {
+            return true;
+        }
+        self.omega_frac[seg] == self.omega_frac[seg + 1] && self.p_high_frac[seg] == self.p_high_frac[seg + 1]
+    }
+
     /// The knot times inside (0, t_end), where the integrator must land a
     /// step so that RK4 keeps its order across the kinks of the schedule.
     pub fn breakpoints(&self, t_end: f64) -> Vec<f64> {

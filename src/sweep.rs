@@ -155,7 +155,7 @@ impl Plan {
                 auto_step(stable, case.simulation.output_interval_s.min(case.simulation.t_end_s))
             }
         };
-        let grid = TimeGrid::new(&case.schedule, case.simulation.t_end_s, dt);
+        let grid = case.grid_with(dt);
         let band_steps = grid.sample_steps(spec.band_interval_s);
         let times = grid.step_times();
         let mut band_times = vec![0.0];

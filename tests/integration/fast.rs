@@ -70,3 +70,35 @@ fn every_instruction_set_gives_the_same_bits() {
     eha_sweep::fast::FORCE_PORTABLE.store(false, Ordering::Relaxed);
     assert_eq!(native, portable, "simd level {}", eha_sweep::fast::simd_level());
 }
+
+#[test]
+fn exact_integrator_agrees_with_fine_rk4() {
+    // integrator = "exact": the exponential map at the output resolution on
+    // constant-Jacobian stretches, RK4 on ramps. Against RK4 at a quarter of
+    // the automatic step, on the reference case and on the mission.
+    for (file, tol) in [("tests/fixtures/small-sweep.toml", 1e-6), ("sweeps/certification-hot-day.toml", 1e-6)] {
+        let mut fine = plan(file, 9);
+        let mut case = fine.case.clone();
+        case.simulation.dt_s = Some(fine.dt / 4.0);
+        fine = Plan::new(case.clone(), fine.spec.clone(), Shard::WHOLE).unwrap();
+        case.simulation.integrator = eha_sweep::case::Integrator::Exact;
+        case.simulation.dt_s = None;
+        let exact = Plan::new(case, fine.spec.clone(), Shard::WHOLE).unwrap();
+        assert!(exact.steps() * 10 < fine.steps(), "{file}: exact {} steps, rk4 {}", exact.steps(), fine.steps());
+        let a = outputs(&exact, &CpuBackend);
+        let b = outputs(&fine, &ReferenceBackend);
+        let c = outputs(&exact, &ReferenceBackend);
+        for v in 0..a.len() {
+            for k in 0..8 {
+                assert!(
+                    (a[v].last[k] - b[v].last[k]).abs() < tol,
+                    "{file} variant {v} node {k}: {} vs {}",
+                    a[v].last[k],
+                    b[v].last[k]
+                );
+                // The reference integrator steps exact stretches the same way.
+                assert!((a[v].last[k] - c[v].last[k]).abs() < 1e-9);
+            }
+        }
+    }
+}

@@ -95,7 +95,8 @@ fn a_failing_chunk_is_retried_then_computed_on_the_cpu() {
     let rep = run_sweep(&plan, &flaky, &dir.path().join("f"), opts).unwrap();
     assert_eq!(rep.fallback_chunks.len(), 1, "{:?}", rep.fallback_chunks);
     assert!(rep.fallback_chunks[0].contains("device lost (injected)"));
-    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("f/manifest.json")).unwrap()).unwrap();
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("f/manifest.json")).unwrap()).unwrap();
     assert_eq!(m["fallback_chunks"].as_array().unwrap().len(), 1);
     assert!(m["fallback_chunks"][0].as_str().unwrap().contains("computed on the cpu backend"));
     // The results are those of a clean CPU run.
@@ -126,9 +127,22 @@ fn toml_value() -> impl Strategy<Value = String> {
 fn toml_key() -> impl Strategy<Value = String> {
     let mut keys: Vec<String> = eha_sweep::params::SPECS.iter().map(|s| s.key.to_string()).collect();
     keys.extend(
-        ["t_end_s", "dt_s", "samples", "seed", "method", "time_s", "omega_frac", "pump_outlet", "dist", "name", "base", "x"]
-            .iter()
-            .map(|s| s.to_string()),
+        [
+            "t_end_s",
+            "dt_s",
+            "samples",
+            "seed",
+            "method",
+            "time_s",
+            "omega_frac",
+            "pump_outlet",
+            "dist",
+            "name",
+            "base",
+            "x",
+        ]
+        .iter()
+        .map(|s| s.to_string()),
     );
     proptest::sample::select(keys)
 }
@@ -168,9 +182,8 @@ proptest! {
 #[test]
 fn bad_inputs_table() {
     let reference = std::fs::read_to_string(root().join("sweeps/paper-fig6.toml")).unwrap();
-    let with_abs_base = |extra: &str| {
-        format!("base = {:?}\n{extra}\n", root().join("sweeps/paper-fig6.toml").display().to_string())
-    };
+    let with_abs_base =
+        |extra: &str| format!("base = {:?}\n{extra}\n", root().join("sweeps/paper-fig6.toml").display().to_string());
     let cases: Vec<(&str, String, Vec<&str>, i32, &str)> = vec![
         ("p_case above p_high", reference.replace("p_low = 0.15e6", "p_low = 0.15e6\np_case = 30e6"), vec![], 2, "parameters.p_case"),
         ("alpha_p too large", reference.replace("alpha_p = 6e-4", "alpha_p = 2e-3"), vec![], 2, "parameters.alpha_p"),
@@ -194,6 +207,8 @@ fn bad_inputs_table() {
         ("too many band samples", with_abs_base("[sweep]\nband_interval_s = 0.5"), vec!["run"], 2, "sweep.band_interval_s"),
         ("sample count beyond memory", with_abs_base("[sweep]\nsamples = 1000000000000"), vec!["run"], 2, "GiB"),
         ("negative seed", with_abs_base("[sweep]\nseed = -3"), vec!["run"], 2, "sweep.seed"),
+        ("unknown integrator", reference.replace("conventional = true", "conventional = true\nintegrator = \"euler\""), vec![], 2, "simulation.integrator"),
+        ("exact integrator on the gpu", reference.replace("conventional = true", "conventional = true\nintegrator = \"exact\""), vec!["run", "--backend", "gpu"], 2, "--backend"),
         ("verify tolerance zero", reference.clone(), vec!["verify", "--tolerance", "0"], 2, "--tolerance"),
         ("checkpoint interval negative", reference.clone(), vec!["run", "--checkpoint-every=-1"], 2, "--checkpoint-every"),
         ("chunk zero", reference.clone(), vec!["run", "--chunk", "0"], 2, "--chunk"),
