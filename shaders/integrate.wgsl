@@ -17,6 +17,11 @@ struct Dispatch {
     band_total: u32,
     n_limits: u32,
     row_stride: u32,
+    // First global step of the current stretch (the affine kernel's n = 0).
+    seg_first: u32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
     limit_node: array<vec4<u32>, 2>,
 }
 
@@ -71,6 +76,48 @@ fn non_finite(x: f32) -> bool {
     return (bitcast<u32>(x) & 0x7f800000u) == 0x7f800000u;
 }
 
+// Add the step's increment to the state (Kahan-compensated: the increment
+// is a thousandth of the state, so plain f32 addition would lose its low
+// digits every step), then track peaks, limit crossings and band samples
+// after global step i. Returns false if the state stopped being finite.
+fn advance(v: u32, i: u32, inc: ptr<function, array<f32, 8>>, y: ptr<function, array<f32, 8>>,
+           comp: ptr<function, array<f32, 8>>, st: ptr<function, VState>) -> bool {
+    let n = d.n_nodes;
+    var bad = false;
+    for (var k = 0u; k < n; k = k + 1u) {
+        let a = (*inc)[k] - (*comp)[k];
+        let t = (*y)[k] + a;
+        (*comp)[k] = (t - (*y)[k]) - a;
+        (*y)[k] = t;
+        bad = bad || non_finite(t);
+        if (t > (*st).peak[k]) {
+            (*st).peak[k] = t;
+            (*st).peak_step[k] = i + 1u;
+        }
+    }
+    if (bad) {
+        (*st).status = 1u;
+        (*st).fail_step = i + 1u;
+        return false;
+    }
+    for (var j = 0u; j < d.n_limits; j = j + 1u) {
+        let node = d.limit_node[j / 4u][j % 4u];
+        if ((*st).cross_step[j] == 0u && (*y)[node] > (*st).limit[j]) {
+            (*st).cross_step[j] = i + 1u;
+        }
+    }
+    if ((*st).next_band < d.band_total && band_steps[(*st).next_band] == i) {
+        let o = (v * d.band_total + (*st).next_band) * MAX_NODES;
+        for (var k = 0u; k < n; k = k + 1u) {
+            bands[o + k] = (*y)[k];
+        }
+        (*st).next_band = (*st).next_band + 1u;
+    }
+    return true;
+}
+
+// Classic RK4 on the sparse coefficients, for stretches where the schedule
+// moves the Jacobian.
 @compute @workgroup_size(WG)
 fn integrate(@builtin(global_invocation_id) gid: vec3<u32>) {
     let v = gid.x + gid.y * d.row_stride;
@@ -105,37 +152,60 @@ fn integrate(@builtin(global_invocation_id) gid: vec3<u32>) {
             tmp[k] = y[k] + h * k3[k];
         }
         deriv(v, base + 2u * SIGW, &tmp, &k4);
-        var bad = false;
+        var inc: array<f32, 8>;
         for (var k = 0u; k < n; k = k + 1u) {
-            // Kahan-compensated update: the increment is a thousandth of the
-            // state, so plain f32 addition would lose its low digits every step.
-            let inc = h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k]) - comp[k];
-            let t = y[k] + inc;
-            comp[k] = (t - y[k]) - inc;
-            y[k] = t;
-            bad = bad || non_finite(t);
-            if (t > st.peak[k]) {
-                st.peak[k] = t;
-                st.peak_step[k] = i + 1u;
-            }
+            inc[k] = h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k]);
         }
-        if (bad) {
-            st.status = 1u;
-            st.fail_step = i + 1u;
+        if (!advance(v, i, &inc, &y, &comp, &st)) {
             break;
         }
-        for (var j = 0u; j < d.n_limits; j = j + 1u) {
-            let node = d.limit_node[j / 4u][j % 4u];
-            if (st.cross_step[j] == 0u && y[node] > st.limit[j]) {
-                st.cross_step[j] = i + 1u;
+    }
+    st.y = y;
+    st.comp = comp;
+    state[v] = st;
+}
+
+// Where the Jacobian is constant one RK4 step is the affine map
+// y <- y + D y + c0 + n c1 (D = M - I, n the step within the stretch), from
+// src/fast.rs in f64. Here the binding `coef` holds, entry-major, the 64
+// entries of D, then c0, then c1 of every variant; they stay in private
+// memory for the whole dispatch.
+@compute @workgroup_size(WG)
+fn affine(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let v = gid.x + gid.y * d.row_stride;
+    if (v >= d.n_variants) {
+        return;
+    }
+    var st = state[v];
+    if (st.status != 0u) {
+        return;
+    }
+    let n = d.n_nodes;
+    let nv = d.n_variants;
+    var dm: array<f32, 64>;
+    var c0: array<f32, 8>;
+    var c1: array<f32, 8>;
+    for (var e = 0u; e < MAX_NODES * MAX_NODES; e = e + 1u) {
+        dm[e] = coef[e * nv + v];
+    }
+    for (var k = 0u; k < MAX_NODES; k = k + 1u) {
+        c0[k] = coef[(MAX_NODES * MAX_NODES + k) * nv + v];
+        c1[k] = coef[(MAX_NODES * MAX_NODES + MAX_NODES + k) * nv + v];
+    }
+    var y = st.y;
+    var comp = st.comp;
+    for (var i = d.step_begin; i < d.step_end; i = i + 1u) {
+        let nl = f32(i - d.seg_first);
+        var inc: array<f32, 8>;
+        for (var k = 0u; k < n; k = k + 1u) {
+            var a = c0[k] + nl * c1[k];
+            for (var j = 0u; j < n; j = j + 1u) {
+                a = a + dm[k * MAX_NODES + j] * y[j];
             }
+            inc[k] = a;
         }
-        if (st.next_band < d.band_total && band_steps[st.next_band] == i) {
-            let o = (v * d.band_total + st.next_band) * MAX_NODES;
-            for (var k = 0u; k < n; k = k + 1u) {
-                bands[o + k] = y[k];
-            }
-            st.next_band = st.next_band + 1u;
+        if (!advance(v, i, &inc, &y, &comp, &st)) {
+            break;
         }
     }
     st.y = y;

@@ -63,9 +63,20 @@ fn exact_step_map(aff: &Affine, job: &ChunkJob, seg: &Segment) -> StepMap {
 }
 
 fn step_map(aff: &Affine, job: &ChunkJob, seg: &Segment) -> StepMap {
+    let (m, c0, c1) = rk4_step_map(aff, job.schedule, seg);
+    StepMap { m, c0, c1 }
+}
+
+/// The RK4 step of a constant-Jacobian stretch as an affine map
+/// `y <- M y + c0 + n c1`, found by applying `integrate::rk4_step` to zero
+/// and to the unit vectors (so it is RK4, not a second copy of it).
+pub type StepMapParts = ([[f64; MAX_NODES]; MAX_NODES], [f64; MAX_NODES], [f64; MAX_NODES]);
+
+/// See [`StepMapParts`].
+pub fn rk4_step_map(aff: &Affine, schedule: &crate::schedule::Schedule, seg: &Segment) -> StepMapParts {
     let step = |y: [f64; MAX_NODES], t: f64| {
         let mut y = y;
-        rk4_step(aff, job.schedule, seg.sched_seg, t, seg.h, &mut y);
+        rk4_step(aff, schedule, seg.sched_seg, t, seg.h, &mut y);
         y
     };
     let zero = [0.0; MAX_NODES];
@@ -84,7 +95,7 @@ fn step_map(aff: &Affine, job: &ChunkJob, seg: &Segment) -> StepMap {
             m[k][j] = col[k] - c0[k];
         }
     }
-    StepMap { m, c0, c1 }
+    (m, c0, c1)
 }
 
 /// The portable inner loop (AVX2 and baseline; the AVX-512 kernel below

@@ -54,6 +54,8 @@ pub struct DispatchUniform {
     pub band_total: u32,
     pub n_limits: u32,
     pub row_stride: u32,
+    pub seg_first: u32,
+    pub pad: [u32; 3],
     pub limit_node: [[u32; 4]; 2],
 }
 
@@ -73,7 +75,7 @@ pub struct VState {
     pub pad: u32,
 }
 
-const _: () = assert!(std::mem::size_of::<DispatchUniform>() == 64);
+const _: () = assert!(std::mem::size_of::<DispatchUniform>() == 80);
 const _: () = assert!(std::mem::size_of::<VState>() == 208);
 
 /// Why the GPU could not be used.
@@ -114,6 +116,7 @@ pub struct GpuContext {
     device: wgpu::Device,
     queue: wgpu::Queue,
     pipeline: wgpu::ComputePipeline,
+    affine_pipeline: wgpu::ComputePipeline,
     layout: wgpu::BindGroupLayout,
     info: wgpu::AdapterInfo,
     limits: wgpu::Limits,
@@ -204,18 +207,22 @@ impl GpuContext {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
-        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some("integrate"),
-            layout: Some(&pl),
-            module: &module,
-            entry_point: Some("integrate"),
-            compilation_options: wgpu::PipelineCompilationOptions {
-                constants: &[("WG", WORKGROUP as f64)],
-                ..Default::default()
-            },
-            cache: None,
-        });
-        GpuContext { device, queue, pipeline, layout, info, limits, lost }
+        let make = |entry: &str| {
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(entry),
+                layout: Some(&pl),
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants: &[("WG", WORKGROUP as f64)],
+                    ..Default::default()
+                },
+                cache: None,
+            })
+        };
+        let pipeline = make("integrate");
+        let affine_pipeline = make("affine");
+        GpuContext { device, queue, pipeline, affine_pipeline, layout, info, limits, lost }
     }
 
     /// The adapter in words.
@@ -318,47 +325,81 @@ impl GpuContext {
             band_total: band_total as u32,
             n_limits: job.limits.len() as u32,
             row_stride: gx * WORKGROUP,
+            seg_first: 0,
+            pad: [0; 3],
             limit_node,
         };
-        // Long horizons go in several submissions, sized from the measured
-        // rate so that each takes about TARGET_SUBMISSION_S.
         // Mesa's llvmpipe and lavapipe end a shader invocation's loops after
         // 65535 loop iterations in total (measured here: the reference case
         // stopped after 296 steps of about 221 iterations each). Software
-        // adapters get fewer steps per dispatch: per step the shader runs
-        // 4 x (zeroing + entries) deriv iterations, 4 node loops, the limit
-        // loop and the step loop itself.
-        let per_step = 4 * (MAX_NODES + pack.pattern.len()) + 4 * MAX_NODES + job.limits.len() + 8;
-        let max_steps = if is_hardware(&self.info) { usize::MAX } else { (60_000 / per_step).max(1) };
-        let mut per_submit = (2_000_000 / nv.max(1)).clamp(1, steps.max(1)).min(max_steps);
-        let mut done = 0;
-        while done < steps {
-            let end = (done + per_submit).min(steps);
-            u.step_begin = done as u32;
-            u.step_end = end as u32;
-            self.queue.write_buffer(&uniform, 0, bytemuck::bytes_of(&u));
-            let scope = dev.push_error_scope(wgpu::ErrorFilter::Validation);
-            let t = Instant::now();
-            let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("integrate") });
-            {
-                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                    label: Some("integrate"),
-                    timestamp_writes: None,
+        // adapters get fewer steps per dispatch: per step the RK4 kernel
+        // runs 4 x (zeroing + entries) deriv iterations and 4 node loops,
+        // the affine kernel an 8 x 8 product; both the bookkeeping loops.
+        let keep = 2 * MAX_NODES + job.limits.len() + 8;
+        let rk4_iters = 4 * (MAX_NODES + pack.pattern.len()) + 4 * MAX_NODES + keep;
+        let affine_iters = MAX_NODES * MAX_NODES + MAX_NODES + keep;
+        let cap = |iters: usize| if is_hardware(&self.info) { usize::MAX } else { (60_000 / iters).max(1) };
+        // Long horizons go in several submissions, sized from the measured
+        // rate so that each takes about TARGET_SUBMISSION_S.
+        let first_guess = (2_000_000 / nv.max(1)).max(1);
+        let mut per_submit = [first_guess.min(cap(rk4_iters)), first_guess.min(cap(affine_iters))];
+        let mut step0 = 0usize;
+        for seg in &job.grid.segments {
+            let (kind, pipeline, group) = if job.schedule.jacobian_constant_on(seg.sched_seg) {
+                // The stretch's step maps, in f64 on the shifted systems.
+                let maps = step_maps(&pack.shifted, job.schedule, seg);
+                let buf = buf_init("maps", bytemuck::cast_slice(&maps), ro);
+                let g = dev.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some("affine"),
+                    layout: &self.layout,
+                    entries: &[
+                        wgpu::BindGroupEntry { binding: 0, resource: uniform.as_entire_binding() },
+                        wgpu::BindGroupEntry { binding: 1, resource: pattern.as_entire_binding() },
+                        wgpu::BindGroupEntry { binding: 2, resource: buf.as_entire_binding() },
+                        wgpu::BindGroupEntry { binding: 3, resource: sigtab.as_entire_binding() },
+                        wgpu::BindGroupEntry { binding: 4, resource: band_steps.as_entire_binding() },
+                        wgpu::BindGroupEntry { binding: 5, resource: state.as_entire_binding() },
+                        wgpu::BindGroupEntry { binding: 6, resource: bands.as_entire_binding() },
+                    ],
                 });
-                pass.set_pipeline(&self.pipeline);
-                pass.set_bind_group(0, &bind, &[]);
-                pass.dispatch_workgroups(gx, gy, 1);
+                (1, &self.affine_pipeline, Some(g))
+            } else {
+                (0, &self.pipeline, None)
+            };
+            let group = group.as_ref().unwrap_or(&bind);
+            let cap_k = cap(if kind == 1 { affine_iters } else { rk4_iters });
+            let seg_end = step0 + seg.steps;
+            let mut done = step0;
+            while done < seg_end {
+                let end = (done + per_submit[kind].clamp(1, seg.steps)).min(seg_end);
+                u.step_begin = done as u32;
+                u.step_end = end as u32;
+                u.seg_first = step0 as u32;
+                self.queue.write_buffer(&uniform, 0, bytemuck::bytes_of(&u));
+                let scope = dev.push_error_scope(wgpu::ErrorFilter::Validation);
+                let t = Instant::now();
+                let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("integrate") });
+                {
+                    let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                        label: Some("integrate"),
+                        timestamp_writes: None,
+                    });
+                    pass.set_pipeline(pipeline);
+                    pass.set_bind_group(0, group, &[]);
+                    pass.dispatch_workgroups(gx, gy, 1);
+                }
+                self.queue.submit([enc.finish()]);
+                if let Some(e) = pollster::block_on(scope.pop()) {
+                    return Err(format!("GPU validation error: {e}"));
+                }
+                dev.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| format!("GPU poll failed: {e}"))?;
+                self.check_lost()?;
+                let dt = t.elapsed().as_secs_f64().max(1e-4);
+                let rate = (end - done) as f64 / dt;
+                per_submit[kind] = ((rate * TARGET_SUBMISSION_S) as usize).clamp(1, steps.max(1)).min(cap_k);
+                done = end;
             }
-            self.queue.submit([enc.finish()]);
-            if let Some(e) = pollster::block_on(scope.pop()) {
-                return Err(format!("GPU validation error: {e}"));
-            }
-            dev.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| format!("GPU poll failed: {e}"))?;
-            self.check_lost()?;
-            let dt = t.elapsed().as_secs_f64().max(1e-4);
-            let rate = (end - done) as f64 / dt;
-            per_submit = ((rate * TARGET_SUBMISSION_S) as usize).clamp(1, steps.max(1)).min(max_steps);
-            done = end;
+            step0 = seg_end;
         }
         let state_out: Vec<VState> = self.read_back(&state, (nv * std::mem::size_of::<VState>()) as u64)?;
         let bands_out: Vec<f32> = if band_total > 0 { self.read_back(&bands, band_bytes)? } else { Vec::new() };
@@ -396,6 +437,8 @@ impl GpuContext {
 
 /// A job packed for the shader.
 struct Pack {
+    /// The systems on the rise above each variant's reference (f64).
+    shifted: Vec<Affine>,
     pattern: Vec<u32>,
     coef: Vec<f32>,
     state: Vec<VState>,
@@ -438,8 +481,29 @@ impl Pack {
                 st
             })
             .collect();
-        Pack { pattern, coef, state, t_ref: job.t0.to_vec() }
+        Pack { shifted, pattern, coef, state, t_ref: job.t0.to_vec() }
     }
+}
+
+/// The affine kernel's coefficients of one stretch, entry-major: the 64
+/// entries of `D = M - I`, then `c0`, then `c1` of every variant, from the
+/// RK4 step map of `crate::fast` (f64, then cast).
+fn step_maps(systems: &[Affine], schedule: &crate::schedule::Schedule, seg: &crate::integrate::Segment) -> Vec<f32> {
+    let nv = systems.len();
+    let per = MAX_NODES * MAX_NODES + 2 * MAX_NODES;
+    let mut out = vec![0f32; per * nv];
+    for (v, a) in systems.iter().enumerate() {
+        let (m, c0, c1) = crate::fast::rk4_step_map(a, schedule, seg);
+        for k in 0..MAX_NODES {
+            for j in 0..MAX_NODES {
+                let d = m[k][j] - if j == k { 1.0 } else { 0.0 };
+                out[(k * MAX_NODES + j) * nv + v] = d as f32;
+            }
+            out[(MAX_NODES * MAX_NODES + k) * nv + v] = c0[k] as f32;
+            out[(MAX_NODES * MAX_NODES + MAX_NODES + k) * nv + v] = c1[k] as f32;
+        }
+    }
+    out
 }
 
 /// The stage signals of every step of the grid, with the step in the last
