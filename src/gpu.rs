@@ -295,19 +295,24 @@ impl GpuContext {
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let bind = dev.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("integrate"),
-            layout: &self.layout,
-            entries: &[
-                wgpu::BindGroupEntry { binding: 0, resource: uniform.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 1, resource: pattern.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 2, resource: coef.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 3, resource: sigtab.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 4, resource: band_steps.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 5, resource: state.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 6, resource: bands.as_entire_binding() },
-            ],
-        });
+        // One layout, two coefficient buffers: the sparse RK4 coefficients,
+        // or a stretch's step maps for the affine kernel.
+        let bind_with = |coef: &wgpu::Buffer, label: &str| {
+            dev.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(label),
+                layout: &self.layout,
+                entries: &[
+                    wgpu::BindGroupEntry { binding: 0, resource: uniform.as_entire_binding() },
+                    wgpu::BindGroupEntry { binding: 1, resource: pattern.as_entire_binding() },
+                    wgpu::BindGroupEntry { binding: 2, resource: coef.as_entire_binding() },
+                    wgpu::BindGroupEntry { binding: 3, resource: sigtab.as_entire_binding() },
+                    wgpu::BindGroupEntry { binding: 4, resource: band_steps.as_entire_binding() },
+                    wgpu::BindGroupEntry { binding: 5, resource: state.as_entire_binding() },
+                    wgpu::BindGroupEntry { binding: 6, resource: bands.as_entire_binding() },
+                ],
+            })
+        };
+        let bind = bind_with(&coef, "integrate");
         let groups = (nv as u32).div_ceil(WORKGROUP);
         let max_x = self.limits.max_compute_workgroups_per_dimension.max(1);
         let gx = groups.min(max_x);
@@ -349,19 +354,7 @@ impl GpuContext {
                 // The stretch's step maps, in f64 on the shifted systems.
                 let maps = step_maps(&pack.shifted, job.schedule, seg);
                 let buf = buf_init("maps", bytemuck::cast_slice(&maps), ro);
-                let g = dev.create_bind_group(&wgpu::BindGroupDescriptor {
-                    label: Some("affine"),
-                    layout: &self.layout,
-                    entries: &[
-                        wgpu::BindGroupEntry { binding: 0, resource: uniform.as_entire_binding() },
-                        wgpu::BindGroupEntry { binding: 1, resource: pattern.as_entire_binding() },
-                        wgpu::BindGroupEntry { binding: 2, resource: buf.as_entire_binding() },
-                        wgpu::BindGroupEntry { binding: 3, resource: sigtab.as_entire_binding() },
-                        wgpu::BindGroupEntry { binding: 4, resource: band_steps.as_entire_binding() },
-                        wgpu::BindGroupEntry { binding: 5, resource: state.as_entire_binding() },
-                        wgpu::BindGroupEntry { binding: 6, resource: bands.as_entire_binding() },
-                    ],
-                });
+                let g = bind_with(&buf, "affine");
                 (1, &self.affine_pipeline, Some(g))
             } else {
                 (0, &self.pipeline, None)

@@ -252,25 +252,11 @@ pub fn run_sweep(plan: &Plan, backend: &dyn Backend, out: &Path, opts: RunOption
     let steps = plan.steps() as f64 * (outcome.rows.len() - resumed_rows) as f64;
     let vsps = steps / outcome.wall_s.max(1e-9);
     let adapter = backend.adapter();
-    let info = vec![
-        ("sweep file".to_string(), plan.case.file.clone()),
-        (
-            "method, samples, seed".to_string(),
-            format!(
-                "{}, {} ({} runs), {}",
-                plan.spec.method.name(),
-                plan.spec.samples,
-                plan.total_runs(),
-                plan.spec.seed
-            ),
-        ),
-        ("backend".to_string(), format!("{} ({adapter})", backend.name())),
-        (
-            "integrator".to_string(),
-            format!("{}, dt = {} s, {} steps", plan.case.simulation.integrator.name(), plan.dt, plan.steps()),
-        ),
-        ("wall time".to_string(), format!("{:.2} s ({vsps:.3e} variant-steps/s)", outcome.wall_s)),
-    ];
+    let info = run_info(
+        plan,
+        &format!("{} ({adapter})", backend.name()),
+        format!("{:.2} s ({vsps:.3e} variant-steps/s)", outcome.wall_s),
+    );
     let extra = vec![
         ("wall_time_s", json!(outcome.wall_s)),
         ("variant_steps_per_s", json!(vsps)),
@@ -307,6 +293,24 @@ pub fn run_sweep(plan: &Plan, backend: &dyn Backend, out: &Path, opts: RunOption
         variant_steps_per_s: vsps,
         fallback_chunks: outcome.fallback_chunks,
     })
+}
+
+/// The "Run" table of `report.html`.
+fn run_info(plan: &Plan, backend: &str, wall: String) -> Vec<(String, String)> {
+    let sp = &plan.spec;
+    vec![
+        ("sweep file".to_string(), plan.case.file.clone()),
+        (
+            "method, samples, seed".to_string(),
+            format!("{}, {} ({} runs), {}", sp.method.name(), sp.samples, plan.total_runs(), sp.seed),
+        ),
+        ("backend".to_string(), backend.to_string()),
+        (
+            "integrator".to_string(),
+            format!("{}, dt = {} s, {} steps", plan.case.simulation.integrator.name(), plan.dt, plan.steps()),
+        ),
+        ("wall time".to_string(), wall),
+    ]
 }
 
 fn with_files<'a>(mut extra: Vec<(&'a str, Value)>, files: &[&str]) -> Vec<(&'a str, Value)> {
@@ -393,25 +397,7 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<RunReport> {
     let adapter = first["adapter"].as_str().unwrap_or("").to_string();
     let failed = rows.iter().filter(|r| r.failure.is_some()).count();
     let vsps = plan.steps() as f64 * rows.len() as f64 / wall.max(1e-9);
-    let info = vec![
-        ("sweep file".to_string(), plan.case.file.clone()),
-        (
-            "method, samples, seed".to_string(),
-            format!(
-                "{}, {} ({} runs), {}",
-                plan.spec.method.name(),
-                plan.spec.samples,
-                plan.total_runs(),
-                plan.spec.seed
-            ),
-        ),
-        ("backend".to_string(), format!("{backend} ({adapter})")),
-        (
-            "integrator".to_string(),
-            format!("{}, dt = {} s, {} steps", plan.case.simulation.integrator.name(), plan.dt, plan.steps()),
-        ),
-        ("wall time".to_string(), format!("{wall:.2} s summed over {n} shards")),
-    ];
+    let info = run_info(&plan, &format!("{backend} ({adapter})"), format!("{wall:.2} s summed over {n} shards"));
     let stats = write_complete(&dir, &plan, &rows, &bands, &info)?;
     let fallback: Vec<Value> =
         shards.iter().flat_map(|(_, m)| m["fallback_chunks"].as_array().cloned().unwrap_or_default()).collect();

@@ -128,17 +128,23 @@ pub struct OutputDir {
 }
 
 impl OutputDir {
-    /// Prepare to write `target`. An existing `target` is an error unless
-    /// `force`, in which case it is replaced at commit.
-    pub fn create(target: &Path, force: bool) -> Result<OutputDir, OutputError> {
+    /// The target's name and parent folder, after the `--force` check.
+    fn locate(target: &Path, force: bool) -> Result<(String, PathBuf), OutputError> {
         if target.exists() && !force {
             return Err(OutputError::Exists(target.to_path_buf()));
         }
-        let name = target.file_name().and_then(|s| s.to_str()).unwrap_or("results");
+        let name = target.file_name().and_then(|s| s.to_str()).unwrap_or("results").to_string();
         let parent = match target.parent() {
             Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
             _ => PathBuf::from("."),
         };
+        Ok((name, parent))
+    }
+
+    /// Prepare to write `target`. An existing `target` is an error unless
+    /// `force`, in which case it is replaced at commit.
+    pub fn create(target: &Path, force: bool) -> Result<OutputDir, OutputError> {
+        let (name, parent) = OutputDir::locate(target, force)?;
         std::fs::create_dir_all(&parent).map_err(|e| OutputError::Io(parent.clone(), e))?;
         let staging = parent.join(format!(".{name}.incomplete-{}", std::process::id()));
         if staging.exists() {
@@ -154,14 +160,7 @@ impl OutputDir {
     /// `resume` the existing staging folder is reused (an error if there is
     /// none); without it an old one is removed.
     pub fn resumable(target: &Path, force: bool, resume: bool) -> Result<OutputDir, OutputError> {
-        if target.exists() && !force {
-            return Err(OutputError::Exists(target.to_path_buf()));
-        }
-        let name = target.file_name().and_then(|s| s.to_str()).unwrap_or("results");
-        let parent = match target.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-            _ => PathBuf::from("."),
-        };
+        let (name, parent) = OutputDir::locate(target, force)?;
         let staging = parent.join(format!(".{name}.incomplete"));
         if resume {
             if !staging.join("checkpoint.json").exists() {
