@@ -473,12 +473,12 @@ fn cmd_bench(
     if failed > 0 {
         println!("{failed} variants failed");
     }
+    println!("integrator: {}, dt = {} s", plan.case.simulation.integrator.name(), plan.dt);
     println!(
-        "variant_steps_per_s={vsps:.4e} backend={} adapter={:?} variants={} steps={steps} wall_s={wall:.3} integrator={}",
+        "variant_steps_per_s={vsps:.4e} backend={} adapter={:?} variants={} steps={steps} wall_s={wall:.3}",
         backend.name(),
         backend.adapter(),
         plan.total_runs(),
-        plan.case.simulation.integrator.name()
     );
     Ok(())
 }

@@ -126,6 +126,7 @@ impl Plan {
         }
         let range = shard.range(total);
         let file = case.file.clone();
+        check_memory(&file, &spec, range.len())?;
         // Every draw in range, in parallel; the first bad one by index.
         let bad = (0..total).into_par_iter().find_first(|&i| {
             let p = variant_params(&case.params, &spec, &design, i);
@@ -178,6 +179,39 @@ impl Plan {
     pub fn steps(&self) -> usize {
         self.grid.steps()
     }
+}
+
+/// Bytes one variant's row takes in memory until the statistics are done.
+pub fn row_bytes(spec: &SweepSpec) -> usize {
+    std::mem::size_of::<Row>() + 8 * (spec.uncertain.len() + spec.limits.len()) + 32
+}
+
+/// Memory the machine can give (Linux: MemAvailable), if known.
+fn available_memory() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Refuse a shard whose rows would not fit in memory, saying how much it
+/// would need (the rows stay in memory for the statistics).
+fn check_memory(file: &str, spec: &SweepSpec, runs: usize) -> Result<(), InputError> {
+    let need = runs as u64 * row_bytes(spec) as u64 + (256 << 20);
+    if let Some(avail) = available_memory() {
+        if need > avail {
+            return Err(InputError::new(
+                file,
+                "sweep.samples (or --samples)",
+                format!(
+                    "{runs} runs need about {:.1} GiB for their rows, more than the {:.1} GiB available; split the sweep with --shard K/N",
+                    need as f64 / (1u64 << 30) as f64,
+                    avail as f64 / (1u64 << 30) as f64
+                ),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// The nominal parameters with run `i`'s draws applied.

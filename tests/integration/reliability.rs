@@ -206,6 +206,7 @@ fn bad_inputs_table() {
         ("failed fraction above one", with_abs_base("[sweep]\nmax_failed_fraction = 2"), vec!["run"], 2, "sweep.max_failed_fraction"),
         ("too many band samples", with_abs_base("[sweep]\nband_interval_s = 0.5"), vec!["run"], 2, "sweep.band_interval_s"),
         ("sample count beyond memory", with_abs_base("[sweep]\nsamples = 1000000000000"), vec!["run"], 2, "GiB"),
+        ("sample count beyond this machine's memory", with_abs_base("[sweep]\nsamples = 90000000"), vec!["run"], 2, "GiB available"),
         ("negative seed", with_abs_base("[sweep]\nseed = -3"), vec!["run"], 2, "sweep.seed"),
         ("unknown integrator", reference.replace("conventional = true", "conventional = true\nintegrator = \"euler\""), vec![], 2, "simulation.integrator"),
         ("exact integrator on the gpu", reference.replace("conventional = true", "conventional = true\nintegrator = \"exact\""), vec!["run", "--backend", "gpu"], 2, "--backend"),
