@@ -21,8 +21,21 @@ use wgpu::util::DeviceExt;
 pub const SIGW: usize = 8;
 /// Most limits a GPU run tracks crossing times for.
 pub const MAX_LIMITS: usize = 8;
-/// Workgroup size, passed to the shader as a pipeline-overridable constant.
+/// Workgroup size on adapters without a better-known choice, passed to the
+/// shader as a pipeline-overridable constant.
 pub const WORKGROUP: u32 = 64;
+
+/// The workgroup size for an adapter: 256 on discrete GPUs (a multiple of
+/// NVIDIA's 32-wide warps and AMD's 64-wide wavefronts, enough resident
+/// threads per multiprocessor to hide memory latency), 64 elsewhere
+/// (integrated GPUs, software rasterisers), never above the device limit.
+pub fn workgroup_size(info: &wgpu::AdapterInfo, limits: &wgpu::Limits) -> u32 {
+    let want = match info.device_type {
+        wgpu::DeviceType::DiscreteGpu => 256,
+        _ => WORKGROUP,
+    };
+    want.min(limits.max_compute_workgroup_size_x).min(limits.max_compute_invocations_per_workgroup).max(1)
+}
 /// Wall time one submission should take (s), well under desktop watchdogs.
 pub const TARGET_SUBMISSION_S: f64 = 0.25;
 
@@ -121,6 +134,8 @@ pub struct GpuContext {
     info: wgpu::AdapterInfo,
     limits: wgpu::Limits,
     lost: Arc<Mutex<Option<String>>>,
+    /// Workgroup size the pipelines were built with.
+    wg: u32,
 }
 
 impl GpuContext {
@@ -207,6 +222,7 @@ impl GpuContext {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
+        let wg = workgroup_size(&info, &limits);
         let make = |entry: &str| {
             device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                 label: Some(entry),
@@ -214,7 +230,7 @@ impl GpuContext {
                 module: &module,
                 entry_point: Some(entry),
                 compilation_options: wgpu::PipelineCompilationOptions {
-                    constants: &[("WG", WORKGROUP as f64)],
+                    constants: &[("WG", wg as f64)],
                     ..Default::default()
                 },
                 cache: None,
@@ -222,12 +238,15 @@ impl GpuContext {
         };
         let pipeline = make("integrate");
         let affine_pipeline = make("affine");
-        GpuContext { device, queue, pipeline, affine_pipeline, layout, info, limits, lost }
+        GpuContext { device, queue, pipeline, affine_pipeline, layout, info, limits, lost, wg }
     }
 
     /// The adapter in words.
     pub fn describe(&self) -> String {
-        format!("{} ({:?}, {:?}, {})", self.info.name, self.info.backend, self.info.device_type, self.info.driver)
+        format!(
+            "{} ({:?}, {:?}, {}, workgroup {})",
+            self.info.name, self.info.backend, self.info.device_type, self.info.driver, self.wg
+        )
     }
 
     pub fn info(&self) -> &wgpu::AdapterInfo {
@@ -313,7 +332,7 @@ impl GpuContext {
             })
         };
         let bind = bind_with(&coef, "integrate");
-        let groups = (nv as u32).div_ceil(WORKGROUP);
+        let groups = (nv as u32).div_ceil(self.wg);
         let max_x = self.limits.max_compute_workgroups_per_dimension.max(1);
         let gx = groups.min(max_x);
         let gy = groups.div_ceil(gx);
@@ -329,7 +348,7 @@ impl GpuContext {
             step_end: 0,
             band_total: band_total as u32,
             n_limits: job.limits.len() as u32,
-            row_stride: gx * WORKGROUP,
+            row_stride: gx * self.wg,
             seg_first: 0,
             pad: [0; 3],
             limit_node,
