@@ -172,6 +172,8 @@ pub fn run_sweep(plan: &Plan, backend: &dyn Backend, out: &Path, opts: RunOption
     let print = fingerprint(plan, backend);
     let mut resumed_rows = 0;
     let mut earlier_fallback: Vec<String> = Vec::new();
+    // The band file of the latest checkpoint.
+    let mut last_bands: Option<String> = None;
     let resume = if opts.resume {
         let cp_path = dir.path().join("checkpoint.json");
         let cp: Value = serde_json::from_str(&std::fs::read_to_string(&cp_path)?)
@@ -193,7 +195,9 @@ pub fn run_sweep(plan: &Plan, backend: &dyn Backend, out: &Path, opts: RunOption
         if rows.len() as u64 != cp["rows"].as_u64().unwrap_or(u64::MAX) {
             bail!("{}: the checkpoint and variants.csv disagree; run without --resume", dir.path().display());
         }
-        let mut bf = std::fs::File::open(dir.path().join("bands.bin"))?;
+        let bands_name = cp["bands"].as_str().unwrap_or("bands.bin").to_string();
+        let mut bf = std::fs::File::open(dir.path().join(&bands_name))?;
+        last_bands = Some(bands_name);
         let bands = Bands::read_from(&mut bf).map_err(anyhow::Error::msg)?;
         earlier_fallback = cp["fallback_chunks"]
             .as_array()
@@ -227,12 +231,19 @@ pub fn run_sweep(plan: &Plan, backend: &dyn Backend, out: &Path, opts: RunOption
             if last_cp.elapsed().as_secs_f64() >= opts.checkpoint_every_s && rows_done < plan.range.len() {
                 csv.flush()?;
                 let bytes = csv.get_ref().metadata()?.len();
+                // The bands of this checkpoint go to a file of their own, named
+                // in the checkpoint: a kill between the two writes leaves the
+                // previous checkpoint and its own bands intact.
                 let mut buf = Vec::new();
                 bands.write_to(&mut buf)?;
-                dir.write_atomic("bands.bin", buf).map_err(std::io::Error::other)?;
+                let bands_name = format!("bands-{rows_done}.bin");
+                dir.write_atomic(&bands_name, buf).map_err(std::io::Error::other)?;
                 let all_fallback: Vec<&String> = earlier_fallback.iter().chain(fallback).collect();
-                let cp = json!({"fingerprint": print, "rows": rows_done, "csv_bytes": bytes, "fallback_chunks": all_fallback});
+                let cp = json!({"fingerprint": print, "rows": rows_done, "csv_bytes": bytes, "bands": bands_name, "fallback_chunks": all_fallback});
                 dir.write_atomic("checkpoint.json", cp.to_string()).map_err(std::io::Error::other)?;
+                if let Some(old) = last_bands.replace(bands_name) {
+                    let _ = std::fs::remove_file(dir.path().join(old));
+                }
                 last_cp = Instant::now();
             }
             Ok(())
@@ -245,8 +256,9 @@ pub fn run_sweep(plan: &Plan, backend: &dyn Backend, out: &Path, opts: RunOption
     let mut outcome = outcome;
     earlier_fallback.append(&mut outcome.fallback_chunks);
     outcome.fallback_chunks = earlier_fallback;
-    for f in ["checkpoint.json", "bands.bin"] {
-        let _ = std::fs::remove_file(dir.path().join(f));
+    let _ = std::fs::remove_file(dir.path().join("checkpoint.json"));
+    if let Some(b) = last_bands {
+        let _ = std::fs::remove_file(dir.path().join(b));
     }
     let failed = outcome.rows.iter().filter(|r| r.failure.is_some()).count();
     let steps = plan.steps() as f64 * (outcome.rows.len() - resumed_rows) as f64;
