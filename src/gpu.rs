@@ -462,7 +462,8 @@ impl Pack {
     fn new(job: &ChunkJob) -> Pack {
         let nv = job.systems.len();
         let n = job.systems[0].n;
-        let shifted: Vec<Affine> = job.systems.iter().zip(job.t0).map(|(a, &t)| a.shifted(t)).collect();
+        use rayon::prelude::*;
+        let shifted: Vec<Affine> = job.systems.par_iter().zip(job.t0.par_iter()).map(|(a, &t)| a.shifted(t)).collect();
         // Slots that are non-zero in any variant (the same for every variant
         // of a model, but taken from the data, not assumed).
         let mut slots = Vec::new();
@@ -501,11 +502,15 @@ impl Pack {
 /// entries of `D = M - I`, then `c0`, then `c1` of every variant, from the
 /// RK4 step map of `crate::fast` (f64, then cast).
 fn step_maps(systems: &[Affine], schedule: &crate::schedule::Schedule, seg: &crate::integrate::Segment) -> Vec<f32> {
+    use rayon::prelude::*;
     let nv = systems.len();
     let per = MAX_NODES * MAX_NODES + 2 * MAX_NODES;
+    // The maps in parallel (nine RK4 steps per variant: on a fast GPU this,
+    // not the shader, would otherwise bound the rate), then transposed.
+    let maps: Vec<crate::fast::StepMapParts> =
+        systems.par_iter().map(|a| crate::fast::rk4_step_map(a, schedule, seg)).collect();
     let mut out = vec![0f32; per * nv];
-    for (v, a) in systems.iter().enumerate() {
-        let (m, c0, c1) = crate::fast::rk4_step_map(a, schedule, seg);
+    for (v, (m, c0, c1)) in maps.iter().enumerate() {
         for k in 0..MAX_NODES {
             for j in 0..MAX_NODES {
                 let d = m[k][j] - if j == k { 1.0 } else { 0.0 };
