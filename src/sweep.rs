@@ -278,55 +278,29 @@ pub fn run_plan_from(
     let chunk = chunk.unwrap_or_else(|| backend.chunk_size(plan.band_steps.len())).max(1);
     let mut lo = plan.range.start + rows_all.len();
     progress(rows_all.len() as u64);
-    while lo < plan.range.end {
+    // The next chunk is assembled and checked on the CPU while the backend
+    // integrates the current one (a GPU then waits less for its input).
+    let mut next = (lo < plan.range.end).then(|| prepare(plan, lo, (lo + chunk).min(plan.range.end)));
+    while let Some(prep) = next.take() {
         let hi = (lo + chunk).min(plan.range.end);
-        // Assemble each variant, and check its stability at the common step.
-        let prepared: Vec<(Params, Affine, Option<Failure>)> = (lo..hi)
-            .into_par_iter()
-            .map(|i| {
-                let p = plan.params(i);
-                let aff = Affine::eha(&p);
-                let failure = if plan.case.simulation.dt_s.is_some() {
-                    crate::integrate::check_step(&aff, &plan.case.schedule, plan.case.simulation.t_end_s, plan.dt)
-                        .err()
-                        .map(|s| format!("unstable step: dt {} s > largest stable step {:.4} s", plan.dt, s))
-                } else {
-                    None
-                };
-                (p, aff, failure)
-            })
-            .collect();
-        let run_idx: Vec<usize> = (0..prepared.len()).filter(|&v| prepared[v].2.is_none()).collect();
-        let systems: Vec<Affine> = run_idx.iter().map(|&v| prepared[v].1.clone()).collect();
-        let t0: Vec<f64> = run_idx.iter().map(|&v| to_kelvin(prepared[v].0.T_0)).collect();
         let job = ChunkJob {
-            systems: &systems,
-            t0: &t0,
+            systems: &prep.systems,
+            t0: &prep.t0,
             schedule: &plan.case.schedule,
             grid: &plan.grid,
             band_steps: &plan.band_steps,
             limits: &plan.limits_k,
         };
-        let outputs = match backend.run(&job) {
-            Ok(o) if o.len() == systems.len() => o,
-            first => {
-                // One retry on the same backend, then the CPU.
-                let why = match first {
-                    Err(e) => e.to_string(),
-                    Ok(o) => format!("{} returned {} results for {} variants", backend.name(), o.len(), systems.len()),
-                };
-                match backend.run(&job) {
-                    Ok(o) if o.len() == systems.len() => o,
-                    _ => {
-                        fallback_chunks.push(format!("runs {lo}..{hi}: {why}; computed on the cpu backend"));
-                        CpuBackend.run(&job).map_err(anyhow::Error::from)?
-                    }
-                }
-            }
-        };
+        let (result, following) = rayon::join(
+            || run_with_fallback(backend, &job, lo, hi),
+            || (hi < plan.range.end).then(|| prepare(plan, hi, (hi + chunk).min(plan.range.end))),
+        );
+        next = following;
+        let (outputs, note) = result?;
+        fallback_chunks.extend(note);
         let mut out_iter = outputs.into_iter();
         let mut chunk_rows = Vec::with_capacity(hi - lo);
-        for (v, (p, _, failure)) in prepared.into_iter().enumerate() {
+        for (v, (p, failure)) in prep.params.iter().zip(prep.failures).enumerate() {
             let i = lo + v;
             let sampled: Vec<f64> = plan.spec.uncertain.iter().map(|u| p.get(&u.key).unwrap()).collect();
             let row = match failure {
@@ -344,6 +318,68 @@ pub fn run_plan_from(
         lo = hi;
     }
     Ok(Outcome { rows: rows_all, bands, fallback_chunks, wall_s: start.elapsed().as_secs_f64() })
+}
+
+/// One chunk assembled for a backend: every variant's parameters and
+/// failure (an unstable step), and the systems of those that run.
+struct Prepared {
+    params: Vec<Params>,
+    failures: Vec<Option<Failure>>,
+    systems: Vec<Affine>,
+    t0: Vec<f64>,
+}
+
+/// Assemble runs `lo..hi` and check each one's stability at the common step.
+fn prepare(plan: &Plan, lo: usize, hi: usize) -> Prepared {
+    let each: Vec<(Params, Affine, Option<Failure>)> = (lo..hi)
+        .into_par_iter()
+        .map(|i| {
+            let p = plan.params(i);
+            let aff = Affine::eha(&p);
+            let failure = if plan.case.simulation.dt_s.is_some() {
+                crate::integrate::check_step(&aff, &plan.case.schedule, plan.case.simulation.t_end_s, plan.dt)
+                    .err()
+                    .map(|s| format!("unstable step: dt {} s > largest stable step {:.4} s", plan.dt, s))
+            } else {
+                None
+            };
+            (p, aff, failure)
+        })
+        .collect();
+    let mut out = Prepared { params: Vec::new(), failures: Vec::new(), systems: Vec::new(), t0: Vec::new() };
+    for (p, aff, failure) in each {
+        if failure.is_none() {
+            out.systems.push(aff);
+            out.t0.push(to_kelvin(p.T_0));
+        }
+        out.params.push(p);
+        out.failures.push(failure);
+    }
+    out
+}
+
+/// Run a chunk on `backend`; on failure (an error, or a wrong number of
+/// results) retry once, then compute it on the CPU. Returns the outputs and,
+/// for a fallback, the note the manifest records.
+fn run_with_fallback(
+    backend: &dyn Backend,
+    job: &ChunkJob,
+    lo: usize,
+    hi: usize,
+) -> Result<(Vec<VariantOutput>, Option<String>), anyhow::Error> {
+    let n = job.systems.len();
+    let why = match backend.run(job) {
+        Ok(o) if o.len() == n => return Ok((o, None)),
+        Err(e) => e.to_string(),
+        Ok(o) => format!("{} returned {} results for {n} variants", backend.name(), o.len()),
+    };
+    match backend.run(job) {
+        Ok(o) if o.len() == n => Ok((o, None)),
+        _ => {
+            let note = format!("runs {lo}..{hi}: {why}; computed on the cpu backend");
+            Ok((CpuBackend.run(job).map_err(anyhow::Error::from)?, Some(note)))
+        }
+    }
 }
 
 fn failed_row(i: usize, sampled: Vec<f64>, limits: usize, why: String) -> Row {
