@@ -106,10 +106,6 @@ impl Case {
 
     /// Parse and check case text; `file` names it in errors.
     pub fn parse(file: &str, text: &str) -> Result<Case, InputError> {
-        Case::parse_table(file, text)
-    }
-
-    fn parse_table(file: &str, text: &str) -> Result<Case, InputError> {
         let own = parse_toml(file, text)?;
         Section::new(file, "", &own).only(TOP_KEYS)?;
         // `base = "other.toml"`: start from that case (checked as a case of
@@ -235,7 +231,7 @@ fn base_table(file: &str, base: &str, depth: usize) -> Result<Table, InputError>
     // Check the base as a case of its own, so that its errors name it.
     let mut check = table.clone();
     check.remove("base");
-    Case::parse_table(&shown, &toml::to_string(&check).unwrap_or_default())?;
+    Case::parse(&shown, &toml::to_string(&check).unwrap_or_default())?;
     Ok(table)
 }
 

@@ -39,22 +39,18 @@ struct Block {
     cross: [Lanes; MAX_NODES],
 }
 
-/// One variant's affine step map on a stretch.
-#[derive(Clone, Copy)]
-struct StepMap {
-    m: [[f64; MAX_NODES]; MAX_NODES],
-    c0: [f64; MAX_NODES],
-    c1: [f64; MAX_NODES],
+/// One variant's step on a constant-Jacobian stretch as an affine map
+/// `y <- M y + c0 + n c1` (n the step within the stretch).
+#[derive(Clone, Copy, Debug)]
+pub struct StepMap {
+    pub m: [[f64; MAX_NODES]; MAX_NODES],
+    pub c0: [f64; MAX_NODES],
+    pub c1: [f64; MAX_NODES],
 }
 
-/// Whether the Jacobian is constant on this grid segment (the flow and
-/// pressure channels do not move).
-pub fn is_affine_segment(job: &ChunkJob, seg: &Segment) -> bool {
-    job.schedule.jacobian_constant_on(seg.sched_seg)
-}
-
-fn exact_step_map(aff: &Affine, job: &ChunkJob, seg: &Segment) -> StepMap {
-    let (e, c0, c1) = crate::integrate::exact_map(aff, job.schedule, seg);
+/// The exact exponential map of an `exact` stretch (`integrate::exact_map`).
+pub fn exact_step_map(aff: &Affine, schedule: &crate::schedule::Schedule, seg: &Segment) -> StepMap {
+    let (e, c0, c1) = crate::integrate::exact_map(aff, schedule, seg);
     let mut m = [[0.0; MAX_NODES]; MAX_NODES];
     for k in 0..MAX_NODES {
         m[k].copy_from_slice(&e[k][..MAX_NODES]);
@@ -62,18 +58,10 @@ fn exact_step_map(aff: &Affine, job: &ChunkJob, seg: &Segment) -> StepMap {
     StepMap { m, c0, c1 }
 }
 
-fn step_map(aff: &Affine, job: &ChunkJob, seg: &Segment) -> StepMap {
-    let (m, c0, c1) = rk4_step_map(aff, job.schedule, seg);
-    StepMap { m, c0, c1 }
-}
-
-/// The RK4 step of a constant-Jacobian stretch as an affine map
-/// `y <- M y + c0 + n c1`, found by applying `integrate::rk4_step` to zero
-/// and to the unit vectors (so it is RK4, not a second copy of it).
-pub type StepMapParts = ([[f64; MAX_NODES]; MAX_NODES], [f64; MAX_NODES], [f64; MAX_NODES]);
-
-/// See [`StepMapParts`].
-pub fn rk4_step_map(aff: &Affine, schedule: &crate::schedule::Schedule, seg: &Segment) -> StepMapParts {
+/// The RK4 step of a constant-Jacobian stretch as a [`StepMap`], found by
+/// applying `integrate::rk4_step` to zero and to the unit vectors (so it is
+/// RK4, not a second copy of it).
+pub fn rk4_step_map(aff: &Affine, schedule: &crate::schedule::Schedule, seg: &Segment) -> StepMap {
     let step = |y: [f64; MAX_NODES], t: f64| {
         let mut y = y;
         rk4_step(aff, schedule, seg.sched_seg, t, seg.h, &mut y);
@@ -95,7 +83,7 @@ pub fn rk4_step_map(aff: &Affine, schedule: &crate::schedule::Schedule, seg: &Se
             m[k][j] = col[k] - c0[k];
         }
     }
-    (m, c0, c1)
+    StepMap { m, c0, c1 }
 }
 
 /// The portable inner loop (AVX2 and baseline; the AVX-512 kernel below
@@ -116,7 +104,7 @@ fn affine_steps(
     let mut y = b.y;
     let mut peak = b.peak;
     let mut pstep = b.peak_step;
-    let any_limit = limit_nodes.iter().any(|&k| k < MAX_NODES);
+    let any_limit = !limit_nodes.is_empty();
     for s in 0..steps {
         let nl = n_local0 + s as f64;
         let idx = (first + s + 1) as f64;
@@ -336,14 +324,14 @@ pub fn run_block(job: &ChunkJob, vars: &[usize], times: &[f64]) -> Vec<VariantOu
     for seg in &job.grid.segments {
         let seg_first = step_index;
         let seg_end = step_index + seg.steps as u64;
-        if seg.exact || is_affine_segment(job, seg) {
+        if seg.exact || job.schedule.jacobian_constant_on(seg.sched_seg) {
             let maps: Vec<StepMap> = lane_var
                 .iter()
                 .map(|&v| {
                     if seg.exact {
-                        exact_step_map(&job.systems[v], job, seg)
+                        exact_step_map(&job.systems[v], job.schedule, seg)
                     } else {
-                        step_map(&job.systems[v], job, seg)
+                        rk4_step_map(&job.systems[v], job.schedule, seg)
                     }
                 })
                 .collect();

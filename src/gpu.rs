@@ -507,17 +507,17 @@ fn step_maps(systems: &[Affine], schedule: &crate::schedule::Schedule, seg: &cra
     let per = MAX_NODES * MAX_NODES + 2 * MAX_NODES;
     // The maps in parallel (nine RK4 steps per variant: on a fast GPU this,
     // not the shader, would otherwise bound the rate), then transposed.
-    let maps: Vec<crate::fast::StepMapParts> =
+    let maps: Vec<crate::fast::StepMap> =
         systems.par_iter().map(|a| crate::fast::rk4_step_map(a, schedule, seg)).collect();
     let mut out = vec![0f32; per * nv];
-    for (v, (m, c0, c1)) in maps.iter().enumerate() {
+    for (v, map) in maps.iter().enumerate() {
         for k in 0..MAX_NODES {
             for j in 0..MAX_NODES {
-                let d = m[k][j] - if j == k { 1.0 } else { 0.0 };
+                let d = map.m[k][j] - if j == k { 1.0 } else { 0.0 };
                 out[(k * MAX_NODES + j) * nv + v] = d as f32;
             }
-            out[(MAX_NODES * MAX_NODES + k) * nv + v] = c0[k] as f32;
-            out[(MAX_NODES * MAX_NODES + MAX_NODES + k) * nv + v] = c1[k] as f32;
+            out[(MAX_NODES * MAX_NODES + k) * nv + v] = map.c0[k] as f32;
+            out[(MAX_NODES * MAX_NODES + MAX_NODES + k) * nv + v] = map.c1[k] as f32;
         }
     }
     out

@@ -302,22 +302,26 @@ pub fn stable_step_matrix(a: &Matrix, n: usize) -> f64 {
     eigenvalues(a, n).into_iter().map(stable_step_for).fold(f64::INFINITY, f64::min)
 }
 
-/// The largest stable RK4 step over the whole schedule up to `t_end`,
-/// evaluated at every knot and segment midpoint. Only the flow, pressure
+/// The effective matrices at every knot and segment midpoint up to
+/// `t_end` where a stability bound is evaluated. Only the flow, pressure
 /// and ramp channels enter the matrix (the others shift the constant term),
-/// so points that share them are evaluated once.
-pub fn stable_step(aff: &Affine, schedule: &Schedule, t_end: f64) -> f64 {
+/// so points that share them give one matrix.
+fn probe_matrices(aff: &Affine, schedule: &Schedule, t_end: f64) -> Vec<Matrix> {
     let mut seen: Vec<[u64; 3]> = Vec::new();
-    let mut h = f64::INFINITY;
+    let mut out = Vec::new();
     for ch in schedule.probe_points(t_end) {
         let key = [ch.omega_frac.to_bits(), ch.p_high_frac.to_bits(), ch.dp_frac_dt.to_bits()];
-        if seen.contains(&key) {
-            continue;
+        if !seen.contains(&key) {
+            seen.push(key);
+            out.push(aff.eval(&ch.signals()));
         }
-        seen.push(key);
-        h = h.min(stable_step_matrix(&aff.eval(&ch.signals()), aff.n));
     }
-    h
+    out
+}
+
+/// The largest stable RK4 step over the whole schedule up to `t_end`.
+pub fn stable_step(aff: &Affine, schedule: &Schedule, t_end: f64) -> f64 {
+    probe_matrices(aff, schedule, t_end).iter().map(|a| stable_step_matrix(a, aff.n)).fold(f64::INFINITY, f64::min)
 }
 
 /// Whether `dt` is a stable RK4 step over the schedule: `Ok`, or the
@@ -325,14 +329,8 @@ pub fn stable_step(aff: &Affine, schedule: &Schedule, t_end: f64) -> f64 {
 /// evaluation of `R` per eigenvalue (the stable steps along each
 /// eigenvalue's ray form one interval from 0 for these dissipative systems).
 pub fn check_step(aff: &Affine, schedule: &Schedule, t_end: f64, dt: f64) -> Result<(), f64> {
-    let mut seen: Vec<[u64; 3]> = Vec::new();
-    for ch in schedule.probe_points(t_end) {
-        let key = [ch.omega_frac.to_bits(), ch.p_high_frac.to_bits(), ch.dp_frac_dt.to_bits()];
-        if seen.contains(&key) {
-            continue;
-        }
-        seen.push(key);
-        let ev = eigenvalues(&aff.eval(&ch.signals()), aff.n);
+    for a in probe_matrices(aff, schedule, t_end) {
+        let ev = eigenvalues(&a, aff.n);
         if ev.iter().any(|&l| l.re < 0.0 && rk4_amplification_sq(l * dt) > 1.0 + 1e-12) {
             return Err(stable_step(aff, schedule, t_end));
         }
