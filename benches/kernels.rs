@@ -4,12 +4,12 @@
 //! Throughput is reported in variant-steps.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use eha_sweep::backend::{Backend, ChunkJob, CpuBackend};
+use eha_sweep::engine::{Backend, ChunkJob, CpuBackend};
+use eha_sweep::input::reference::paper_fig6;
 use eha_sweep::integrate::{stable_step, TimeGrid};
+use eha_sweep::model::params::to_kelvin;
+use eha_sweep::model::schedule::Schedule;
 use eha_sweep::model::Affine;
-use eha_sweep::params::to_kelvin;
-use eha_sweep::reference::paper_fig6;
-use eha_sweep::schedule::Schedule;
 
 fn systems(n: usize) -> Vec<Affine> {
     (0..n)
@@ -39,14 +39,14 @@ fn kernels(c: &mut Criterion) {
     g.throughput(Throughput::Elements(steps * 8));
     g.bench_function("cpu_block_8_variants", |b| {
         let times = grid.step_times();
-        b.iter(|| eha_sweep::fast::run_block(&job, &[0, 1, 2, 3, 4, 5, 6, 7], &times))
+        b.iter(|| eha_sweep::engine::cpu::run_block(&job, &[0, 1, 2, 3, 4, 5, 6, 7], &times))
     });
     g.throughput(Throughput::Elements(steps));
     g.bench_function("cpu_reference_1_variant", |b| b.iter(|| CpuBackend::run_one(&job, 0)));
     g.throughput(Throughput::Elements(steps * sys.len() as u64));
     g.bench_function("cpu_backend_256_variants", |b| b.iter(|| CpuBackend.run(&job).unwrap()));
-    if let Ok(ctx) = eha_sweep::gpu::GpuContext::new(true) {
-        let gpu = eha_sweep::gpu::GpuBackend::new(ctx);
+    if let Ok(ctx) = eha_sweep::engine::gpu::GpuContext::new(true) {
+        let gpu = eha_sweep::engine::gpu::GpuBackend::new(ctx);
         g.throughput(Throughput::Elements(short.steps() as u64 * sys.len() as u64));
         g.bench_function("gpu_256_variants_60s", |b| b.iter(|| gpu.run(&short_job).unwrap()));
     }

@@ -4,35 +4,26 @@
 
 //! eha-sweep: thermal certification sweeps of electro-hydrostatic actuators.
 //!
-//! The library holds all the work; the `eha-sweep` binary is a thin shell.
-//! - [`params`]: the parameter table of MODEL.md.
-//! - [`schedule`]: piecewise-linear operating schedules and their signals.
-//! - [`model`]: the node equations, assembled into an affine system.
-//! - [`integrate`]: RK4, its stability bound, the steady-state solve.
-//! - [`case`]: case files, parsed and checked.
-//! - [`simulate`], [`calibrate`]: the single-case jobs.
-//! - [`output`], [`plot`]: pure exporters.
+//! The modules follow the pipeline, and each depends only on those above
+//! it (docs/DESIGN.md has the map; a test checks the order):
+//! - [`model`]: parameters, schedules and the node equations, assembled
+//!   into an affine system.
+//! - [`input`]: case and sweep files, parsed and checked.
+//! - [`sampling`]: distributions and the designs that draw variants.
+//! - [`integrate`]: RK4, its step maps and stability bound, the steady state.
+//! - [`engine`]: the plan of a sweep, the driver, and the backends that
+//!   integrate chunks of variants (CPU kernel, reference, GPU).
+//! - [`stats`]: statistics of the rows and bands a run produced.
+//! - [`io`]: exporters (CSV, figures, report, manifest) and the results folder.
+//! - [`jobs`]: what each subcommand does, from a checked input to a folder.
+//! - [`cli`]: the command line.
 
-pub mod backend;
-pub mod bands;
-pub mod calibrate;
-pub mod case;
 pub mod cli;
-pub mod fast;
-pub mod gpu;
+pub mod engine;
 pub mod input;
 pub mod integrate;
+pub mod io;
 pub mod jobs;
 pub mod model;
-pub mod output;
-pub mod params;
-pub mod plot;
-pub mod reference;
-pub mod report;
 pub mod sampling;
-pub mod schedule;
-pub mod sensitivity;
-pub mod simulate;
 pub mod stats;
-pub mod sweep;
-pub mod sweep_spec;

@@ -2,7 +2,7 @@
 //! and files exist.
 
 use crate::common::root;
-use eha_sweep::params::SPECS;
+use eha_sweep::model::params::SPECS;
 
 #[test]
 fn every_parameter_is_documented() {
@@ -40,8 +40,8 @@ fn every_committed_sweep_parses() {
     for e in std::fs::read_dir(root().join("sweeps")).unwrap() {
         let p = e.unwrap().path();
         if p.extension().and_then(|s| s.to_str()) == Some("toml") {
-            let case = eha_sweep::case::Case::load(&p).unwrap_or_else(|e| panic!("{e}"));
-            eha_sweep::sweep_spec::SweepSpec::parse(&case).unwrap_or_else(|e| panic!("{e}"));
+            let case = eha_sweep::input::case::Case::load(&p).unwrap_or_else(|e| panic!("{e}"));
+            eha_sweep::input::sweep::SweepSpec::parse(&case).unwrap_or_else(|e| panic!("{e}"));
         }
     }
 }

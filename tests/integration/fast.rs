@@ -2,10 +2,10 @@
 //! constant operating point and on a mission with ramps, any block padding,
 //! and the same bits on every instruction set.
 
-use eha_sweep::backend::{Backend, ChunkJob, CpuBackend, ReferenceBackend, VariantOutput};
-use eha_sweep::jobs::{load_sweep, Overrides};
+use eha_sweep::engine::driver::{Plan, Shard};
+use eha_sweep::engine::{Backend, ChunkJob, CpuBackend, ReferenceBackend, VariantOutput};
+use eha_sweep::jobs::sweep::{load_sweep, Overrides};
 use eha_sweep::model::Affine;
-use eha_sweep::sweep::{Plan, Shard};
 
 fn plan(file: &str, samples: u64) -> Plan {
     let path = crate::common::root().join(file);
@@ -16,7 +16,7 @@ fn plan(file: &str, samples: u64) -> Plan {
 fn outputs(plan: &Plan, backend: &dyn Backend) -> Vec<VariantOutput> {
     let n = plan.total_runs();
     let systems: Vec<Affine> = (0..n).map(|i| Affine::eha(&plan.params(i))).collect();
-    let t0: Vec<f64> = (0..n).map(|i| eha_sweep::params::to_kelvin(plan.params(i).T_0)).collect();
+    let t0: Vec<f64> = (0..n).map(|i| eha_sweep::model::params::to_kelvin(plan.params(i).T_0)).collect();
     let job = ChunkJob {
         systems: &systems,
         t0: &t0,
@@ -65,10 +65,10 @@ fn every_instruction_set_gives_the_same_bits() {
     use std::sync::atomic::Ordering;
     let p = plan("tests/fixtures/small-sweep.toml", 16);
     let native = outputs(&p, &CpuBackend);
-    eha_sweep::fast::FORCE_PORTABLE.store(true, Ordering::Relaxed);
+    eha_sweep::engine::cpu::FORCE_PORTABLE.store(true, Ordering::Relaxed);
     let portable = outputs(&p, &CpuBackend);
-    eha_sweep::fast::FORCE_PORTABLE.store(false, Ordering::Relaxed);
-    assert_eq!(native, portable, "simd level {}", eha_sweep::fast::simd_level());
+    eha_sweep::engine::cpu::FORCE_PORTABLE.store(false, Ordering::Relaxed);
+    assert_eq!(native, portable, "simd level {}", eha_sweep::engine::cpu::simd_level());
 }
 
 #[test]
@@ -81,7 +81,7 @@ fn exact_integrator_agrees_with_fine_rk4() {
         let mut case = fine.case.clone();
         case.simulation.dt_s = Some(fine.dt / 4.0);
         fine = Plan::new(case.clone(), fine.spec.clone(), Shard::WHOLE).unwrap();
-        case.simulation.integrator = eha_sweep::case::Integrator::Exact;
+        case.simulation.integrator = eha_sweep::input::case::Integrator::Exact;
         case.simulation.dt_s = None;
         let exact = Plan::new(case, fine.spec.clone(), Shard::WHOLE).unwrap();
         assert!(exact.steps() * 10 < fine.steps(), "{file}: exact {} steps, rk4 {}", exact.steps(), fine.steps());

@@ -3,13 +3,13 @@
 //! chunk boundaries, both models. With `CI` set and no adapter, these tests
 //! fail; elsewhere they say that they were skipped.
 
-use eha_sweep::backend::{Backend, ChunkJob, CpuBackend, VariantOutput};
-use eha_sweep::gpu::{GpuBackend, GpuContext};
+use eha_sweep::engine::gpu::{GpuBackend, GpuContext};
+use eha_sweep::engine::{Backend, ChunkJob, CpuBackend, VariantOutput};
+use eha_sweep::input::reference::paper_fig6;
 use eha_sweep::integrate::TimeGrid;
+use eha_sweep::model::params::to_kelvin;
+use eha_sweep::model::schedule::{sig, Channels, Schedule, NSIG};
 use eha_sweep::model::{Affine, ModelKind, COLS, MAX_NODES};
-use eha_sweep::params::to_kelvin;
-use eha_sweep::reference::paper_fig6;
-use eha_sweep::schedule::{sig, Channels, Schedule, NSIG};
 use std::sync::OnceLock;
 
 /// The shared GPU backend, or None (skipped) outside CI.
@@ -163,9 +163,10 @@ fn mission_sweep_matches_the_cpu_variant_by_variant() {
     let Some(g) = gpu() else { return };
     let path = crate::common::root().join("sweeps/certification-hot-day.toml");
     let (case, spec) =
-        eha_sweep::jobs::load_sweep(&path, &eha_sweep::jobs::Overrides { samples: Some(40), seed: None }).unwrap();
-    let plan = eha_sweep::sweep::Plan::new(case, spec, eha_sweep::sweep::Shard::WHOLE).unwrap();
-    let (cols, mismatched, _, _) = eha_sweep::jobs::verify(&plan, g, &CpuBackend).unwrap();
+        eha_sweep::jobs::sweep::load_sweep(&path, &eha_sweep::jobs::sweep::Overrides { samples: Some(40), seed: None })
+            .unwrap();
+    let plan = eha_sweep::engine::driver::Plan::new(case, spec, eha_sweep::engine::driver::Shard::WHOLE).unwrap();
+    let (cols, mismatched, _, _) = eha_sweep::jobs::sweep::verify(&plan, g, &CpuBackend).unwrap();
     assert_eq!(mismatched, 0);
     for c in cols.iter().filter(|c| c.checked) {
         assert!(c.max_abs < 0.05, "{}: {} K at variant {}", c.column, c.max_abs, c.variant);
@@ -176,7 +177,7 @@ fn mission_sweep_matches_the_cpu_variant_by_variant() {
 fn shader_structs_match_the_rust_layout() {
     // Offsets and sizes of the WGSL structs, from naga's own layout of the
     // shader, against the #[repr(C)] Rust structs.
-    let module = naga::front::wgsl::parse_str(&eha_sweep::gpu::shader_source()).expect("the shader parses");
+    let module = naga::front::wgsl::parse_str(&eha_sweep::engine::gpu::shader_source()).expect("the shader parses");
     let find = |name: &str| {
         module
             .types
@@ -186,8 +187,8 @@ fn shader_structs_match_the_rust_layout() {
             .unwrap_or_else(|| panic!("no struct {name}"))
     };
     use std::mem::{offset_of, size_of};
-    type V = eha_sweep::gpu::VState;
-    type D = eha_sweep::gpu::DispatchUniform;
+    type V = eha_sweep::engine::gpu::VState;
+    type D = eha_sweep::engine::gpu::DispatchUniform;
     // (struct, size, [(member, offset)])
     type Layout = (&'static str, usize, Vec<(&'static str, usize)>);
     let cases: Vec<Layout> = vec![

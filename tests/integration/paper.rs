@@ -1,10 +1,10 @@
 //! The reproduction of the seed paper's Fig. 6 and Fig. 8.
 
 use crate::common::{root, run_in, scratch};
-use eha_sweep::calibrate::calibrate;
+use eha_sweep::input::reference::paper_fig6_case;
+use eha_sweep::jobs::calibrate::calibrate;
+use eha_sweep::jobs::simulate::simulate;
 use eha_sweep::model::eha::*;
-use eha_sweep::reference::paper_fig6_case;
-use eha_sweep::simulate::simulate;
 
 #[test]
 fn reproduces_fig6_and_fig8() {

@@ -1,11 +1,11 @@
 //! Tests that fail if the physics breaks: energy balance, steady state,
 //! convergence order, stability bound, limiting cases.
 
+use eha_sweep::input::reference::paper_fig6;
 use eha_sweep::integrate::{integrate, stable_step, steady_state, TimeGrid};
+use eha_sweep::model::params::{to_kelvin, Params};
+use eha_sweep::model::schedule::{Channels, Schedule};
 use eha_sweep::model::{eha_power_balance, Affine, ModelKind, MAX_NODES};
-use eha_sweep::params::{to_kelvin, Params};
-use eha_sweep::reference::paper_fig6;
-use eha_sweep::schedule::{Channels, Schedule};
 use proptest::prelude::*;
 
 fn y0(p: &Params, n: usize) -> [f64; MAX_NODES] {

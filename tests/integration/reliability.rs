@@ -2,9 +2,9 @@
 //! failing backend chunk, a fuzzed parser, and a table of bad inputs.
 
 use crate::common::{root, run_in, scratch, stderr};
-use eha_sweep::backend::{Backend, BackendError, ChunkJob, CpuBackend, VariantOutput};
-use eha_sweep::jobs::{load_sweep, run_sweep, Overrides, RunOptions};
-use eha_sweep::sweep::{Plan, Shard};
+use eha_sweep::engine::driver::{Plan, Shard};
+use eha_sweep::engine::{Backend, BackendError, ChunkJob, CpuBackend, VariantOutput};
+use eha_sweep::jobs::sweep::{load_sweep, run_sweep, Overrides, RunOptions};
 use proptest::prelude::*;
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -125,7 +125,7 @@ fn toml_value() -> impl Strategy<Value = String> {
 }
 
 fn toml_key() -> impl Strategy<Value = String> {
-    let mut keys: Vec<String> = eha_sweep::params::SPECS.iter().map(|s| s.key.to_string()).collect();
+    let mut keys: Vec<String> = eha_sweep::model::params::SPECS.iter().map(|s| s.key.to_string()).collect();
     keys.extend(
         [
             "t_end_s",
@@ -160,7 +160,7 @@ proptest! {
         junk in "\\PC{0,40}",
         keep_reference in any::<bool>(),
     ) {
-        let mut text = if keep_reference { eha_sweep::reference::PAPER_FIG6_TOML.to_string() } else { String::new() };
+        let mut text = if keep_reference { eha_sweep::input::reference::PAPER_FIG6_TOML.to_string() } else { String::new() };
         for (head, kvs) in &sections {
             text.push('\n');
             text.push_str(head);
@@ -170,8 +170,8 @@ proptest! {
             }
         }
         for t in [text.clone(), format!("{text}\n{junk}")] {
-            if let Ok(case) = eha_sweep::case::Case::parse("fuzz.toml", &t) {
-                let _ = eha_sweep::sweep_spec::SweepSpec::parse(&case);
+            if let Ok(case) = eha_sweep::input::case::Case::parse("fuzz.toml", &t) {
+                let _ = eha_sweep::input::sweep::SweepSpec::parse(&case);
             }
         }
     }

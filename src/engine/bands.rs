@@ -44,7 +44,7 @@ impl Bands {
     pub fn add(&mut self, values_k: &[f32]) {
         debug_assert_eq!(values_k.len(), self.samples * self.nodes);
         for (i, &v) in values_k.iter().enumerate() {
-            let (b, clipped) = Bands::bin(v as f64 - crate::params::KELVIN_OFFSET);
+            let (b, clipped) = Bands::bin(v as f64 - crate::model::params::KELVIN_OFFSET);
             self.counts[i * BINS + b] += 1;
             self.clipped += clipped as u64;
         }
@@ -152,7 +152,7 @@ mod tests {
         for i in 0..1000 {
             let c = 50.0 + (i as f64) * 0.037;
             all.push(c);
-            let k = (c + crate::params::KELVIN_OFFSET) as f32;
+            let k = (c + crate::model::params::KELVIN_OFFSET) as f32;
             if i % 2 == 0 {
                 a.add(&[k]);
             } else {

@@ -3,6 +3,10 @@
 //! TOML) and what is allowed, and an unknown key suggests the closest valid
 //! one.
 
+pub mod case;
+pub mod reference;
+pub mod sweep;
+
 use std::fmt;
 use toml::{Table, Value};
 

@@ -3,13 +3,13 @@
 //! figures and `report.html`. Pure functions of the rows and the bands, so
 //! an unsharded run and a merge of its shards write the same bytes.
 
-use crate::bands::Bands;
+use crate::engine::bands::Bands;
+use crate::engine::driver::{Plan, Row};
+use crate::io::plot::{self, Band, Bars, HLine, Item, Panel};
 use crate::model::EHA_NODES;
-use crate::plot::{self, Band, Bars, HLine, Item, Panel};
 use crate::sampling::Method;
-use crate::sensitivity::{prcc, sobol_indices, spearman, SobolIndices};
+use crate::stats::sensitivity::{prcc, sobol_indices, spearman, SobolIndices};
 use crate::stats::{self, PERCENTILES};
-use crate::sweep::{Plan, Row};
 use std::fmt::Write as _;
 use std::path::Path;
 

@@ -2,10 +2,10 @@
 //! conventional pump, sampled for output, with the steady states and the
 //! rise times that the reproduction of the paper compares.
 
-use crate::case::Case;
+use crate::input::case::Case;
 use crate::integrate::{integrate, steady_state, Extremes, TimeGrid};
+use crate::model::params::{to_celsius, to_kelvin};
 use crate::model::{Affine, ModelKind, MAX_NODES};
-use crate::params::{to_celsius, to_kelvin};
 
 /// Sampled temperatures of one model over time.
 #[derive(Clone, Debug)]

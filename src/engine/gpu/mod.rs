@@ -8,9 +8,9 @@
 //! prelude ([`prelude`]). [`GpuContext::new`] finds an adapter and builds the
 //! pipeline once; [`GpuContext::from_device`] takes a device a test made.
 
-use crate::backend::{Backend, BackendError, ChunkJob, VariantOutput};
+use crate::engine::{Backend, BackendError, ChunkJob, VariantOutput};
+use crate::model::schedule::NSIG;
 use crate::model::{Affine, COLS, MAX_NODES};
-use crate::schedule::NSIG;
 use bytemuck::{Pod, Zeroable};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
@@ -52,7 +52,7 @@ pub fn prelude() -> String {
 
 /// The full shader source: prelude, then `shaders/integrate.wgsl`.
 pub fn shader_source() -> String {
-    prelude() + include_str!("../shaders/integrate.wgsl")
+    prelude() + include_str!("../../../shaders/integrate.wgsl")
 }
 
 /// Per-dispatch scalars (WGSL `Dispatch`).
@@ -501,14 +501,18 @@ impl Pack {
 /// The affine kernel's coefficients of one stretch, entry-major: the 64
 /// entries of `D = M - I`, then `c0`, then `c1` of every variant, from the
 /// RK4 step map of `crate::fast` (f64, then cast).
-fn step_maps(systems: &[Affine], schedule: &crate::schedule::Schedule, seg: &crate::integrate::Segment) -> Vec<f32> {
+fn step_maps(
+    systems: &[Affine],
+    schedule: &crate::model::schedule::Schedule,
+    seg: &crate::integrate::Segment,
+) -> Vec<f32> {
     use rayon::prelude::*;
     let nv = systems.len();
     let per = MAX_NODES * MAX_NODES + 2 * MAX_NODES;
     // The maps in parallel (nine RK4 steps per variant: on a fast GPU this,
     // not the shader, would otherwise bound the rate), then transposed.
-    let maps: Vec<crate::fast::StepMap> =
-        systems.par_iter().map(|a| crate::fast::rk4_step_map(a, schedule, seg)).collect();
+    let maps: Vec<crate::engine::cpu::StepMap> =
+        systems.par_iter().map(|a| crate::engine::cpu::rk4_step_map(a, schedule, seg)).collect();
     let mut out = vec![0f32; per * nv];
     for (v, map) in maps.iter().enumerate() {
         for k in 0..MAX_NODES {

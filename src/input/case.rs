@@ -13,9 +13,9 @@
 
 use crate::input::{parse_toml, InputError, Section};
 use crate::integrate::{auto_step, stable_step, TimeGrid};
+use crate::model::params::{ParamViolation, Params, Range, SPECS};
+use crate::model::schedule::{Channels, Schedule, CHANNELS};
 use crate::model::{Affine, ModelKind, EHA_NODES};
-use crate::params::{ParamViolation, Params, Range, SPECS};
-use crate::schedule::{Channels, Schedule, CHANNELS};
 use std::path::{Path, PathBuf};
 use toml::Table;
 

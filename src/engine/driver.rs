@@ -9,15 +9,15 @@
 //! `variants.csv` (values rounded to the CSV's decimals), so a merged run
 //! reproduces an unsharded one byte for byte.
 
-use crate::backend::{Backend, ChunkJob, CpuBackend, VariantOutput};
-use crate::bands::Bands;
-use crate::case::{validate_variant, Case};
+use crate::engine::bands::Bands;
+use crate::engine::{Backend, ChunkJob, CpuBackend, VariantOutput};
+use crate::input::case::{validate_variant, Case};
+use crate::input::sweep::SweepSpec;
 use crate::input::InputError;
 use crate::integrate::{auto_step, TimeGrid};
+use crate::model::params::{to_celsius, to_kelvin, Params};
 use crate::model::{Affine, ModelKind, EHA_NODES, MAX_NODES};
-use crate::params::{to_celsius, to_kelvin, Params};
 use crate::sampling::Design;
-use crate::sweep_spec::SweepSpec;
 use rayon::prelude::*;
 use std::fmt::Write as _;
 use std::ops::Range;

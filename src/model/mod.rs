@@ -12,8 +12,11 @@
 //! the steady-state solve and the GPU shader all consume [`Affine`] and know
 //! no physics.
 
-use crate::params::{to_kelvin, Params};
-use crate::schedule::{sig, Channels, Signals, NSIG};
+pub mod params;
+pub mod schedule;
+
+use crate::model::params::{to_kelvin, Params};
+use crate::model::schedule::{sig, Channels, Signals, NSIG};
 
 /// Largest node count of any model (the EHA).
 pub const MAX_NODES: usize = 8;
@@ -402,7 +405,7 @@ pub fn eha_power_balance(p: &Params, aff: &Affine, ch: &Channels, t: &[f64]) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::reference::paper_fig6;
+    use crate::input::reference::paper_fig6;
 
     #[test]
     fn unused_rows_stay_zero() {

@@ -7,8 +7,8 @@
 //! eigenvalues and the RK4 stability polynomial
 //! `R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24`.
 
+use crate::model::schedule::Schedule;
 use crate::model::{apply, Affine, Matrix, COLS, MAX_NODES};
-use crate::schedule::Schedule;
 use nalgebra::{Complex, DMatrix, DVector};
 
 /// One uniform stretch of the time grid.

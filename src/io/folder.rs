@@ -3,10 +3,10 @@
 //! Numbers are written with fixed decimals so that the same results give the
 //! same bytes on every machine and thread count.
 
-use crate::case::Case;
-use crate::params::SPECS;
-use crate::schedule::Schedule;
-use crate::simulate::{Simulation, Trace};
+use crate::input::case::Case;
+use crate::jobs::simulate::{Simulation, Trace};
+use crate::model::params::SPECS;
+use crate::model::schedule::Schedule;
 use serde_json::{json, Map, Value};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -46,9 +46,9 @@ pub fn steady_state_csv(sim: &Simulation) -> String {
                 s,
                 "{model},{node},{},{:.4},{:.3},{:.4},{},{}",
                 opt(tr.steady_c.as_ref().map(|v| v[k]), 4),
-                crate::params::to_celsius(tr.extremes.peak[k]),
+                crate::model::params::to_celsius(tr.extremes.peak[k]),
                 tr.extremes.t_peak[k],
-                crate::params::to_celsius(tr.extremes.last[k]),
+                crate::model::params::to_celsius(tr.extremes.last[k]),
                 opt(tr.rise_63_s[k], 3),
                 opt(tr.rise_90_s[k], 3),
             );
@@ -58,7 +58,7 @@ pub fn steady_state_csv(sim: &Simulation) -> String {
 }
 
 /// Every resolved parameter under its MODEL.md name, in file units.
-pub fn parameters_json(p: &crate::params::Params) -> Value {
+pub fn parameters_json(p: &crate::model::params::Params) -> Value {
     let mut m = Map::new();
     for s in SPECS {
         m.insert(s.key.to_string(), json!(p.get(s.key).unwrap()));

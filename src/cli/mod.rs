@@ -1,16 +1,16 @@
 //! The command line: flags are parsed by clap, checked into a plan, then run.
 //! `main.rs` only maps the result to an exit status.
 
-use crate::backend::{Backend, CpuBackend};
-use crate::calibrate::calibrate;
-use crate::case::Case;
-use crate::gpu::{GpuBackend, GpuContext};
+use crate::engine::driver::{Plan, Shard};
+use crate::engine::gpu::{GpuBackend, GpuContext};
+use crate::engine::{Backend, CpuBackend};
+use crate::input::case::Case;
 use crate::input::InputError;
-use crate::jobs::{self, Overrides};
-use crate::output::{self, OutputDir, OutputError};
-use crate::plot::{self, HLine, Item, Panel, Series};
-use crate::simulate::{simulate, Simulation, Trace};
-use crate::sweep::{Plan, Shard};
+use crate::io::folder::{self as output, OutputDir, OutputError};
+use crate::io::plot::{self, HLine, Item, Panel, Series};
+use crate::jobs::calibrate::calibrate;
+use crate::jobs::simulate::{simulate, Simulation, Trace};
+use crate::jobs::sweep::{self as jobs, Overrides};
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use std::path::{Path, PathBuf};
@@ -171,14 +171,14 @@ pub fn run(cli: Cli) -> Result<()> {
             let path = sweep.unwrap_or_else(|| PathBuf::from("sweeps/bench-peers.toml"));
             let integrator = match integrator.as_deref() {
                 None => None,
-                Some("rk4") => Some(crate::case::Integrator::Rk4),
-                Some("exact") => Some(crate::case::Integrator::Exact),
+                Some("rk4") => Some(crate::input::case::Integrator::Rk4),
+                Some("exact") => Some(crate::input::case::Integrator::Exact),
                 Some(o) => return Err(InputError::flag("--integrator", format!("{o:?}: must be rk4 or exact")).into()),
             };
             cmd_bench(&path, backend, variants, dt, t_end, baseline, integrator)
         }
         Command::Adapters => {
-            let list = crate::gpu::list_adapters();
+            let list = crate::engine::gpu::list_adapters();
             if list.is_empty() {
                 println!("wgpu sees no adapter");
             }
@@ -190,7 +190,7 @@ pub fn run(cli: Cli) -> Result<()> {
                     a.device_type,
                     a.driver,
                     a.driver_info,
-                    if crate::gpu::is_hardware(&a) { "hardware" } else { "software" }
+                    if crate::engine::gpu::is_hardware(&a) { "hardware" } else { "software" }
                 );
             }
             Ok(())
@@ -249,7 +249,7 @@ fn set_threads(threads: Option<usize>) -> Result<()> {
 /// `integrator = "exact"` runs on the CPU: `--backend gpu` is refused,
 /// `auto` becomes `cpu`.
 fn exact_needs_cpu(case: &Case, choice: BackendChoice) -> Result<BackendChoice> {
-    if case.simulation.integrator != crate::case::Integrator::Exact {
+    if case.simulation.integrator != crate::input::case::Integrator::Exact {
         return Ok(choice);
     }
     match choice {
@@ -399,7 +399,7 @@ fn cmd_verify(path: &Path, samples: Option<u64>, tolerance: f64) -> Result<()> {
 
 /// One timed pass of a backend over a plan (no results written).
 fn time_backend(plan: &Plan, backend: &dyn Backend) -> Result<(f64, usize)> {
-    let out = crate::sweep::run_plan(plan, backend, |_| Ok(()), |_| {})?;
+    let out = crate::engine::driver::run_plan(plan, backend, |_| Ok(()), |_| {})?;
     let failed = out.rows.iter().filter(|r| r.failure.is_some()).count();
     Ok((out.wall_s, failed))
 }
@@ -411,7 +411,7 @@ fn cmd_bench(
     dt: Option<f64>,
     t_end: Option<f64>,
     baseline: u64,
-    integrator: Option<crate::case::Integrator>,
+    integrator: Option<crate::input::case::Integrator>,
 ) -> Result<()> {
     let (mut case, spec) = jobs::load_sweep(path, &Overrides { samples: variants, seed: None })?;
     if let Some(i) = integrator {
@@ -462,7 +462,7 @@ fn cmd_bench(
         let mut bspec = spec.clone();
         bspec.samples = baseline.min(spec.samples);
         let bplan = Plan::new(case, bspec, Shard::WHOLE)?;
-        let (bw, _) = time_backend(&bplan, &crate::backend::ReferenceBackend)?;
+        let (bw, _) = time_backend(&bplan, &crate::engine::ReferenceBackend)?;
         let bv = steps as f64 * bplan.total_runs() as f64 / bw;
         println!(
             "baseline (reference scalar RK4, {} variants): variant_steps_per_s={bv:.4e}; ratio {:.2}x",
@@ -565,8 +565,8 @@ fn print_simulation(case: &Case, sim: &Simulation) {
                 "  {:<18} {:>9} {:>9.2} {:>9.2} {:>10}",
                 node,
                 steady,
-                crate::params::to_celsius(tr.extremes.peak[k]),
-                crate::params::to_celsius(tr.extremes.last[k]),
+                crate::model::params::to_celsius(tr.extremes.peak[k]),
+                crate::model::params::to_celsius(tr.extremes.last[k]),
                 t63
             );
         }

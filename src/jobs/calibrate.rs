@@ -2,10 +2,10 @@
 //! steady-state solve, moving the case's `[calibration] free` parameters
 //! until the steady temperatures of the target nodes equal the targets.
 
-use crate::case::{Calibration, Case};
+use crate::input::case::{Calibration, Case};
 use crate::integrate::steady_state;
+use crate::model::params::{to_celsius, Params};
 use crate::model::{Affine, ModelKind, EHA_NODES};
-use crate::params::{to_celsius, Params};
 
 /// The outcome of a fit.
 #[derive(Clone, Debug)]

@@ -24,10 +24,10 @@
 //! pump_outlet = 135.0
 //! ```
 
-use crate::case::Case;
+use crate::input::case::Case;
 use crate::input::{closest, unknown_key, InputError, Section};
+use crate::model::params::{Range, SPECS};
 use crate::model::EHA_NODES;
-use crate::params::{Range, SPECS};
 use crate::sampling::{cholesky, normal_correlation, Dist, Method, Uncertain, SOBOL_MAX_DIMS};
 
 const SWEEP_KEYS: &[&str] =

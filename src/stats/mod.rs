@@ -2,6 +2,8 @@
 //! confidence intervals, exceedance probabilities with Clopper-Pearson
 //! intervals, and Wilks tolerance bounds.
 
+pub mod sensitivity;
+
 use statrs::distribution::{Beta, Binomial, ContinuousCDF, DiscreteCDF, Normal};
 
 /// The percentiles `summary.csv` reports, with their column names.

@@ -16,7 +16,7 @@
 //! the CPU has them, chosen at run time). Stretches where the flow or
 //! pressure ramps use the reference RK4 step per variant.
 
-use crate::backend::{ChunkJob, VariantOutput};
+use crate::engine::{ChunkJob, VariantOutput};
 use crate::integrate::{rk4_step, Segment};
 use crate::model::{Affine, MAX_NODES};
 
@@ -49,7 +49,7 @@ pub struct StepMap {
 }
 
 /// The exact exponential map of an `exact` stretch (`integrate::exact_map`).
-pub fn exact_step_map(aff: &Affine, schedule: &crate::schedule::Schedule, seg: &Segment) -> StepMap {
+pub fn exact_step_map(aff: &Affine, schedule: &crate::model::schedule::Schedule, seg: &Segment) -> StepMap {
     let (e, c0, c1) = crate::integrate::exact_map(aff, schedule, seg);
     let mut m = [[0.0; MAX_NODES]; MAX_NODES];
     for k in 0..MAX_NODES {
@@ -61,7 +61,7 @@ pub fn exact_step_map(aff: &Affine, schedule: &crate::schedule::Schedule, seg: &
 /// The RK4 step of a constant-Jacobian stretch as a [`StepMap`], found by
 /// applying `integrate::rk4_step` to zero and to the unit vectors (so it is
 /// RK4, not a second copy of it).
-pub fn rk4_step_map(aff: &Affine, schedule: &crate::schedule::Schedule, seg: &Segment) -> StepMap {
+pub fn rk4_step_map(aff: &Affine, schedule: &crate::model::schedule::Schedule, seg: &Segment) -> StepMap {
     let step = |y: [f64; MAX_NODES], t: f64| {
         let mut y = y;
         rk4_step(aff, schedule, seg.sched_seg, t, seg.h, &mut y);

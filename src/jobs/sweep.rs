@@ -1,15 +1,15 @@
 //! The sweep jobs behind `run` and `merge`: write a results folder from a
 //! plan, a backend and the rows, atomically.
 
-use crate::backend::Backend;
-use crate::bands::Bands;
-use crate::case::Case;
+use crate::engine::bands::Bands;
+use crate::engine::driver::{read_variants, run_plan, variants_header, variants_rows, Plan, Row, Shard};
+use crate::engine::Backend;
+use crate::input::case::Case;
+use crate::input::sweep::SweepSpec;
 use crate::input::InputError;
+use crate::io::folder::{self as output, OutputDir};
+use crate::io::report::{self, Stats};
 use crate::model::EHA_NODES;
-use crate::output::{self, OutputDir};
-use crate::report::{self, Stats};
-use crate::sweep::{read_variants, run_plan, variants_header, variants_rows, Plan, Row, Shard};
-use crate::sweep_spec::SweepSpec;
 use anyhow::{bail, Context, Result};
 use serde_json::{json, Value};
 use std::io::Write;
@@ -204,7 +204,7 @@ pub fn run_sweep(plan: &Plan, backend: &dyn Backend, out: &Path, opts: RunOption
             .map(|a| a.iter().filter_map(|v| v.as_str().map(str::to_string)).collect())
             .unwrap_or_default();
         resumed_rows = rows.len();
-        Some(crate::sweep::Resume { rows, bands })
+        Some(crate::engine::driver::Resume { rows, bands })
     } else {
         None
     };
@@ -220,7 +220,7 @@ pub fn run_sweep(plan: &Plan, backend: &dyn Backend, out: &Path, opts: RunOption
     let bar = progress_bar(plan.range.len() as u64, opts.quiet);
     let mut rows_done = resumed_rows;
     let mut last_cp = Instant::now();
-    let outcome = crate::sweep::run_plan_from(
+    let outcome = crate::engine::driver::run_plan_from(
         plan,
         backend,
         resume,

@@ -1,9 +1,14 @@
 //! The backends that integrate a chunk of variants. The sweep driver hands a
 //! [`ChunkJob`] to a [`Backend`] and does not know which one runs it.
 
+pub mod bands;
+pub mod cpu;
+pub mod driver;
+pub mod gpu;
+
 use crate::integrate::{integrate, TimeGrid};
+use crate::model::schedule::Schedule;
 use crate::model::{Affine, MAX_NODES};
-use crate::schedule::Schedule;
 use rayon::prelude::*;
 
 /// One chunk of variants to integrate, all on one schedule and time grid.
@@ -56,7 +61,7 @@ pub trait Backend: Send + Sync {
     /// band samples per variant.
     fn chunk_size(&self, band_total: usize) -> usize {
         let _ = band_total;
-        crate::sweep::CHUNK
+        crate::engine::driver::CHUNK
     }
 }
 
@@ -117,14 +122,16 @@ impl Backend for CpuBackend {
     }
 
     fn adapter(&self) -> String {
-        format!("rayon, {} threads, {}", rayon::current_num_threads(), crate::fast::simd_level())
+        format!("rayon, {} threads, {}", rayon::current_num_threads(), crate::engine::cpu::simd_level())
     }
 
     fn run(&self, job: &ChunkJob) -> Result<Vec<VariantOutput>, BackendError> {
         let idx: Vec<usize> = (0..job.systems.len()).collect();
         let times = job.grid.step_times();
-        let blocks: Vec<Vec<VariantOutput>> =
-            idx.par_chunks(crate::fast::LANES).map(|vars| crate::fast::run_block(job, vars, &times)).collect();
+        let blocks: Vec<Vec<VariantOutput>> = idx
+            .par_chunks(crate::engine::cpu::LANES)
+            .map(|vars| crate::engine::cpu::run_block(job, vars, &times))
+            .collect();
         Ok(blocks.into_iter().flatten().collect())
     }
 }

@@ -375,7 +375,7 @@ mod tests {
         let pts: Vec<Vec<f64>> = (0..20_000).map(|i| d.point(i)).collect();
         let x: Vec<f64> = pts.iter().map(|p| p[0]).collect();
         let y: Vec<f64> = pts.iter().map(|p| p[1]).collect();
-        let rho = crate::sensitivity::spearman(&x, &y);
+        let rho = crate::stats::sensitivity::spearman(&x, &y);
         assert!((rho - 0.7).abs() < 0.02, "spearman {rho}");
     }
 }

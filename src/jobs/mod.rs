@@ -1,0 +1,6 @@
+//! The jobs behind the subcommands: a sweep (run, merge, verify), one
+//! nominal transient, a calibration.
+
+pub mod calibrate;
+pub mod simulate;
+pub mod sweep;
