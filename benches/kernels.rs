@@ -4,7 +4,8 @@
 //! Throughput is reported in variant-steps.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use eha_sweep::engine::{Backend, ChunkJob, CpuBackend};
+use eha_sweep::engine::cpu::CpuBackend;
+use eha_sweep::engine::{Backend, ChunkJob};
 use eha_sweep::input::reference::paper_fig6;
 use eha_sweep::integrate::{stable_step, TimeGrid};
 use eha_sweep::model::params::to_kelvin;
@@ -38,11 +39,14 @@ fn kernels(c: &mut Criterion) {
     g.sample_size(10);
     g.throughput(Throughput::Elements(steps * 8));
     g.bench_function("cpu_block_8_variants", |b| {
-        let times = grid.step_times();
-        b.iter(|| eha_sweep::engine::cpu::run_block(&job, &[0, 1, 2, 3, 4, 5, 6, 7], &times))
+        let clock = eha_sweep::engine::StepClock::new(&job);
+        b.iter(|| eha_sweep::engine::cpu::run_block(&job, &[0, 1, 2, 3, 4, 5, 6, 7], &clock))
     });
     g.throughput(Throughput::Elements(steps));
-    g.bench_function("cpu_reference_1_variant", |b| b.iter(|| CpuBackend::run_one(&job, 0)));
+    g.bench_function("cpu_reference_1_variant", |b| {
+        let clock = eha_sweep::engine::StepClock::new(&job);
+        b.iter(|| eha_sweep::engine::reference::run_one(&job, &clock, 0))
+    });
     g.throughput(Throughput::Elements(steps * sys.len() as u64));
     g.bench_function("cpu_backend_256_variants", |b| b.iter(|| CpuBackend.run(&job).unwrap()));
     if let Ok(ctx) = eha_sweep::engine::gpu::GpuContext::new(true) {

@@ -3,7 +3,7 @@
 // come from Rust (src/model.rs, shifted to the rise u = T - T_ref in f64),
 // the signals of every RK4 stage from the schedule (src/gpu.rs).
 //
-// The constants MAX_NODES, CONST_COL, SIGW and MAX_LIMITS are prepended by
+// The constants MAX_NODES, CONST_COL, SIGW, MAX_LIMITS and NEVER are prepended by
 // src/gpu.rs from the Rust constants, so they cannot drift apart.
 
 override WG: u32 = 64u;
@@ -102,7 +102,7 @@ fn advance(v: u32, i: u32, inc: ptr<function, array<f32, 8>>, y: ptr<function, a
     }
     for (var j = 0u; j < d.n_limits; j = j + 1u) {
         let node = d.limit_node[j / 4u][j % 4u];
-        if ((*st).cross_step[j] == 0u && (*y)[node] > (*st).limit[j]) {
+        if ((*st).cross_step[j] == NEVER && (*y)[node] > (*st).limit[j]) {
             (*st).cross_step[j] = i + 1u;
         }
     }

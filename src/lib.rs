@@ -8,9 +8,9 @@
 //! it (docs/DESIGN.md has the map; a test checks the order):
 //! - [`model`]: parameters, schedules and the node equations, assembled
 //!   into an affine system.
-//! - [`input`]: case and sweep files, parsed and checked.
 //! - [`sampling`]: distributions and the designs that draw variants.
 //! - [`integrate`]: RK4, its step maps and stability bound, the steady state.
+//! - [`input`]: case and sweep files, parsed and checked.
 //! - [`engine`]: the plan of a sweep, the driver, and the backends that
 //!   integrate chunks of variants (CPU kernel, reference, GPU).
 //! - [`stats`]: statistics of the rows and bands a run produced.

@@ -1,20 +1,20 @@
 //! The command line: flags are parsed by clap, checked into a plan, then run.
 //! `main.rs` only maps the result to an exit status.
 
-use crate::engine::driver::{Plan, Shard};
+use crate::engine::cpu::CpuBackend;
 use crate::engine::gpu::{GpuBackend, GpuContext};
-use crate::engine::{Backend, CpuBackend};
+use crate::engine::plan::{Plan, Shard};
+use crate::engine::reference::ReferenceBackend;
+use crate::engine::simulate::Simulation;
+use crate::engine::Backend;
 use crate::input::case::Case;
 use crate::input::InputError;
-use crate::io::folder::{self as output, OutputDir, OutputError};
-use crate::io::plot::{self, HLine, Item, Panel, Series};
+use crate::io::folder::OutputError;
 use crate::jobs::calibrate::calibrate;
-use crate::jobs::simulate::{simulate, Simulation, Trace};
 use crate::jobs::sweep::{self as jobs, Overrides};
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 /// Thermal certification sweeps of electro-hydrostatic actuators.
 #[derive(Parser, Debug)]
@@ -30,7 +30,7 @@ pub enum Command {
     Simulate {
         /// Case or sweep file (TOML).
         case: PathBuf,
-        /// Results folder [default: results/<case name>].
+        /// Results folder [default: the case's name under results/].
         #[arg(long)]
         out: Option<PathBuf>,
         /// Replace an existing results folder.
@@ -41,16 +41,16 @@ pub enum Command {
     Run {
         /// Sweep file (TOML).
         sweep: PathBuf,
-        /// Results folder [default: results/<sweep name>].
+        /// Results folder [default: the sweep's name under results/].
         #[arg(long)]
         out: Option<PathBuf>,
         /// Which backend integrates the variants.
         #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
         backend: BackendChoice,
-        /// Sample count (overrides [sweep] samples).
+        /// Sample count (overrides the sweep file's `sweep.samples`).
         #[arg(long)]
         samples: Option<u64>,
-        /// Seed (overrides [sweep] seed).
+        /// Seed (overrides the sweep file's `sweep.seed`).
         #[arg(long)]
         seed: Option<u64>,
         /// Worker threads for the CPU work [default: all cores].
@@ -91,7 +91,7 @@ pub enum Command {
     Verify {
         /// Sweep file (TOML).
         sweep: PathBuf,
-        /// Sample count (overrides [sweep] samples).
+        /// Sample count (overrides the sweep file's `sweep.samples`).
         #[arg(long)]
         samples: Option<u64>,
         /// Largest allowed difference of a temperature (K).
@@ -105,7 +105,7 @@ pub enum Command {
         /// Which backend to measure.
         #[arg(long, value_enum, default_value_t = BackendChoice::Cpu)]
         backend: BackendChoice,
-        /// Variant count (overrides [sweep] samples).
+        /// Variant count (overrides the sweep file's `sweep.samples`).
         #[arg(long)]
         variants: Option<u64>,
         /// Fixed RK4 step (s), checked against the stability bound.
@@ -120,15 +120,15 @@ pub enum Command {
         /// Variants of the reference-integrator baseline measured in the same run (0 = none).
         #[arg(long, default_value_t = 2000)]
         baseline: u64,
-        /// Integrator (overrides [simulation] integrator): rk4 or exact.
+        /// Integrator (overrides `simulation.integrator`): rk4 or exact.
         #[arg(long)]
         integrator: Option<String>,
     },
     /// List the adapters wgpu sees.
     Adapters,
-    /// Refit the case's [calibration] free parameters to its steady-state targets.
+    /// Refit the free parameters of the case's calibration section to its steady-state targets.
     Calibrate {
-        /// Case file with a [calibration] section.
+        /// Case file with a calibration section.
         case: PathBuf,
         /// Tolerance on every target (C).
         #[arg(long, default_value_t = 0.001)]
@@ -147,13 +147,14 @@ pub enum BackendChoice {
     Gpu,
 }
 
-/// How a failure maps to an exit status: 2 for bad input, 1 otherwise.
+/// How a failure maps to an exit status: 2 for bad input (a file, a flag,
+/// a results folder that exists, is busy or is a file), 1 otherwise.
 pub fn exit_status(err: &anyhow::Error) -> u8 {
     for cause in err.chain() {
         if cause.downcast_ref::<InputError>().is_some() {
             return 2;
         }
-        if let Some(OutputError::Exists(_) | OutputError::NothingToResume(_)) = cause.downcast_ref::<OutputError>() {
+        if cause.downcast_ref::<OutputError>().is_some_and(OutputError::is_usage) {
             return 2;
         }
     }
@@ -169,13 +170,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Bench { sweep, backend, variants, dt, t_end, threads, baseline, integrator } => {
             set_threads(threads)?;
             let path = sweep.unwrap_or_else(|| PathBuf::from("sweeps/bench-peers.toml"));
-            let integrator = match integrator.as_deref() {
-                None => None,
-                Some("rk4") => Some(crate::input::case::Integrator::Rk4),
-                Some("exact") => Some(crate::input::case::Integrator::Exact),
-                Some(o) => return Err(InputError::flag("--integrator", format!("{o:?}: must be rk4 or exact")).into()),
-            };
-            cmd_bench(&path, backend, variants, dt, t_end, baseline, integrator)
+            let ov = Overrides { samples: variants, seed: None, t_end_s: t_end, dt_s: dt, integrator };
+            cmd_bench(&path, backend, &ov, baseline)
         }
         Command::Adapters => {
             let list = crate::engine::gpu::list_adapters();
@@ -220,13 +216,13 @@ pub fn run(cli: Cli) -> Result<()> {
                 .into());
             }
             let opts = jobs::RunOptions { force, quiet, resume, chunk, checkpoint_every_s: checkpoint_every };
-            cmd_run(&sweep, out, backend, Overrides { samples, seed }, threads, shard.as_deref(), opts)
+            let ov = Overrides { samples, seed, ..Overrides::default() };
+            cmd_run(&sweep, out, backend, &ov, threads, shard.as_deref(), opts)
         }
         Command::Merge { dirs, out, force } => {
-            let rep = jobs::merge(&dirs, &out, force)?;
+            let (rep, limits) = jobs::merge(&dirs, &out, force)?;
             if let Some(s) = &rep.stats {
-                let plan_limits = limits_of_manifest(&rep.out);
-                jobs::print_table(&plan_limits, s);
+                jobs::print_table(&limits, s);
             }
             eprintln!("merged {} runs into {}", rep.runs, rep.out.display());
             Ok(())
@@ -246,45 +242,47 @@ fn set_threads(threads: Option<usize>) -> Result<()> {
     Ok(())
 }
 
-/// `integrator = "exact"` runs on the CPU: `--backend gpu` is refused,
-/// `auto` becomes `cpu`.
-fn exact_needs_cpu(case: &Case, choice: BackendChoice) -> Result<BackendChoice> {
-    if case.simulation.integrator != crate::input::case::Integrator::Exact {
-        return Ok(choice);
-    }
-    match choice {
-        BackendChoice::Gpu => Err(InputError::flag(
-            "--backend",
-            format!("gpu: {} sets integrator = \"exact\", which runs on the CPU backend; use --backend cpu", case.file),
-        )
-        .into()),
-        _ => Ok(BackendChoice::Cpu),
-    }
-}
-
-/// Pick the backend for `run`: `gpu` takes any adapter (llvmpipe too) and
-/// fails without one; `auto` takes a hardware adapter or the CPU.
-pub fn select_backend(choice: BackendChoice) -> Result<Box<dyn Backend>> {
+/// The backend `choice` names, checked against what `plan` needs. `gpu`
+/// takes any adapter (llvmpipe too) and fails without one or when the GPU
+/// cannot run the plan; `auto` takes a hardware adapter that can, else the
+/// CPU, and says why it did not use a GPU.
+pub fn select_backend(choice: BackendChoice, plan: &Plan, quiet: bool) -> Result<Box<dyn Backend>> {
+    let (grid, limits) = (&plan.grid, plan.limits_k.len());
     match choice {
         BackendChoice::Cpu => Ok(Box::new(CpuBackend)),
         BackendChoice::Gpu => {
             let ctx = GpuContext::new(true)
                 .context("--backend gpu: no usable adapter; run `eha-sweep adapters`, or use --backend cpu")?;
-            Ok(Box::new(GpuBackend::new(ctx)))
+            let gpu = GpuBackend::new(ctx);
+            gpu.supports(grid, limits).map_err(|why| {
+                InputError::flag("--backend", format!("gpu: {why} ({}); use --backend cpu", plan.case.file))
+            })?;
+            Ok(Box::new(gpu))
         }
-        BackendChoice::Auto => match GpuContext::new(false) {
-            Ok(ctx) => Ok(Box::new(GpuBackend::new(ctx))),
-            Err(_) => Ok(Box::new(CpuBackend)),
-        },
+        BackendChoice::Auto => {
+            let why = match GpuContext::new(false) {
+                Ok(ctx) => {
+                    let gpu = GpuBackend::new(ctx);
+                    match gpu.supports(grid, limits) {
+                        Ok(()) => return Ok(Box::new(gpu)),
+                        Err(why) => format!("{} cannot run this sweep: {why}", gpu.adapter()),
+                    }
+                }
+                Err(e) => e.to_string(),
+            };
+            if !quiet {
+                eprintln!("note: --backend auto runs on the CPU: {why}");
+            }
+            Ok(Box::new(CpuBackend))
+        }
     }
 }
 
-#[allow(clippy::too_many_arguments)]
 fn cmd_run(
     path: &Path,
     out: Option<PathBuf>,
     backend: BackendChoice,
-    ov: Overrides,
+    ov: &Overrides,
     threads: Option<usize>,
     shard: Option<&str>,
     opts: jobs::RunOptions,
@@ -296,7 +294,7 @@ fn cmd_run(
         None => Shard::WHOLE,
     };
     set_threads(threads)?;
-    let (case, spec) = jobs::load_sweep(path, &ov)?;
+    let (case, spec) = jobs::load_sweep(path, ov)?;
     let target = out.unwrap_or_else(|| {
         let base = case.default_out();
         if shard.is_whole() {
@@ -305,15 +303,17 @@ fn cmd_run(
             PathBuf::from(format!("{}.shard-{}-of-{}", base.display(), shard.k, shard.n))
         }
     });
+    if target.is_file() {
+        return Err(OutputError::NotAFolder(target).into());
+    }
     if target.exists() && !opts.force {
         return Err(OutputError::Exists(target).into());
     }
-    let backend = exact_needs_cpu(&case, backend)?;
     let plan = Plan::new(case, spec, shard)?;
-    let backend = select_backend(backend)?;
+    let backend = select_backend(backend, &plan, quiet)?;
     if !quiet {
         eprintln!(
-            "{}: {} runs{} ({} {}), RK4 dt = {} s x {} steps, backend {} ({})",
+            "{}: {} runs{} of the {} model ({} {}), {} dt = {} s x {} steps, backend {} ({})",
             plan.case.name,
             plan.range.len(),
             if shard.is_whole() {
@@ -321,15 +321,17 @@ fn cmd_run(
             } else {
                 format!(" of {} (shard {}/{})", plan.total_runs(), shard.k, shard.n)
             },
+            plan.model().name(),
             plan.spec.method.name(),
             plan.spec.samples,
+            plan.case.simulation.integrator.name(),
             plan.dt,
             plan.steps(),
             backend.name(),
             backend.adapter()
         );
     }
-    let rep = jobs::run_sweep(&plan, backend.as_ref(), &target, opts)?;
+    let rep = jobs::run_sweep(&plan, backend.as_ref(), Some(&CpuBackend), &target, opts)?;
     if let Some(s) = &rep.stats {
         jobs::print_table(&plan.spec.limits, s);
     }
@@ -360,21 +362,21 @@ fn cmd_verify(path: &Path, samples: Option<u64>, tolerance: f64) -> Result<()> {
     if !(tolerance.is_finite() && tolerance > 0.0) {
         return Err(InputError::flag("--tolerance", format!("{tolerance}: must be a number > 0 (K)")).into());
     }
-    let (case, spec) = jobs::load_sweep(path, &Overrides { samples, seed: None })?;
-    exact_needs_cpu(&case, BackendChoice::Gpu)?;
+    let (case, spec) = jobs::load_sweep(path, &Overrides { samples, ..Overrides::default() })?;
     let plan = Plan::new(case, spec, Shard::WHOLE)?;
-    let gpu = select_backend(BackendChoice::Gpu)?;
+    let gpu = select_backend(BackendChoice::Gpu, &plan, false)?;
     eprintln!(
-        "verify {}: {} runs x {} steps, gpu {} against cpu",
+        "verify {}: {} runs x {} steps of the {} model, gpu {} against cpu",
         plan.case.name,
         plan.total_runs(),
         plan.steps(),
+        plan.model().name(),
         gpu.adapter()
     );
-    let (cols, mismatched, tg, tc) = jobs::verify(&plan, gpu.as_ref(), &CpuBackend)?;
+    let v = jobs::verify(&plan, gpu.as_ref(), &CpuBackend)?;
     println!("{:<28} {:>12} {:>12} {:>9}", "column", "max |diff|", "max rel", "variant");
     let mut worst: f64 = 0.0;
-    for c in &cols {
+    for c in &v.columns {
         println!(
             "{:<28} {:>12.3e} {:>12.3e} {:>9}{}",
             c.column,
@@ -387,9 +389,12 @@ fn cmd_verify(path: &Path, samples: Option<u64>, tolerance: f64) -> Result<()> {
             worst = worst.max(c.max_abs);
         }
     }
-    println!("gpu {tg:.2} s, cpu {tc:.2} s; largest temperature difference {worst:.3e} K (tolerance {tolerance} K)");
-    if mismatched > 0 {
-        anyhow::bail!("{mismatched} variants failed on one backend and not on the other");
+    println!(
+        "gpu {:.2} s, cpu {:.2} s; largest temperature difference {worst:.3e} K (tolerance {tolerance} K)",
+        v.wall_a_s, v.wall_b_s
+    );
+    if v.mismatched > 0 {
+        anyhow::bail!("{} variants failed on one backend and not on the other", v.mismatched);
     }
     if worst > tolerance {
         anyhow::bail!("the backends differ by {worst:.4} K, more than the tolerance {tolerance} K");
@@ -404,44 +409,12 @@ fn time_backend(plan: &Plan, backend: &dyn Backend) -> Result<(f64, usize)> {
     Ok((out.wall_s, failed))
 }
 
-fn cmd_bench(
-    path: &Path,
-    choice: BackendChoice,
-    variants: Option<u64>,
-    dt: Option<f64>,
-    t_end: Option<f64>,
-    baseline: u64,
-    integrator: Option<crate::input::case::Integrator>,
-) -> Result<()> {
-    let (mut case, spec) = jobs::load_sweep(path, &Overrides { samples: variants, seed: None })?;
-    if let Some(i) = integrator {
-        case.simulation.integrator = i;
-    }
-    let choice = exact_needs_cpu(&case, choice)?;
-    if let Some(t) = t_end {
-        if !(t.is_finite() && t > 0.0) {
-            return Err(InputError::flag("--t-end", format!("{t}: must be a number of seconds > 0")).into());
-        }
-        case.simulation.t_end_s = t;
-    }
-    if let Some(h) = dt {
-        if !(h.is_finite() && h > 0.0 && h <= case.simulation.t_end_s) {
-            return Err(InputError::flag("--dt", format!("{h}: must be > 0 and at most the horizon")).into());
-        }
-        case.simulation.dt_s = Some(h);
-    }
-    if let Some(h) = case.simulation.dt_s {
-        let stable = case.stable_step(&case.params);
-        if h > stable {
-            return Err(InputError::flag(
-                "--dt",
-                format!("{h} s is not a stable RK4 step: the largest stable step is {stable:.4} s"),
-            )
-            .into());
-        }
-    }
-    let backend = select_backend(choice)?;
+fn cmd_bench(path: &Path, choice: BackendChoice, ov: &Overrides, baseline: u64) -> Result<()> {
+    // The overrides go into the file before it is checked, so a --dt or
+    // --t-end passes the same checks (stability, step and sample caps).
+    let (case, spec) = jobs::load_sweep(path, ov)?;
     let plan = Plan::new(case.clone(), spec.clone(), Shard::WHOLE)?;
+    let backend = select_backend(choice, &plan, false)?;
     let steps = plan.steps();
     eprintln!(
         "bench {}: {} variants x {} steps on {} ({})",
@@ -462,7 +435,7 @@ fn cmd_bench(
         let mut bspec = spec.clone();
         bspec.samples = baseline.min(spec.samples);
         let bplan = Plan::new(case, bspec, Shard::WHOLE)?;
-        let (bw, _) = time_backend(&bplan, &crate::engine::ReferenceBackend)?;
+        let (bw, _) = time_backend(&bplan, &ReferenceBackend)?;
         let bv = steps as f64 * bplan.total_runs() as f64 / bw;
         println!(
             "baseline (reference scalar RK4, {} variants): variant_steps_per_s={bv:.4e}; ratio {:.2}x",
@@ -483,79 +456,18 @@ fn cmd_bench(
     Ok(())
 }
 
-fn limits_of_manifest(dir: &Path) -> Vec<(usize, String, f64)> {
-    let text = std::fs::read_to_string(dir.join("manifest.json")).unwrap_or_default();
-    let m: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
-    let mut out = Vec::new();
-    if let Some(obj) = m["limits_c"].as_object() {
-        for (k, node) in crate::model::EHA_NODES.iter().enumerate() {
-            if let Some(v) = obj.get(*node).and_then(|v| v.as_f64()) {
-                out.push((k, node.to_string(), v));
-            }
-        }
-    }
-    out
-}
-
 fn cmd_simulate(path: &Path, out: Option<PathBuf>, force: bool) -> Result<()> {
     let case = Case::load(path)?;
     let target = out.unwrap_or_else(|| case.default_out());
-    let dir = OutputDir::create(&target, force)?;
-    let start = Instant::now();
-    let sim = simulate(&case).map_err(anyhow::Error::msg).context("simulation failed")?;
-    let wall = start.elapsed().as_secs_f64();
-    dir.write("timeseries.csv", output::timeseries_csv(&sim.eha))?;
-    if let Some(c) = &sim.conventional {
-        dir.write("conventional_timeseries.csv", output::timeseries_csv(c))?;
-    }
-    dir.write("steady_state.csv", output::steady_state_csv(&sim))?;
-    let panels = simulation_panels(&case, &sim);
-    let items: Vec<Item> = panels.iter().map(Item::Lines).collect();
-    plot::render(dir.path(), "temperatures", &items, items.len(), 760, 520).map_err(anyhow::Error::msg)?;
-    dir.write("manifest.json", output::simulate_manifest(&case, &sim, wall))?;
-    let done = dir.commit()?;
+    let (done, sim) = crate::jobs::simulate::run_simulate(&case, &target, force)?;
     print_simulation(&case, &sim);
     eprintln!("wrote {}", done.display());
     Ok(())
 }
 
-/// The figure panels of a simulation: the EHA (the paper's Fig. 6) and the
-/// conventional pump (its Fig. 8), temperature against time in minutes.
-pub fn simulation_panels(case: &Case, sim: &Simulation) -> Vec<Panel> {
-    let panel = |tr: &Trace, title: &str| Panel {
-        title: title.to_string(),
-        x_label: "time (min)".into(),
-        y_label: "temperature (C)".into(),
-        series: tr
-            .kind
-            .nodes()
-            .iter()
-            .enumerate()
-            .map(|(k, node)| Series {
-                label: node.to_string(),
-                points: tr.time_s.iter().zip(&tr.temps_c).map(|(t, r)| (t / 60.0, r[k])).collect(),
-            })
-            .collect(),
-        bands: vec![],
-        hlines: vec![],
-    };
-    let mut eha = panel(&sim.eha, &format!("EHA, eight nodes ({})", case.name));
-    if case.name == "paper-fig6" {
-        eha.hlines = vec![
-            HLine { y: 117.0, label: "paper Fig. 6: pump outlet 117 C".into() },
-            HLine { y: 105.0, label: "paper Fig. 6: cylinder shell 105 C".into() },
-        ];
-    }
-    let mut out = vec![eha];
-    if let Some(c) = &sim.conventional {
-        out.push(panel(c, "Conventional pump with tank, four nodes"));
-    }
-    out
-}
-
 fn print_simulation(case: &Case, sim: &Simulation) {
     println!("{}: RK4, dt = {} s ({} steps; stable up to {:.3} s)", case.name, sim.dt_s, sim.steps, sim.stable_step_s);
-    for tr in std::iter::once(&sim.eha).chain(sim.conventional.as_ref()) {
+    for tr in std::iter::once(&sim.primary).chain(sim.conventional.as_ref()) {
         println!("{:?}:", tr.kind);
         println!("  {:<18} {:>9} {:>9} {:>9} {:>10}", "node", "steady C", "peak C", "final C", "t63 (s)");
         for (k, node) in tr.kind.nodes().iter().enumerate() {

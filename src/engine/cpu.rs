@@ -10,15 +10,16 @@
 //! ```
 //!
 //! `M`, `c0`, `c1` are found per variant in f64 by applying the reference RK4
-//! step (`integrate::rk4_step`) to the unit vectors, so no equation is written
-//! here. Variants then advance in blocks of [`LANES`], structure of arrays,
+//! step to the unit vectors ([`crate::integrate::rk4_step_map`]), so no
+//! equation is written here. Variants then advance in blocks of [`LANES`], structure of arrays,
 //! with loops the compiler vectorises across variants (AVX-512 or AVX2 where
 //! the CPU has them, chosen at run time). Stretches where the flow or
 //! pressure ramps use the reference RK4 step per variant.
 
-use crate::engine::{ChunkJob, VariantOutput};
-use crate::integrate::{rk4_step, Segment};
-use crate::model::{Affine, MAX_NODES};
+use super::{Backend, BackendError, ChunkJob, StepClock, VariantOutput, NEVER};
+use crate::integrate::{exact_map, rk4_step, rk4_step_map, StepMap};
+use crate::model::MAX_NODES;
+use rayon::prelude::*;
 
 /// Variants per block.
 pub const LANES: usize = 8;
@@ -34,111 +35,90 @@ struct Block {
     peak_step: [Lanes; MAX_NODES],
     /// Each node's limit (+inf where it has none).
     limit: [Lanes; MAX_NODES],
-    /// Step index (1-based) of each node's first crossing, 0 = none yet,
-    /// -1 = at t = 0.
+    /// Step index of each node's first crossing ([`NEVER_F`] while none).
     cross: [Lanes; MAX_NODES],
 }
 
-/// One variant's step on a constant-Jacobian stretch as an affine map
-/// `y <- M y + c0 + n c1` (n the step within the stretch).
-#[derive(Clone, Copy, Debug)]
-pub struct StepMap {
-    pub m: [[f64; MAX_NODES]; MAX_NODES],
-    pub c0: [f64; MAX_NODES],
-    pub c1: [f64; MAX_NODES],
+/// A block's step maps on one stretch, structure of arrays.
+struct Maps {
+    m: [[Lanes; MAX_NODES]; MAX_NODES],
+    c0: [Lanes; MAX_NODES],
+    c1: [Lanes; MAX_NODES],
 }
 
-/// The exact exponential map of an `exact` stretch (`integrate::exact_map`).
-pub fn exact_step_map(aff: &Affine, schedule: &crate::model::schedule::Schedule, seg: &Segment) -> StepMap {
-    let (e, c0, c1) = crate::integrate::exact_map(aff, schedule, seg);
-    let mut m = [[0.0; MAX_NODES]; MAX_NODES];
-    for k in 0..MAX_NODES {
-        m[k].copy_from_slice(&e[k][..MAX_NODES]);
-    }
-    StepMap { m, c0, c1 }
+/// The steps one kernel call takes: `steps` steps with the global step
+/// indices `first + 1 ..= first + steps`, the first of them step
+/// `n_local0` of its stretch; peaks and crossings on `limit_nodes`.
+struct Span<'a> {
+    n_local0: f64,
+    first: u64,
+    steps: u64,
+    limit_nodes: &'a [usize],
 }
 
-/// The RK4 step of a constant-Jacobian stretch as a [`StepMap`], found by
-/// applying `integrate::rk4_step` to zero and to the unit vectors (so it is
-/// RK4, not a second copy of it).
-pub fn rk4_step_map(aff: &Affine, schedule: &crate::model::schedule::Schedule, seg: &Segment) -> StepMap {
-    let step = |y: [f64; MAX_NODES], t: f64| {
-        let mut y = y;
-        rk4_step(aff, schedule, seg.sched_seg, t, seg.h, &mut y);
-        y
-    };
-    let zero = [0.0; MAX_NODES];
-    let c0 = step(zero, seg.t0);
-    let c_next = step(zero, seg.t0 + seg.h);
-    let mut c1 = [0.0; MAX_NODES];
+/// [`NEVER`] in the kernel's f64 lanes (exact: below 2^53).
+const NEVER_F: f64 = NEVER as f64;
+
+/// Peaks and first crossings of a block after the step with index `idx`:
+/// the one scalar-lane form of the tracking, for the portable kernel and
+/// the ramps (the AVX-512 kernel does the same with intrinsics).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn track_lanes(
+    y: &[Lanes; MAX_NODES],
+    peak: &mut [Lanes; MAX_NODES],
+    pstep: &mut [Lanes; MAX_NODES],
+    cross: &mut [Lanes; MAX_NODES],
+    limit: &[Lanes; MAX_NODES],
+    idx: f64,
+    any_limit: bool,
+) {
     for k in 0..MAX_NODES {
-        c1[k] = c_next[k] - c0[k];
-    }
-    let mut m = [[0.0; MAX_NODES]; MAX_NODES];
-    for j in 0..aff.n {
-        let mut e = zero;
-        e[j] = 1.0;
-        let col = step(e, seg.t0);
-        for k in 0..MAX_NODES {
-            m[k][j] = col[k] - c0[k];
+        for l in 0..LANES {
+            let up = y[k][l] > peak[k][l];
+            peak[k][l] = if up { y[k][l] } else { peak[k][l] };
+            pstep[k][l] = if up { idx } else { pstep[k][l] };
         }
     }
-    StepMap { m, c0, c1 }
+    if any_limit {
+        for k in 0..MAX_NODES {
+            for l in 0..LANES {
+                let hit = cross[k][l] == NEVER_F && y[k][l] > limit[k][l];
+                cross[k][l] = if hit { idx } else { cross[k][l] };
+            }
+        }
+    }
 }
 
 /// The portable inner loop (AVX2 and baseline; the AVX-512 kernel below
 /// does the same arithmetic with intrinsics): `steps` steps of the block's
 /// affine maps, with the step indices `first + 1 ..= first + steps`.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn affine_steps(
-    b: &mut Block,
-    m: &[[Lanes; MAX_NODES]; MAX_NODES],
-    c0: &[Lanes; MAX_NODES],
-    c1: &[Lanes; MAX_NODES],
-    n_local0: f64,
-    first: u64,
-    steps: u64,
-    limit_nodes: &[usize],
-) {
+fn affine_steps(b: &mut Block, maps: &Maps, span: &Span) {
     let mut y = b.y;
     let mut peak = b.peak;
     let mut pstep = b.peak_step;
-    let any_limit = !limit_nodes.is_empty();
-    for s in 0..steps {
-        let nl = n_local0 + s as f64;
-        let idx = (first + s + 1) as f64;
+    let any_limit = !span.limit_nodes.is_empty();
+    for s in 0..span.steps {
+        let nl = span.n_local0 + s as f64;
+        let idx = (span.first + s + 1) as f64;
         // Fused multiply-adds: one rounding each, the same bits on every
         // instruction set (f64::mul_add is exact in software too).
         let mut acc = [[0.0; LANES]; MAX_NODES];
         for k in 0..MAX_NODES {
             for l in 0..LANES {
-                acc[k][l] = nl.mul_add(c1[k][l], c0[k][l]);
+                acc[k][l] = nl.mul_add(maps.c1[k][l], maps.c0[k][l]);
             }
         }
         for j in 0..MAX_NODES {
             for k in 0..MAX_NODES {
                 for l in 0..LANES {
-                    acc[k][l] = m[k][j][l].mul_add(y[j][l], acc[k][l]);
+                    acc[k][l] = maps.m[k][j][l].mul_add(y[j][l], acc[k][l]);
                 }
             }
         }
         y = acc;
-        for k in 0..MAX_NODES {
-            for l in 0..LANES {
-                let up = y[k][l] > peak[k][l];
-                peak[k][l] = if up { y[k][l] } else { peak[k][l] };
-                pstep[k][l] = if up { idx } else { pstep[k][l] };
-            }
-        }
-        if any_limit {
-            for k in 0..MAX_NODES {
-                for l in 0..LANES {
-                    let hit = b.cross[k][l] == 0.0 && y[k][l] > b.limit[k][l];
-                    b.cross[k][l] = if hit { idx } else { b.cross[k][l] };
-                }
-            }
-        }
+        track_lanes(&y, &mut peak, &mut pstep, &mut b.cross, &b.limit, idx, any_limit);
     }
     b.y = y;
     b.peak = peak;
@@ -152,23 +132,13 @@ fn affine_steps(
 /// the bits are the same.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn affine_steps_avx512(
-    b: &mut Block,
-    m: &[[Lanes; MAX_NODES]; MAX_NODES],
-    c0: &[Lanes; MAX_NODES],
-    c1: &[Lanes; MAX_NODES],
-    n_local0: f64,
-    first: u64,
-    steps: u64,
-    limit_nodes: &[usize],
-) {
+unsafe fn affine_steps_avx512(b: &mut Block, maps: &Maps, span: &Span) {
     use std::arch::x86_64::*;
     let mut has_limit = [false; MAX_NODES];
-    for &k in limit_nodes {
+    for &k in span.limit_nodes {
         has_limit[k] = true;
     }
-    let any_limit = !limit_nodes.is_empty();
+    let any_limit = !span.limit_nodes.is_empty();
     // SAFETY: every pointer below is to an array of 8 f64 (one register).
     unsafe {
         let ld = |p: &Lanes| _mm512_loadu_pd(p.as_ptr());
@@ -180,16 +150,16 @@ unsafe fn affine_steps_avx512(
             peak[k] = ld(&b.peak[k]);
             pstep[k] = ld(&b.peak_step[k]);
         }
-        for s in 0..steps {
-            let nl = _mm512_set1_pd(n_local0 + s as f64);
-            let idx = _mm512_set1_pd((first + s + 1) as f64);
+        for s in 0..span.steps {
+            let nl = _mm512_set1_pd(span.n_local0 + s as f64);
+            let idx = _mm512_set1_pd((span.first + s + 1) as f64);
             let mut acc = [_mm512_setzero_pd(); MAX_NODES];
             for k in 0..MAX_NODES {
-                acc[k] = _mm512_fmadd_pd(nl, ld(&c1[k]), ld(&c0[k]));
+                acc[k] = _mm512_fmadd_pd(nl, ld(&maps.c1[k]), ld(&maps.c0[k]));
             }
             for j in 0..MAX_NODES {
                 for k in 0..MAX_NODES {
-                    acc[k] = _mm512_fmadd_pd(ld(&m[k][j]), y[j], acc[k]);
+                    acc[k] = _mm512_fmadd_pd(ld(&maps.m[k][j]), y[j], acc[k]);
                 }
             }
             y = acc;
@@ -204,7 +174,7 @@ unsafe fn affine_steps_avx512(
                         // A constant k keeps y[k] in its register.
                         let cv = ld(&b.cross[k]);
                         let hit = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(y[k], ld(&b.limit[k]))
-                            & _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(cv, _mm512_setzero_pd());
+                            & _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(cv, _mm512_set1_pd(NEVER_F));
                         _mm512_storeu_pd(b.cross[k].as_mut_ptr(), _mm512_mask_blend_pd(hit, cv, idx));
                     }
                 }
@@ -220,18 +190,8 @@ unsafe fn affine_steps_avx512(
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn affine_steps_avx2(
-    b: &mut Block,
-    m: &[[Lanes; MAX_NODES]; MAX_NODES],
-    c0: &[Lanes; MAX_NODES],
-    c1: &[Lanes; MAX_NODES],
-    n_local0: f64,
-    first: u64,
-    steps: u64,
-    limit_nodes: &[usize],
-) {
-    affine_steps(b, m, c0, c1, n_local0, first, steps, limit_nodes)
+unsafe fn affine_steps_avx2(b: &mut Block, maps: &Maps, span: &Span) {
+    affine_steps(b, maps, span)
 }
 
 /// Force the portable kernel (tests compare it bit for bit with AVX-512).
@@ -251,46 +211,60 @@ pub fn simd_level() -> &'static str {
     "baseline"
 }
 
-#[allow(clippy::too_many_arguments)]
-fn dispatch_affine_steps(
-    b: &mut Block,
-    m: &[[Lanes; MAX_NODES]; MAX_NODES],
-    c0: &[Lanes; MAX_NODES],
-    c1: &[Lanes; MAX_NODES],
-    n_local0: f64,
-    first: u64,
-    steps: u64,
-    limit_nodes: &[usize],
-) {
+fn dispatch_affine_steps(b: &mut Block, maps: &Maps, span: &Span) {
     #[cfg(target_arch = "x86_64")]
     if !FORCE_PORTABLE.load(std::sync::atomic::Ordering::Relaxed) {
         if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU supports AVX-512F and FMA (checked just above).
-            return unsafe { affine_steps_avx512(b, m, c0, c1, n_local0, first, steps, limit_nodes) };
+            return unsafe { affine_steps_avx512(b, maps, span) };
         }
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU supports AVX2 and FMA (checked just above).
-            return unsafe { affine_steps_avx2(b, m, c0, c1, n_local0, first, steps, limit_nodes) };
+            return unsafe { affine_steps_avx2(b, maps, span) };
         }
     }
-    affine_steps(b, m, c0, c1, n_local0, first, steps, limit_nodes)
+    affine_steps(b, maps, span)
+}
+
+/// The rayon CPU backend: blocks of [`LANES`] variants through the
+/// vectorised affine-step kernel where the Jacobian is constant, the
+/// reference RK4 step per lane where the schedule ramps.
+pub struct CpuBackend;
+
+impl Backend for CpuBackend {
+    fn name(&self) -> &'static str {
+        "cpu"
+    }
+
+    fn adapter(&self) -> String {
+        format!("rayon, {} threads, {}", rayon::current_num_threads(), simd_level())
+    }
+
+    fn run(&self, job: &ChunkJob) -> Result<Vec<VariantOutput>, BackendError> {
+        let idx: Vec<usize> = (0..job.systems.len()).collect();
+        let clock = StepClock::new(job);
+        let blocks: Vec<Vec<VariantOutput>> = idx.par_chunks(LANES).map(|vars| run_block(job, vars, &clock)).collect();
+        Ok(blocks.into_iter().flatten().collect())
+    }
 }
 
 /// Integrate up to [`LANES`] variants of `job` (indices `vars`), returning
 /// their outputs in order.
-pub fn run_block(job: &ChunkJob, vars: &[usize], times: &[f64]) -> Vec<VariantOutput> {
+pub fn run_block(job: &ChunkJob, vars: &[usize], clock: &StepClock) -> Vec<VariantOutput> {
     let nv = vars.len();
     debug_assert!((1..=LANES).contains(&nv));
     // Pad the block with its last variant; the padding is discarded.
     let lane_var: Vec<usize> = (0..LANES).map(|l| vars[l.min(nv - 1)]).collect();
-    let n = job.systems[lane_var[0]].n;
+    let n = job.nodes();
     let limit_nodes: Vec<usize> = job.limits.iter().map(|l| l.0).collect();
+    debug_assert!(limit_nodes.iter().enumerate().all(|(i, k)| !limit_nodes[..i].contains(k)), "one limit per node");
+    let any_limit = !limit_nodes.is_empty();
     let mut b = Block {
         y: [[0.0; LANES]; MAX_NODES],
         peak: [[0.0; LANES]; MAX_NODES],
         peak_step: [[0.0; LANES]; MAX_NODES],
         limit: [[f64::INFINITY; LANES]; MAX_NODES],
-        cross: [[0.0; LANES]; MAX_NODES],
+        cross: [[NEVER_F; LANES]; MAX_NODES],
     };
     for (l, &v) in lane_var.iter().enumerate() {
         for k in 0..MAX_NODES {
@@ -300,10 +274,13 @@ pub fn run_block(job: &ChunkJob, vars: &[usize], times: &[f64]) -> Vec<VariantOu
         for &(node, lim) in job.limits {
             b.limit[node][l] = lim;
             if b.y[node][l] > lim {
-                b.cross[node][l] = -1.0; // crossed at t = 0
+                b.cross[node][l] = 0.0; // above the limit from the start
             }
         }
     }
+    // Step index at which each lane was first seen non-finite (checked at
+    // every band sample and at the end), 0 = never.
+    let mut bad_at = [0u64; LANES];
     let bt = job.band_steps.len();
     let mut bands = vec![0f32; nv * (1 + bt) * n];
     for (l, band) in bands.chunks_mut((1 + bt) * n).enumerate() {
@@ -312,12 +289,13 @@ pub fn run_block(job: &ChunkJob, vars: &[usize], times: &[f64]) -> Vec<VariantOu
         }
     }
     let mut next_band = 0;
-    let mut record = |b: &Block, next_band: &mut usize| {
+    let mut record = |b: &Block, next_band: &mut usize, bad_at: &mut [u64; LANES], step: u64| {
         for (l, band) in bands.chunks_mut((1 + bt) * n).enumerate() {
             for k in 0..n {
                 band[(1 + *next_band) * n + k] = b.y[k][l] as f32;
             }
         }
+        check_finite(b, n, step, bad_at);
         *next_band += 1;
     };
     let mut step_index: u64 = 0;
@@ -329,21 +307,23 @@ pub fn run_block(job: &ChunkJob, vars: &[usize], times: &[f64]) -> Vec<VariantOu
                 .iter()
                 .map(|&v| {
                     if seg.exact {
-                        exact_step_map(&job.systems[v], job.schedule, seg)
+                        exact_map(&job.systems[v], job.schedule, seg)
                     } else {
                         rk4_step_map(&job.systems[v], job.schedule, seg)
                     }
                 })
                 .collect();
-            let mut m = [[[0.0; LANES]; MAX_NODES]; MAX_NODES];
-            let mut c0 = [[0.0; LANES]; MAX_NODES];
-            let mut c1 = [[0.0; LANES]; MAX_NODES];
+            let mut sm = Maps {
+                m: [[[0.0; LANES]; MAX_NODES]; MAX_NODES],
+                c0: [[0.0; LANES]; MAX_NODES],
+                c1: [[0.0; LANES]; MAX_NODES],
+            };
             for (l, map) in maps.iter().enumerate() {
                 for k in 0..MAX_NODES {
-                    c0[k][l] = map.c0[k];
-                    c1[k][l] = map.c1[k];
+                    sm.c0[k][l] = map.c0[k];
+                    sm.c1[k][l] = map.c1[k];
                     for j in 0..MAX_NODES {
-                        m[k][j][l] = map.m[k][j];
+                        sm.m[k][j][l] = map.m[k][j];
                     }
                 }
             }
@@ -353,26 +333,21 @@ pub fn run_block(job: &ChunkJob, vars: &[usize], times: &[f64]) -> Vec<VariantOu
                     Some(&s) if (s as u64) < seg_end => s as u64 + 1,
                     _ => seg_end,
                 };
-                let steps = stop - step_index;
-                dispatch_affine_steps(
-                    &mut b,
-                    &m,
-                    &c0,
-                    &c1,
-                    (step_index - seg_first) as f64,
-                    step_index,
-                    steps,
-                    &limit_nodes,
-                );
+                let span = Span {
+                    n_local0: (step_index - seg_first) as f64,
+                    first: step_index,
+                    steps: stop - step_index,
+                    limit_nodes: &limit_nodes,
+                };
+                dispatch_affine_steps(&mut b, &sm, &span);
                 step_index = stop;
                 if next_band < bt && job.band_steps[next_band] as u64 + 1 == step_index {
-                    record(&b, &mut next_band);
+                    record(&b, &mut next_band, &mut bad_at, step_index);
                 }
             }
         } else {
             for i in 0..seg.steps {
                 let t = seg.t0 + seg.h * i as f64;
-                let idx = (step_index + 1) as f64;
                 for (l, &v) in lane_var.iter().enumerate() {
                     let mut y = [0.0; MAX_NODES];
                     for k in 0..MAX_NODES {
@@ -381,57 +356,43 @@ pub fn run_block(job: &ChunkJob, vars: &[usize], times: &[f64]) -> Vec<VariantOu
                     rk4_step(&job.systems[v], job.schedule, seg.sched_seg, t, seg.h, &mut y);
                     for k in 0..MAX_NODES {
                         b.y[k][l] = y[k];
-                        if y[k] > b.peak[k][l] {
-                            b.peak[k][l] = y[k];
-                            b.peak_step[k][l] = idx;
-                        }
-                    }
-                    for &node in &limit_nodes {
-                        if b.cross[node][l] == 0.0 && y[node] > b.limit[node][l] {
-                            b.cross[node][l] = idx;
-                        }
                     }
                 }
                 step_index += 1;
+                track_lanes(&b.y, &mut b.peak, &mut b.peak_step, &mut b.cross, &b.limit, step_index as f64, any_limit);
                 if next_band < bt && job.band_steps[next_band] as u64 + 1 == step_index {
-                    record(&b, &mut next_band);
+                    record(&b, &mut next_band, &mut bad_at, step_index);
                 }
             }
         }
     }
-    let time_of = |s: f64| if s <= 0.0 { 0.0 } else { times[s as usize - 1] };
+    check_finite(&b, n, step_index, &mut bad_at);
     let mut out = Vec::with_capacity(nv);
     for (l, band) in bands.chunks((1 + bt) * n).enumerate().take(nv) {
+        if bad_at[l] != 0 {
+            out.push(VariantOutput::failed(job.limits.len(), clock.failure_time(bad_at[l])));
+            continue;
+        }
         let mut peak = [0.0; MAX_NODES];
         let mut t_peak = [0.0; MAX_NODES];
         let mut last = [0.0; MAX_NODES];
         for k in 0..n {
             peak[k] = b.peak[k][l];
-            t_peak[k] = time_of(b.peak_step[k][l]);
+            t_peak[k] = clock.at(b.peak_step[k][l] as u64);
             last[k] = b.y[k][l];
         }
-        let finite = last[..n].iter().chain(&peak[..n]).all(|v| v.is_finite());
-        let cross = job
-            .limits
-            .iter()
-            .map(|&(node, _)| match b.cross[node][l] {
-                c if c < 0.0 => Some(0.0),
-                0.0 => None,
-                c => Some(time_of(c)),
-            })
-            .collect();
-        out.push(if finite {
-            VariantOutput { peak, t_peak, last, cross, bands: band.to_vec(), failure: None }
-        } else {
-            VariantOutput {
-                peak: [f64::NAN; MAX_NODES],
-                t_peak: [f64::NAN; MAX_NODES],
-                last: [f64::NAN; MAX_NODES],
-                cross: vec![None; job.limits.len()],
-                bands: Vec::new(),
-                failure: Some(format!("non-finite state by t = {} s", job.grid.t_end)),
-            }
-        });
+        let cross = job.limits.iter().map(|&(node, _)| clock.crossing(b.cross[node][l] as u32)).collect();
+        out.push(VariantOutput { peak, t_peak, last, cross, bands: band.to_vec(), failure: None });
     }
     out
+}
+
+/// Mark the lanes whose state or peaks are not finite at step index `step`
+/// (a NaN never raises a peak, so the state is checked too).
+fn check_finite(b: &Block, n: usize, step: u64, bad_at: &mut [u64; LANES]) {
+    for (l, bad) in bad_at.iter_mut().enumerate() {
+        if *bad == 0 && (0..n).any(|k| !(b.y[k][l].is_finite() && b.peak[k][l].is_finite())) {
+            *bad = step.max(1);
+        }
+    }
 }

@@ -1,15 +1,39 @@
-//! The backends that integrate a chunk of variants. The sweep driver hands a
-//! [`ChunkJob`] to a [`Backend`] and does not know which one runs it.
+//! The engine: a checked [`plan::Plan`] of a sweep, the [`driver`] that
+//! hands chunks of variants to a [`Backend`], and the backends themselves
+//! ([`cpu`], [`reference`](mod@reference), [`gpu`]). The driver does not know which
+//! backend runs a chunk; a backend knows no statistics and no files.
+//!
+//! Conventions every backend shares:
+//! - a *step index* counts step ends from 1; 0 is the initial state;
+//! - a first crossing is the step index at which a node first exceeds its
+//!   limit, [`NEVER`] while it has not (0 when it starts above it);
+//! - a variant whose state stops being finite fails with
+//!   [`Failure::NonFinite`] at the first band sample at or after the step
+//!   where it was detected ([`StepClock::failure_time`]), so the status
+//!   text is the same whichever backend ran it.
 
 pub mod bands;
 pub mod cpu;
 pub mod driver;
 pub mod gpu;
+pub mod plan;
+pub mod reference;
+pub mod row;
+pub mod simulate;
 
-use crate::integrate::{integrate, TimeGrid};
+use crate::integrate::TimeGrid;
 use crate::model::schedule::Schedule;
 use crate::model::{Affine, MAX_NODES};
-use rayon::prelude::*;
+use std::fmt;
+
+pub use crate::input::sweep::MAX_LIMITS;
+
+/// Variants per chunk by default: enough to fill every core, small enough
+/// to keep the band samples of a chunk in memory.
+pub const CHUNK: usize = 4096;
+
+/// The step index of a crossing that has not happened.
+pub const NEVER: u32 = u32::MAX;
 
 /// One chunk of variants to integrate, all on one schedule and time grid.
 pub struct ChunkJob<'a> {
@@ -19,17 +43,50 @@ pub struct ChunkJob<'a> {
     pub t0: &'a [f64],
     pub schedule: &'a Schedule,
     pub grid: &'a TimeGrid,
-    /// Step indices (into the grid's step ends) of the band samples; the
-    /// initial state is always sample 0 in addition.
+    /// Step indices (0-based, into the grid's step ends) of the band
+    /// samples; the initial state is always sample 0 in addition.
     pub band_steps: &'a [usize],
-    /// (node index, limit in K) for first-crossing times.
+    /// (node index, limit in K) for first-crossing times, at most one per
+    /// node (as a sweep's `[limits]` table gives them).
     pub limits: &'a [(usize, f64)],
+}
+
+impl ChunkJob<'_> {
+    /// Node count of the job's model (every system of a job has the same).
+    pub fn nodes(&self) -> usize {
+        self.systems.first().map_or(0, |a| a.n)
+    }
+}
+
+/// Why a variant has no results.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Failure {
+    /// The state stopped being finite by time `by_s` (a band sample time,
+    /// or the horizon).
+    NonFinite { by_s: f64 },
+    /// The user's step is above this variant's stability bound.
+    UnstableStep { dt_s: f64, stable_s: f64 },
+    /// Any other reason, as text (a failed row read back from a file).
+    Other(String),
+}
+
+impl fmt::Display for Failure {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Failure::NonFinite { by_s } => write!(f, "non-finite state by t = {by_s} s"),
+            Failure::UnstableStep { dt_s, stable_s } => {
+                write!(f, "unstable step: dt {dt_s} s > largest stable step {stable_s:.4} s")
+            }
+            Failure::Other(s) => f.write_str(s),
+        }
+    }
 }
 
 /// What a backend returns for one variant.
 #[derive(Clone, Debug, PartialEq)]
 pub struct VariantOutput {
-    /// Peak, time of peak and final temperature per node (K, s).
+    /// Peak, time of peak and final temperature per node (K, s); the
+    /// entries past the model's node count are unused.
     pub peak: [f64; MAX_NODES],
     pub t_peak: [f64; MAX_NODES],
     pub last: [f64; MAX_NODES],
@@ -38,7 +95,58 @@ pub struct VariantOutput {
     /// Band samples, `(1 + band_steps.len()) x n` values (K), row-major.
     pub bands: Vec<f32>,
     /// Why the variant failed, if it did.
-    pub failure: Option<String>,
+    pub failure: Option<Failure>,
+}
+
+impl VariantOutput {
+    /// The output of a variant that failed: no numbers, only why.
+    pub fn failed(limits: usize, failure: Failure) -> VariantOutput {
+        VariantOutput {
+            peak: [f64::NAN; MAX_NODES],
+            t_peak: [f64::NAN; MAX_NODES],
+            last: [f64::NAN; MAX_NODES],
+            cross: vec![None; limits],
+            bands: Vec::new(),
+            failure: Some(failure),
+        }
+    }
+}
+
+/// Step indices to times for one grid, with the conventions above.
+pub struct StepClock<'a> {
+    times: Vec<f64>,
+    band_steps: &'a [usize],
+    t_end: f64,
+}
+
+impl<'a> StepClock<'a> {
+    pub fn new(job: &ChunkJob<'a>) -> StepClock<'a> {
+        StepClock { times: job.grid.step_times(), band_steps: job.band_steps, t_end: job.grid.t_end }
+    }
+
+    /// The time (s) of step index `step` (0 = the start).
+    pub fn at(&self, step: u64) -> f64 {
+        if step == 0 {
+            0.0
+        } else {
+            self.times[step as usize - 1]
+        }
+    }
+
+    /// The time of a first crossing, `None` for [`NEVER`].
+    pub fn crossing(&self, step: u32) -> Option<f64> {
+        (step != NEVER).then(|| self.at(step as u64))
+    }
+
+    /// The [`Failure`] of a state found non-finite at step index `step`:
+    /// dated by the first band sample at or after it, or the horizon.
+    pub fn failure_time(&self, step: u64) -> Failure {
+        let by_s = match self.band_steps.iter().find(|&&b| b as u64 + 1 >= step) {
+            Some(&b) => self.times[b],
+            None => self.t_end,
+        };
+        Failure::NonFinite { by_s }
+    }
 }
 
 /// Why a chunk could not be computed.
@@ -51,101 +159,58 @@ pub struct BackendError {
 
 /// Something that integrates chunks of variants.
 pub trait Backend: Send + Sync {
-    /// `cpu` or `gpu`.
+    /// `cpu`, `cpu-reference` or `gpu`.
     fn name(&self) -> &'static str;
     /// The adapter or CPU description.
     fn adapter(&self) -> String;
+    /// Whether this backend can run jobs on `grid` with `limits` limits;
+    /// `Err` says why not (the driver refuses, or `auto` picks another).
+    fn supports(&self, grid: &TimeGrid, limits: usize) -> Result<(), String> {
+        let _ = (grid, limits);
+        Ok(())
+    }
     /// Integrate every variant of the job, outputs in the job's order.
     fn run(&self, job: &ChunkJob) -> Result<Vec<VariantOutput>, BackendError>;
     /// Variants per chunk the driver should hand over, for `band_total`
     /// band samples per variant.
     fn chunk_size(&self, band_total: usize) -> usize {
         let _ = band_total;
-        crate::engine::driver::CHUNK
+        CHUNK
     }
 }
 
-/// The rayon CPU backend: f64 RK4 in blocks of variants with the
-/// vectorised affine-step kernel of [`crate::fast`] where the Jacobian is
-/// constant.
-pub struct CpuBackend;
+/// A scalar peak-and-crossing tracker for the paths that step one variant
+/// at a time (the reference backend and the CPU kernel's ramps).
+#[derive(Clone, Debug)]
+pub struct Tracker {
+    pub peak: [f64; MAX_NODES],
+    /// Step index of each peak.
+    pub peak_step: [u64; MAX_NODES],
+    /// Step index of each limit's first crossing, or [`NEVER`].
+    pub cross: Vec<u32>,
+}
 
-/// The reference CPU integrator: f64 RK4 one variant at a time through
-/// [`crate::integrate::integrate`], the same code `simulate` runs. Kept as
-/// the baseline of `bench` and the check of the fast kernel.
-pub struct ReferenceBackend;
+impl Tracker {
+    /// Start from the initial state.
+    pub fn start(n: usize, y0: &[f64; MAX_NODES], limits: &[(usize, f64)]) -> Tracker {
+        let mut peak = [0.0; MAX_NODES];
+        peak[..n].copy_from_slice(&y0[..n]);
+        let cross = limits.iter().map(|&(k, lim)| if y0[k] > lim { 0 } else { NEVER }).collect();
+        Tracker { peak, peak_step: [0; MAX_NODES], cross }
+    }
 
-impl CpuBackend {
-    /// Integrate one variant of the job with the reference integrator.
-    pub fn run_one(job: &ChunkJob, v: usize) -> VariantOutput {
-        let aff = &job.systems[v];
-        let n = aff.n;
-        let mut y0 = [0.0; MAX_NODES];
-        y0[..n].fill(job.t0[v]);
-        let mut bands = Vec::with_capacity((1 + job.band_steps.len()) * n);
-        bands.extend(y0[..n].iter().map(|&x| x as f32));
-        let mut next = 0;
-        let mut cross = vec![None; job.limits.len()];
-        for (c, &(k, lim)) in cross.iter_mut().zip(job.limits) {
-            if y0[k] > lim {
-                *c = Some(0.0);
+    /// Observe the state at the end of step index `step`.
+    pub fn observe(&mut self, n: usize, step: u64, y: &[f64; MAX_NODES], limits: &[(usize, f64)]) {
+        for k in 0..n {
+            if y[k] > self.peak[k] {
+                self.peak[k] = y[k];
+                self.peak_step[k] = step;
             }
         }
-        let res = integrate(aff, job.schedule, job.grid, y0, |i, t, y| {
-            for (c, &(k, lim)) in cross.iter_mut().zip(job.limits) {
-                if c.is_none() && y[k] > lim {
-                    *c = Some(t);
-                }
+        for (c, &(k, lim)) in self.cross.iter_mut().zip(limits) {
+            if *c == NEVER && y[k] > lim {
+                *c = step as u32;
             }
-            if next < job.band_steps.len() && job.band_steps[next] == i {
-                bands.extend(y[..n].iter().map(|&x| x as f32));
-                next += 1;
-            }
-        });
-        match res {
-            Ok(e) => VariantOutput { peak: e.peak, t_peak: e.t_peak, last: e.last, cross, bands, failure: None },
-            Err(t) => VariantOutput {
-                peak: [f64::NAN; MAX_NODES],
-                t_peak: [f64::NAN; MAX_NODES],
-                last: [f64::NAN; MAX_NODES],
-                cross,
-                bands: Vec::new(),
-                failure: Some(format!("non-finite state at t = {t} s")),
-            },
         }
-    }
-}
-
-impl Backend for CpuBackend {
-    fn name(&self) -> &'static str {
-        "cpu"
-    }
-
-    fn adapter(&self) -> String {
-        format!("rayon, {} threads, {}", rayon::current_num_threads(), crate::engine::cpu::simd_level())
-    }
-
-    fn run(&self, job: &ChunkJob) -> Result<Vec<VariantOutput>, BackendError> {
-        let idx: Vec<usize> = (0..job.systems.len()).collect();
-        let times = job.grid.step_times();
-        let blocks: Vec<Vec<VariantOutput>> = idx
-            .par_chunks(crate::engine::cpu::LANES)
-            .map(|vars| crate::engine::cpu::run_block(job, vars, &times))
-            .collect();
-        Ok(blocks.into_iter().flatten().collect())
-    }
-}
-
-impl Backend for ReferenceBackend {
-    fn name(&self) -> &'static str {
-        "cpu-reference"
-    }
-
-    fn adapter(&self) -> String {
-        format!("rayon, {} threads, scalar reference RK4", rayon::current_num_threads())
-    }
-
-    fn run(&self, job: &ChunkJob) -> Result<Vec<VariantOutput>, BackendError> {
-        Ok((0..job.systems.len()).into_par_iter().map(|v| CpuBackend::run_one(job, v)).collect())
     }
 }

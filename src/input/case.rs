@@ -15,13 +15,14 @@ use crate::input::{parse_toml, InputError, Section};
 use crate::integrate::{auto_step, stable_step, TimeGrid};
 use crate::model::params::{ParamViolation, Params, Range, SPECS};
 use crate::model::schedule::{Channels, Schedule, CHANNELS};
-use crate::model::{Affine, ModelKind, EHA_NODES};
+use crate::model::{Affine, ModelKind};
 use std::path::{Path, PathBuf};
 use toml::Table;
 
 /// Top-level keys of a case or sweep file.
 pub const TOP_KEYS: &[&str] = &[
     "name",
+    "model",
     "description",
     "base",
     "parameters",
@@ -82,6 +83,9 @@ pub struct Calibration {
 #[derive(Clone, Debug)]
 pub struct Case {
     pub name: String,
+    /// The model the case runs (`model = "eha"`, the default, or
+    /// `"conventional"`); its node ids name every output column.
+    pub model: ModelKind,
     pub description: String,
     /// The file it came from, as given.
     pub file: String,
@@ -106,22 +110,51 @@ impl Case {
 
     /// Parse and check case text; `file` names it in errors.
     pub fn parse(file: &str, text: &str) -> Result<Case, InputError> {
+        Case::parse_with(file, text, &[])
+    }
+
+    /// Parse case text with values from the command line set into it first
+    /// (`--samples` as `sweep.samples`, ...), so that they pass the same
+    /// checks as the file's own; an error about one of them names its flag.
+    pub fn parse_with(file: &str, text: &str, overrides: &[Override]) -> Result<Case, InputError> {
         let own = parse_toml(file, text)?;
         Section::new(file, "", &own).only(TOP_KEYS)?;
         // `base = "other.toml"`: start from that case (checked as a case of
         // its own first, so its errors name it), then apply this file.
-        let table = match Section::new(file, "", &own).str_opt("base")? {
+        let mut table = match Section::new(file, "", &own).str_opt("base")? {
             Some(b) => inherit(base_table(file, b, 0)?, &own),
             None => own.clone(),
         };
+        for o in overrides {
+            let sec = table.entry(o.section).or_insert_with(|| toml::Value::Table(Table::new()));
+            match sec {
+                toml::Value::Table(t) => {
+                    t.insert(o.key.to_string(), o.value.clone());
+                }
+                _ => return Err(InputError::new(file, o.section, "expected a table")),
+            }
+        }
+        Case::from_table(file, text, &own, table).map_err(|e| relabel(e, file, overrides))
+    }
+
+    fn from_table(file: &str, text: &str, own: &Table, table: Table) -> Result<Case, InputError> {
         let top = Section::new(file, "", &table);
         let stem = Path::new(file).file_stem().and_then(|s| s.to_str()).unwrap_or("case").to_string();
-        let name = Section::new(file, "", &own).str_opt("name")?.map(str::to_string).unwrap_or(stem);
+        let name = Section::new(file, "", own).str_opt("name")?.map(str::to_string).unwrap_or(stem);
         if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)) {
             return Err(top
                 .err("name", format!("{name:?}: use letters, digits, '-', '_' or '.' (it names the results folder)")));
         }
-        let description = Section::new(file, "", &own).str_opt("description")?.unwrap_or("").to_string();
+        let description = Section::new(file, "", own).str_opt("description")?.unwrap_or("").to_string();
+        let model = match top.str_opt("model")? {
+            None => ModelKind::Eha,
+            Some(m) => ModelKind::parse(m).ok_or_else(|| {
+                top.err(
+                    "model",
+                    format!("{m:?}: must be one of {}", ModelKind::NAMES.map(|n| format!("{n:?}")).join(", ")),
+                )
+            })?,
+        };
         let merged = top
             .table_opt("parameters")?
             .ok_or_else(|| {
@@ -140,14 +173,15 @@ impl Case {
             Some(s) => parse_schedule(&s)?,
             None => Schedule::constant(),
         };
-        check_against_schedule(&params, &schedule).map_err(|v| InputError::new(file, v.0, v.1))?;
+        check_against_schedule(&params, &schedule).map_err(|v| InputError::new(file, v.key, v.message))?;
 
         let calibration = match top.table_opt("calibration")? {
-            Some(s) => Some(parse_calibration(&s)?),
+            Some(s) => Some(parse_calibration(&s, model)?),
             None => None,
         };
         let case = Case {
             name,
+            model,
             description,
             file: file.to_string(),
             text: text.to_string(),
@@ -175,14 +209,20 @@ impl Case {
         }
     }
 
-    /// The largest stable RK4 step of both models of this case for `p`.
+    /// The largest stable RK4 step of the models this case runs for `p`.
     pub fn stable_step(&self, p: &Params) -> f64 {
         let t_end = self.simulation.t_end_s;
-        let mut s = stable_step(&Affine::new(ModelKind::Eha, p), &self.schedule, t_end);
-        if self.simulation.conventional {
+        let mut s = stable_step(&Affine::new(self.model, p), &self.schedule, t_end);
+        if self.also_conventional() {
             s = s.min(stable_step(&Affine::new(ModelKind::Conventional, p), &self.schedule, t_end));
         }
         s
+    }
+
+    /// Whether `simulate` runs the conventional pump beside the EHA
+    /// (`conventional = true`; a conventional-pump case runs it anyway).
+    pub fn also_conventional(&self) -> bool {
+        self.simulation.conventional && self.model == ModelKind::Eha
     }
 
     /// The time grid of the nominal case.
@@ -212,6 +252,24 @@ impl Case {
     }
 }
 
+/// A value set from the command line into a case or sweep file's table.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Override {
+    pub section: &'static str,
+    pub key: &'static str,
+    pub value: toml::Value,
+    /// The flag that set it, named in its errors.
+    pub flag: &'static str,
+}
+
+/// An error about an overridden key, told as an error about its flag.
+pub fn relabel(e: InputError, file: &str, overrides: &[Override]) -> InputError {
+    match overrides.iter().find(|o| e.file == file && e.key == format!("{}.{}", o.section, o.key)) {
+        Some(o) => InputError::flag(o.flag, format!("{} (as `{}.{}`)", e.message, o.section, o.key)),
+        None => e,
+    }
+}
+
 /// The base case's whole table, its own base applied, resolved relative to
 /// `file`'s folder and checked as a case.
 fn base_table(file: &str, base: &str, depth: usize) -> Result<Table, InputError> {
@@ -236,11 +294,20 @@ fn base_table(file: &str, base: &str, depth: usize) -> Result<Table, InputError>
 }
 
 /// A child case over its base: `[parameters]` merged key by key, every
-/// other section replaced whole; the name and description are not inherited.
+/// other section replaced whole; the name and description are not
+/// inherited, nor, by a child of another `model`, the node-keyed
+/// `[calibration]` and `[limits]`.
 fn inherit(mut base: Table, child: &Table) -> Table {
     base.remove("name");
     base.remove("description");
     base.remove("base");
+    // Calibration targets and limits name nodes of the base's model: a
+    // child of another model does not inherit them.
+    let model_of = |t: &Table| t.get("model").and_then(|v| v.as_str()).unwrap_or("eha").to_string();
+    if child.contains_key("model") && model_of(child) != model_of(&base) {
+        base.remove("calibration");
+        base.remove("limits");
+    }
     for (k, v) in child {
         match (k.as_str(), base.get_mut(k), v) {
             ("parameters", Some(toml::Value::Table(bp)), toml::Value::Table(cp)) => {
@@ -346,49 +413,73 @@ fn parse_schedule(sec: &Section) -> Result<Schedule, InputError> {
     })
 }
 
+/// A parameter set that breaks a rule of the schedule at one knot.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScheduleViolation {
+    /// The schedule entry (`schedule.p_high_frac[2]`).
+    pub key: String,
+    /// The parameter the rule scales, and its value.
+    pub param: &'static str,
+    pub value: f64,
+    pub message: String,
+}
+
 /// Cross-checks of parameters against the schedule at every knot:
 /// `p_high*p_high_frac > p_case`, `phi*phi_frac <= 1`, `T_a + offset`
-/// above absolute zero. Returns (key, message) of the first violation.
-pub fn check_against_schedule(p: &Params, s: &Schedule) -> Result<(), (String, String)> {
+/// above absolute zero. The first violation.
+pub fn check_against_schedule(p: &Params, s: &Schedule) -> Result<(), ScheduleViolation> {
     for i in 0..s.time_s.len() {
         let ph = p.p_high * s.p_high_frac[i];
         if ph <= p.p_case {
-            return Err((
-                format!("schedule.p_high_frac[{i}]"),
-                format!(
+            return Err(ScheduleViolation {
+                key: format!("schedule.p_high_frac[{i}]"),
+                param: "p_high",
+                value: p.p_high,
+                message: format!(
                     "{}: gives p_high = {ph} Pa at t = {} s, not above p_case = {} Pa",
                     s.p_high_frac[i], s.time_s[i], p.p_case
                 ),
-            ));
+            });
         }
         let phi = p.phi * s.phi_frac[i];
         if phi > 1.0 {
-            return Err((format!("schedule.phi_frac[{i}]"), format!("{}: gives phi = {phi} > 1", s.phi_frac[i])));
+            return Err(ScheduleViolation {
+                key: format!("schedule.phi_frac[{i}]"),
+                param: "phi",
+                value: p.phi,
+                message: format!("{}: gives phi = {phi} > 1", s.phi_frac[i]),
+            });
         }
         let ta = p.T_a + s.t_a_offset[i];
         if !Range::Celsius.contains(ta) {
-            return Err((format!("schedule.T_a_offset[{i}]"), format!("{}: gives T_a = {ta} C", s.t_a_offset[i])));
+            return Err(ScheduleViolation {
+                key: format!("schedule.T_a_offset[{i}]"),
+                param: "T_a",
+                value: p.T_a,
+                message: format!("{}: gives T_a = {ta} C", s.t_a_offset[i]),
+            });
         }
     }
     Ok(())
 }
 
-/// [`Params::validate`] plus [`check_against_schedule`], as one violation.
+/// [`Params::validate`] plus [`check_against_schedule`], as one violation
+/// that names the parameter at fault and its value.
 pub fn validate_variant(p: &Params, s: &Schedule) -> Result<(), ParamViolation> {
     p.validate()?;
-    check_against_schedule(p, s).map_err(|(key, msg)| ParamViolation {
-        key: "schedule",
-        value: f64::NAN,
-        allowed: format!("{key}: {msg}"),
+    check_against_schedule(p, s).map_err(|v| ParamViolation {
+        key: v.param,
+        value: v.value,
+        allowed: format!("compatible with the schedule ({}: {})", v.key, v.message),
     })
 }
 
-fn parse_calibration(sec: &Section) -> Result<Calibration, InputError> {
+fn parse_calibration(sec: &Section, model: ModelKind) -> Result<Calibration, InputError> {
     sec.only(&["targets", "free"])?;
     let t = sec.table_opt("targets")?.ok_or_else(|| sec.err("targets", "missing; a table of node = target in C"))?;
-    t.only(&EHA_NODES)?;
+    t.only(model.nodes())?;
     let mut targets = Vec::new();
-    for node in EHA_NODES {
+    for &node in model.nodes() {
         if let Some(v) = t.f64_opt(node)? {
             if !Range::Celsius.contains(v) {
                 return Err(t.err(node, format!("{v}: must be {}", Range::Celsius.describe())));

@@ -27,12 +27,16 @@
 use crate::input::case::Case;
 use crate::input::{closest, unknown_key, InputError, Section};
 use crate::model::params::{Range, SPECS};
-use crate::model::EHA_NODES;
+use crate::model::ModelKind;
 use crate::sampling::{cholesky, normal_correlation, Dist, Method, Uncertain, SOBOL_MAX_DIMS};
 
 const SWEEP_KEYS: &[&str] =
     &["samples", "seed", "method", "confidence", "coverage", "band_interval_s", "max_failed_fraction"];
 const DIST_NAMES: &[&str] = &["uniform", "relative", "normal", "truncnormal", "lognormal", "triangular"];
+
+/// Most node limits one sweep may set (the first-crossing times of each
+/// are tracked by every backend; the GPU's state holds this many).
+pub const MAX_LIMITS: usize = 8;
 
 /// Most runs a sweep may ask for.
 pub const MAX_RUNS: u64 = 100_000_000;
@@ -51,8 +55,17 @@ pub struct SweepSpec {
     pub uncertain: Vec<Uncertain>,
     /// Full Spearman matrix over `uncertain`, if any pair is correlated.
     pub rank_corr: Option<Vec<Vec<f64>>>,
-    /// (node index, node id, limit C).
-    pub limits: Vec<(usize, String, f64)>,
+    pub limits: Vec<Limit>,
+}
+
+/// A temperature limit on one node of the model.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Limit {
+    /// The node's index in the model.
+    pub index: usize,
+    /// The node id.
+    pub node: String,
+    pub limit_c: f64,
 }
 
 impl SweepSpec {
@@ -119,7 +132,7 @@ impl SweepSpec {
             ));
         }
         let limits = match top.table_opt("limits")? {
-            Some(l) => parse_limits(&l)?,
+            Some(l) => parse_limits(&l, case.model)?,
             None => Vec::new(),
         };
         let spec = SweepSpec {
@@ -336,16 +349,23 @@ fn parse_correlation(top: &Section, uncertain: &[Uncertain]) -> Result<Option<Ve
     Ok(Some(m))
 }
 
-fn parse_limits(sec: &Section) -> Result<Vec<(usize, String, f64)>, InputError> {
-    sec.only(&EHA_NODES)?;
+fn parse_limits(sec: &Section, model: ModelKind) -> Result<Vec<Limit>, InputError> {
+    sec.only(model.nodes())?;
     let mut out = Vec::new();
-    for (k, node) in EHA_NODES.iter().enumerate() {
+    for (index, node) in model.nodes().iter().enumerate() {
         if let Some(v) = sec.f64_opt(node)? {
             if !Range::Celsius.contains(v) {
                 return Err(sec.err(node, format!("{v}: must be {}", Range::Celsius.describe())));
             }
-            out.push((k, node.to_string(), v));
+            out.push(Limit { index, node: node.to_string(), limit_c: v });
         }
+    }
+    if out.len() > MAX_LIMITS {
+        return Err(InputError::new(
+            sec.file,
+            sec.path.clone(),
+            format!("{} limits: a sweep tracks at most {MAX_LIMITS}", out.len()),
+        ));
     }
     Ok(out)
 }

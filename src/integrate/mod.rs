@@ -8,7 +8,7 @@
 //! `R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24`.
 
 use crate::model::schedule::Schedule;
-use crate::model::{apply, Affine, Matrix, COLS, MAX_NODES};
+use crate::model::{apply, Affine, Matrix, MAX_NODES};
 use nalgebra::{Complex, DMatrix, DVector};
 
 /// One uniform stretch of the time grid.
@@ -173,11 +173,60 @@ pub fn rk4_step_matrices(a0: &Matrix, am: &Matrix, a1: &Matrix, n: usize, h: f64
     }
 }
 
+/// One variant's step on a stretch with a constant Jacobian as an affine
+/// map `y <- M y + c0 + n c1` (`n` the step within the stretch), for the
+/// CPU kernel and the GPU alike.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepMap {
+    pub m: [[f64; MAX_NODES]; MAX_NODES],
+    pub c0: [f64; MAX_NODES],
+    pub c1: [f64; MAX_NODES],
+}
+
+impl StepMap {
+    /// `M y + c0 + n c1` for the first `n_nodes` nodes.
+    pub fn apply(&self, n_nodes: usize, n: f64, y: &[f64; MAX_NODES]) -> [f64; MAX_NODES] {
+        let mut next = [0.0; MAX_NODES];
+        for k in 0..n_nodes {
+            next[k] = self.c0[k] + n * self.c1[k] + (0..n_nodes).map(|j| self.m[k][j] * y[j]).sum::<f64>();
+        }
+        next
+    }
+}
+
+/// The RK4 step of a constant-Jacobian stretch as a [`StepMap`], found by
+/// applying [`rk4_step`] to zero and to the unit vectors (so it is RK4, not
+/// a second copy of it).
+pub fn rk4_step_map(aff: &Affine, schedule: &Schedule, seg: &Segment) -> StepMap {
+    let step = |y: [f64; MAX_NODES], t: f64| {
+        let mut y = y;
+        rk4_step(aff, schedule, seg.sched_seg, t, seg.h, &mut y);
+        y
+    };
+    let zero = [0.0; MAX_NODES];
+    let c0 = step(zero, seg.t0);
+    let c_next = step(zero, seg.t0 + seg.h);
+    let mut c1 = [0.0; MAX_NODES];
+    for k in 0..MAX_NODES {
+        c1[k] = c_next[k] - c0[k];
+    }
+    let mut m = [[0.0; MAX_NODES]; MAX_NODES];
+    for j in 0..aff.n {
+        let mut e = zero;
+        e[j] = 1.0;
+        let col = step(e, seg.t0);
+        for k in 0..MAX_NODES {
+            m[k][j] = col[k] - c0[k];
+        }
+    }
+    StepMap { m, c0, c1 }
+}
+
 /// The exact one-step map of a stretch with a constant Jacobian:
 /// `y_{n+1} = E y_n + c0 + n c1` with `E = exp(A h)`, from the exponential
 /// of the augmented system `d/dt [y, 1, tau] = [A y + b0 + b1 tau, 0, 1]`
-/// (`b(t)` is affine in time there). Returns (E, c0, c1).
-pub fn exact_map(aff: &Affine, schedule: &Schedule, seg: &Segment) -> (Matrix, [f64; MAX_NODES], [f64; MAX_NODES]) {
+/// (`b(t)` is affine in time there).
+pub fn exact_map(aff: &Affine, schedule: &Schedule, seg: &Segment) -> StepMap {
     let n = aff.n;
     let len = seg.h * seg.steps as f64;
     let a0 = matrix_at(aff, schedule, seg.sched_seg, seg.t0);
@@ -193,17 +242,15 @@ pub fn exact_map(aff: &Affine, schedule: &Schedule, seg: &Segment) -> (Matrix, [
     }
     z[(n + 1, n)] = 1.0;
     let phi = (z * seg.h).exp();
-    let mut e = [[0.0; COLS]; MAX_NODES];
-    let mut c0 = [0.0; MAX_NODES];
-    let mut c1 = [0.0; MAX_NODES];
+    let mut out = StepMap { m: [[0.0; MAX_NODES]; MAX_NODES], c0: [0.0; MAX_NODES], c1: [0.0; MAX_NODES] };
     for i in 0..n {
         for j in 0..n {
-            e[i][j] = phi[(i, j)];
+            out.m[i][j] = phi[(i, j)];
         }
-        c0[i] = phi[(i, n)];
-        c1[i] = phi[(i, n + 1)] * seg.h;
+        out.c0[i] = phi[(i, n)];
+        out.c1[i] = phi[(i, n + 1)] * seg.h;
     }
-    (e, c0, c1)
+    out
 }
 
 /// Integrate from `y0` over the grid, calling `observe(step_index, t, y)`
@@ -227,13 +274,7 @@ pub fn integrate<F: FnMut(usize, f64, &[f64; MAX_NODES])>(
         for i in 0..seg.steps {
             let t = seg.t0 + seg.h * i as f64;
             match (&exact, &a_const) {
-                (Some((e, c0, c1)), _) => {
-                    let mut next = [0.0; MAX_NODES];
-                    for k in 0..n {
-                        next[k] = c0[k] + i as f64 * c1[k] + (0..n).map(|j| e[k][j] * y[j]).sum::<f64>();
-                    }
-                    y = next;
-                }
+                (Some(map), _) => y = map.apply(n, i as f64, &y),
                 (None, Some(a)) => rk4_step_matrices(a, a, a, n, seg.h, &mut y),
                 (None, None) => rk4_step(aff, schedule, seg.sched_seg, t, seg.h, &mut y),
             }

@@ -1,123 +1,18 @@
-//! Pure exporters (results in, bytes out) and the atomic results folder.
+//! The results folder: one run's, whole, or nothing.
 //!
-//! Numbers are written with fixed decimals so that the same results give the
-//! same bytes on every machine and thread count.
+//! Files go into a hidden staging folder beside the target, which is
+//! renamed into place by [`OutputDir::commit`] (and removed if the job
+//! fails or is dropped uncommitted). While a job prepares a folder it
+//! holds an exclusive lock on `.<name>.lock` beside it, so a second job
+//! aimed at the same folder is refused at once (exit 2) instead of mixing
+//! its files with the first one's. The lock goes with the process (a
+//! killed run leaves the file, never a held lock), and the file is removed
+//! when the job lets go.
 
-use crate::input::case::Case;
-use crate::jobs::simulate::{Simulation, Trace};
-use crate::model::params::SPECS;
-use crate::model::schedule::Schedule;
-use serde_json::{json, Map, Value};
-use std::fmt::Write as _;
+use std::fs::File;
 use std::path::{Path, PathBuf};
 
-/// `time_s`, then one `<node>_c` column per node.
-pub fn timeseries_csv(trace: &Trace) -> String {
-    let mut s = String::from("time_s");
-    for node in trace.kind.nodes() {
-        let _ = write!(s, ",{node}_c");
-    }
-    s.push('\n');
-    for (t, row) in trace.time_s.iter().zip(&trace.temps_c) {
-        let _ = write!(s, "{t:.3}");
-        for v in row {
-            let _ = write!(s, ",{v:.4}");
-        }
-        s.push('\n');
-    }
-    s
-}
-
-fn opt(v: Option<f64>, decimals: usize) -> String {
-    v.map(|x| format!("{x:.decimals$}")).unwrap_or_default()
-}
-
-/// Per model and node: steady state, peak, time of peak, final, rise times.
-pub fn steady_state_csv(sim: &Simulation) -> String {
-    let mut s = String::from("model,node,steady_c,peak_c,t_peak_s,final_c,rise_63_s,rise_90_s\n");
-    let traces = std::iter::once(&sim.eha).chain(sim.conventional.as_ref());
-    for tr in traces {
-        let model = match tr.kind {
-            crate::model::ModelKind::Eha => "eha",
-            crate::model::ModelKind::Conventional => "conventional",
-        };
-        for (k, node) in tr.kind.nodes().iter().enumerate() {
-            let _ = writeln!(
-                s,
-                "{model},{node},{},{:.4},{:.3},{:.4},{},{}",
-                opt(tr.steady_c.as_ref().map(|v| v[k]), 4),
-                crate::model::params::to_celsius(tr.extremes.peak[k]),
-                tr.extremes.t_peak[k],
-                crate::model::params::to_celsius(tr.extremes.last[k]),
-                opt(tr.rise_63_s[k], 3),
-                opt(tr.rise_90_s[k], 3),
-            );
-        }
-    }
-    s
-}
-
-/// Every resolved parameter under its MODEL.md name, in file units.
-pub fn parameters_json(p: &crate::model::params::Params) -> Value {
-    let mut m = Map::new();
-    for s in SPECS {
-        m.insert(s.key.to_string(), json!(p.get(s.key).unwrap()));
-    }
-    Value::Object(m)
-}
-
-/// The schedule as JSON.
-pub fn schedule_json(s: &Schedule) -> Value {
-    json!({
-        "time_s": s.time_s,
-        "omega_frac": s.omega_frac,
-        "p_high_frac": s.p_high_frac,
-        "phi_frac": s.phi_frac,
-        "T_a_offset": s.t_a_offset,
-    })
-}
-
-/// The parts of a manifest every job shares.
-pub fn manifest_base(case: &Case, command: &str) -> Map<String, Value> {
-    let mut m = Map::new();
-    m.insert("tool".into(), json!("eha-sweep"));
-    m.insert("version".into(), json!(env!("CARGO_PKG_VERSION")));
-    m.insert("command".into(), json!(command));
-    m.insert("case".into(), json!(case.name));
-    m.insert("sweep_file".into(), json!(case.file));
-    m.insert("sweep_file_text".into(), json!(case.text));
-    m.insert("parameters".into(), parameters_json(&case.params));
-    m.insert("schedule".into(), schedule_json(&case.schedule));
-    m.insert("t_end_s".into(), json!(case.simulation.t_end_s));
-    m
-}
-
-/// The manifest of `simulate`.
-pub fn simulate_manifest(case: &Case, sim: &Simulation, wall_s: f64) -> String {
-    let mut m = manifest_base(case, "simulate");
-    m.insert("integrator".into(), json!(case.simulation.integrator.name()));
-    m.insert("dt_s".into(), json!(sim.dt_s));
-    m.insert("stable_step_s".into(), json!(sim.stable_step_s));
-    m.insert("steps".into(), json!(sim.steps));
-    m.insert(
-        "models".into(),
-        json!(if sim.conventional.is_some() { vec!["eha", "conventional"] } else { vec!["eha"] }),
-    );
-    m.insert("backend".into(), json!("cpu"));
-    m.insert("wall_time_s".into(), json!(wall_s));
-    let mut files = vec!["timeseries.csv", "steady_state.csv", "temperatures.png", "temperatures.svg", "manifest.json"];
-    if sim.conventional.is_some() {
-        files.insert(1, "conventional_timeseries.csv");
-    }
-    m.insert("files".into(), json!(files));
-    serde_json::to_string_pretty(&Value::Object(m)).expect("JSON of plain values") + "\n"
-}
-
-/// A results folder written atomically: files go into a hidden staging
-/// folder beside the target, which is renamed into place by [`commit`]
-/// (and removed if the job fails or is dropped uncommitted).
-///
-/// [`commit`]: OutputDir::commit
+/// A results folder being written.
 pub struct OutputDir {
     target: PathBuf,
     staging: PathBuf,
@@ -125,11 +20,74 @@ pub struct OutputDir {
     committed: bool,
     /// Keep the staging folder when dropped uncommitted (resumable runs).
     keep: bool,
+    lock: Option<FolderLock>,
+}
+
+/// An exclusive lock on a results folder's name, held until dropped.
+struct FolderLock {
+    path: PathBuf,
+    file: File,
+}
+
+impl FolderLock {
+    /// Take the lock of `target`, or say which folder is busy.
+    fn take(target: &Path, parent: &Path, name: &str) -> Result<FolderLock, OutputError> {
+        let path = parent.join(format!(".{name}.lock"));
+        loop {
+            let file = File::options()
+                .create(true)
+                .truncate(false)
+                .write(true)
+                .open(&path)
+                .map_err(|e| OutputError::Io(path.clone(), e))?;
+            match file.try_lock() {
+                Ok(()) => {}
+                Err(std::fs::TryLockError::WouldBlock) => return Err(OutputError::Busy(target.to_path_buf())),
+                Err(std::fs::TryLockError::Error(e)) => return Err(OutputError::Io(path, e)),
+            }
+            // The holder before us removes the file as it lets go: a lock on
+            // a file no longer at `path` guards nothing, so open it again.
+            if same_file(&file, &path) {
+                return Ok(FolderLock { path, file });
+            }
+        }
+    }
+}
+
+/// Whether `path` still names the open `file`.
+#[cfg(unix)]
+fn same_file(file: &File, path: &Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (file.metadata(), std::fs::metadata(path)) {
+        (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+        _ => false,
+    }
+}
+
+/// Elsewhere the lock file is never removed, so it always names the file.
+#[cfg(not(unix))]
+fn same_file(_: &File, _: &Path) -> bool {
+    true
+}
+
+impl Drop for FolderLock {
+    fn drop(&mut self) {
+        // Removed while still held, so that nobody can lock it in between
+        // and believe it holds the folder (see `take`).
+        #[cfg(unix)]
+        let _ = std::fs::remove_file(&self.path);
+        let _ = self.file.unlock();
+    }
 }
 
 impl OutputDir {
-    /// The target's name and parent folder, after the `--force` check.
+    /// The target's name and parent folder, after the checks that need no
+    /// lock: a file where the folder should be, an existing folder without
+    /// `force`.
     fn locate(target: &Path, force: bool) -> Result<(String, PathBuf), OutputError> {
+        if target.is_file() {
+            return Err(OutputError::NotAFolder(target.to_path_buf()));
+        }
         if target.exists() && !force {
             return Err(OutputError::Exists(target.to_path_buf()));
         }
@@ -138,6 +96,10 @@ impl OutputDir {
             Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
             _ => PathBuf::from("."),
         };
+        if parent.is_file() {
+            return Err(OutputError::NotAFolder(parent));
+        }
+        std::fs::create_dir_all(&parent).map_err(|e| OutputError::Io(parent.clone(), e))?;
         Ok((name, parent))
     }
 
@@ -145,13 +107,15 @@ impl OutputDir {
     /// `force`, in which case it is replaced at commit.
     pub fn create(target: &Path, force: bool) -> Result<OutputDir, OutputError> {
         let (name, parent) = OutputDir::locate(target, force)?;
-        std::fs::create_dir_all(&parent).map_err(|e| OutputError::Io(parent.clone(), e))?;
+        let lock = FolderLock::take(target, &parent, &name)?;
+        // Checked again under the lock: another job may have committed it.
+        OutputDir::locate(target, force)?;
         let staging = parent.join(format!(".{name}.incomplete-{}", std::process::id()));
         if staging.exists() {
             let _ = std::fs::remove_dir_all(&staging);
         }
         std::fs::create_dir(&staging).map_err(|e| OutputError::Io(staging.clone(), e))?;
-        Ok(OutputDir { target: target.to_path_buf(), staging, force, committed: false, keep: false })
+        Ok(OutputDir { target: target.to_path_buf(), staging, force, committed: false, keep: false, lock: Some(lock) })
     }
 
     /// Like [`create`](OutputDir::create), with a staging folder whose name
@@ -161,20 +125,20 @@ impl OutputDir {
     /// none); without it an old one is removed.
     pub fn resumable(target: &Path, force: bool, resume: bool) -> Result<OutputDir, OutputError> {
         let (name, parent) = OutputDir::locate(target, force)?;
+        let lock = FolderLock::take(target, &parent, &name)?;
+        OutputDir::locate(target, force)?;
         let staging = parent.join(format!(".{name}.incomplete"));
         if resume {
             if !staging.join("checkpoint.json").exists() {
                 return Err(OutputError::NothingToResume(staging));
             }
         } else {
-            std::fs::create_dir_all(&parent).map_err(|e| OutputError::Io(parent.clone(), e))?;
             if staging.exists() {
                 std::fs::remove_dir_all(&staging).map_err(|e| OutputError::Io(staging.clone(), e))?;
             }
             std::fs::create_dir(&staging).map_err(|e| OutputError::Io(staging.clone(), e))?;
         }
-        // Kept on failure: `committed` doubles as "do not remove".
-        Ok(OutputDir { target: target.to_path_buf(), staging, force, committed: false, keep: true })
+        Ok(OutputDir { target: target.to_path_buf(), staging, force, committed: false, keep: true, lock: Some(lock) })
     }
 
     /// Write a file atomically inside the staging folder (temporary name,
@@ -191,13 +155,18 @@ impl OutputDir {
         &self.staging
     }
 
+    /// The folder the files will be in.
+    pub fn target(&self) -> &Path {
+        &self.target
+    }
+
     /// Write one file into the staging folder.
     pub fn write(&self, name: &str, bytes: impl AsRef<[u8]>) -> Result<(), OutputError> {
         let p = self.staging.join(name);
         std::fs::write(&p, bytes).map_err(|e| OutputError::Io(p, e))
     }
 
-    /// Move the finished folder into place.
+    /// Move the finished folder into place (still under the lock).
     pub fn commit(mut self) -> Result<PathBuf, OutputError> {
         if self.target.exists() {
             if !self.force {
@@ -207,6 +176,7 @@ impl OutputDir {
         }
         std::fs::rename(&self.staging, &self.target).map_err(|e| OutputError::Io(self.target.clone(), e))?;
         self.committed = true;
+        self.lock.take();
         Ok(self.target.clone())
     }
 }
@@ -224,8 +194,20 @@ impl Drop for OutputDir {
 pub enum OutputError {
     #[error("{0}: the results folder exists; pass --force to replace it, or --out to write elsewhere")]
     Exists(PathBuf),
+    #[error("{0}: another eha-sweep job is writing this results folder; wait for it, or give --out another folder")]
+    Busy(PathBuf),
+    #[error("{0}: is a file, not a folder; give --out a folder path")]
+    NotAFolder(PathBuf),
     #[error("{0}: nothing to resume (no checkpoint); run without --resume")]
     NothingToResume(PathBuf),
     #[error("{0}: cannot write: {1}")]
     Io(PathBuf, #[source] std::io::Error),
+}
+
+impl OutputError {
+    /// Whether the error is the user's to fix (exit 2) rather than the
+    /// machine's.
+    pub fn is_usage(&self) -> bool {
+        !matches!(self, OutputError::Io(..))
+    }
 }

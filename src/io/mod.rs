@@ -1,5 +1,12 @@
 //! Results in, bytes out: the files a job writes and the folder they go to.
+//! Every exporter is a pure function (plain structs in, text or bytes out);
+//! only [`folder`] touches the file system.
 
+pub mod figures;
 pub mod folder;
+pub mod manifest;
 pub mod plot;
 pub mod report;
+pub mod tables;
+pub mod timeseries;
+pub mod variants;

@@ -5,7 +5,6 @@
 
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use std::path::Path;
 use std::sync::Once;
 
 static FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
@@ -239,20 +238,49 @@ fn draw_grid<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, items: &[Item], c
     Ok(())
 }
 
-/// Draw `items` in a grid of `cols` columns to `<stem>.png` and
-/// `<stem>.svg` in `dir`, each panel `w x h` pixels.
-pub fn render(dir: &Path, stem: &str, items: &[Item], cols: usize, w: u32, h: u32) -> Result<(), String> {
-    register_font();
+/// One figure, drawn twice: an SVG document and a PNG image, as bytes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Figure {
+    /// File stem: the figure is `<stem>.svg` and `<stem>.png`.
+    pub stem: String,
+    pub svg: String,
+    pub png: Vec<u8>,
+}
+
+impl Figure {
+    /// Draw with `draw` on an SVG and on a bitmap of `size` pixels.
+    fn draw(
+        stem: &str,
+        size: (u32, u32),
+        draw_svg: impl FnOnce(DrawingArea<SVGBackend, Shift>) -> Result<(), String>,
+        draw_png: impl FnOnce(DrawingArea<BitMapBackend, Shift>) -> Result<(), String>,
+    ) -> Result<Figure, String> {
+        register_font();
+        let mut svg = String::new();
+        draw_svg(SVGBackend::with_string(&mut svg, size).into_drawing_area())
+            .map_err(|e| format!("{stem}.svg: {e}"))?;
+        let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
+        draw_png(BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area())
+            .map_err(|e| format!("{stem}.png: {e}"))?;
+        let mut png = Vec::new();
+        image::ImageEncoder::write_image(
+            image::codecs::png::PngEncoder::new(&mut png),
+            &rgb,
+            size.0,
+            size.1,
+            image::ColorType::Rgb8,
+        )
+        .map_err(|e| format!("{stem}.png: {e}"))?;
+        Ok(Figure { stem: stem.to_string(), svg, png })
+    }
+}
+
+/// Draw `items` in a grid of `cols` columns, each panel `w x h` pixels.
+pub fn render(stem: &str, items: &[Item], cols: usize, w: u32, h: u32) -> Result<Figure, String> {
     let cols_u = cols.max(1) as u32;
     let rows = items.len().div_ceil(cols.max(1)).max(1) as u32;
     let size = (w * cols_u, h * rows);
-    let png = dir.join(format!("{stem}.png"));
-    let svg = dir.join(format!("{stem}.svg"));
-    draw_grid(BitMapBackend::new(&png, size).into_drawing_area(), items, cols)
-        .map_err(|e| format!("{}: {e}", png.display()))?;
-    draw_grid(SVGBackend::new(&svg, size).into_drawing_area(), items, cols)
-        .map_err(|e| format!("{}: {e}", svg.display()))?;
-    Ok(())
+    Figure::draw(stem, size, |a| draw_grid(a, items, cols), |a| draw_grid(a, items, cols))
 }
 
 /// A tornado chart: one horizontal bar per parameter, largest first.
@@ -309,14 +337,7 @@ fn draw_tornado<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, t: &Tornado) -
     Ok(())
 }
 
-/// Draw a tornado chart to `<stem>.png` and `<stem>.svg` in `dir`.
-pub fn render_tornado(dir: &Path, stem: &str, t: &Tornado, w: u32, h: u32) -> Result<(), String> {
-    register_font();
-    let png = dir.join(format!("{stem}.png"));
-    let svg = dir.join(format!("{stem}.svg"));
-    draw_tornado(BitMapBackend::new(&png, (w, h)).into_drawing_area(), t)
-        .map_err(|e| format!("{}: {e}", png.display()))?;
-    draw_tornado(SVGBackend::new(&svg, (w, h)).into_drawing_area(), t)
-        .map_err(|e| format!("{}: {e}", svg.display()))?;
-    Ok(())
+/// Draw a tornado chart of `w x h` pixels.
+pub fn render_tornado(stem: &str, t: &Tornado, w: u32, h: u32) -> Result<Figure, String> {
+    Figure::draw(stem, (w, h), |a| draw_tornado(a, t), |a| draw_tornado(a, t))
 }

@@ -5,7 +5,7 @@
 use crate::input::case::{Calibration, Case};
 use crate::integrate::steady_state;
 use crate::model::params::{to_celsius, Params};
-use crate::model::{Affine, ModelKind, EHA_NODES};
+use crate::model::Affine;
 
 /// The outcome of a fit.
 #[derive(Clone, Debug)]
@@ -19,16 +19,16 @@ pub struct Fit {
     pub params: Params,
 }
 
-/// Steady EHA temperatures (C) of the target nodes.
+/// Steady temperatures (C) of the target nodes of the case's model.
 fn targets_of(case: &Case, cal: &Calibration, p: &Params) -> Result<Vec<f64>, String> {
     p.validate().map_err(|v| format!("the fit left the valid range: {v}"))?;
-    let a = Affine::new(ModelKind::Eha, p);
+    let a = Affine::new(case.model, p);
     let ss = steady_state(&a.eval(&case.final_channels().signals()), a.n).map_err(|e| e.to_string())?;
     Ok(cal
         .targets
         .iter()
         .map(|(node, _)| {
-            let k = EHA_NODES.iter().position(|n| n == node).expect("checked at parse time");
+            let k = case.model.node_index(node).expect("checked at parse time");
             to_celsius(ss[k])
         })
         .collect())

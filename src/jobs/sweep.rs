@@ -1,18 +1,20 @@
-//! The sweep jobs behind `run` and `merge`: write a results folder from a
-//! plan, a backend and the rows, atomically.
+//! The sweep jobs behind `run`, `merge` and `verify`: from a checked plan
+//! and a backend to a results folder, atomically and one job at a time.
 
 use crate::engine::bands::Bands;
-use crate::engine::driver::{read_variants, run_plan, variants_header, variants_rows, Plan, Row, Shard};
+use crate::engine::driver::{run_plan, run_plan_from, Resume};
+use crate::engine::plan::{Plan, Shard};
+use crate::engine::row::{columns, Quantity, Row};
 use crate::engine::Backend;
-use crate::input::case::Case;
-use crate::input::sweep::SweepSpec;
+use crate::input::case::{relabel, Case, Override};
+use crate::input::sweep::{Limit, SweepSpec};
 use crate::input::InputError;
-use crate::io::folder::{self as output, OutputDir};
-use crate::io::report::{self, Stats};
-use crate::model::EHA_NODES;
+use crate::io::folder::OutputDir;
+use crate::io::manifest::{Checkpoint, Manifest, ShardRecord, UncertainRecord};
+use crate::io::variants::{read_variants, variants_csv, VariantsWriter};
+use crate::io::{figures, report, tables};
+use crate::stats::sweep::{self as sweep_stats, Stats};
 use anyhow::{bail, Context, Result};
-use serde_json::{json, Value};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -33,24 +35,63 @@ pub const SWEEP_FILES: &[&str] = &[
     "manifest.json",
 ];
 
-/// Overrides of the sweep file from the command line.
+/// The files of one shard's folder.
+pub const SHARD_FILES: &[&str] = &["variants.csv", "bands.bin", "manifest.json"];
+
+/// Values from the command line that replace the sweep file's, set into
+/// the file's table before it is checked (so they pass the same checks).
 #[derive(Clone, Debug, Default)]
 pub struct Overrides {
     pub samples: Option<u64>,
     pub seed: Option<u64>,
+    pub t_end_s: Option<f64>,
+    pub dt_s: Option<f64>,
+    pub integrator: Option<String>,
 }
 
-/// Load a sweep file and apply the overrides, all checked.
+impl Overrides {
+    fn entries(&self) -> Result<Vec<Override>, InputError> {
+        let int = |flag: &str, v: u64| {
+            i64::try_from(v).map(toml::Value::Integer).map_err(|_| InputError::flag(flag, format!("{v}: too large")))
+        };
+        let mut out = Vec::new();
+        if let Some(n) = self.samples {
+            out.push(Override { section: "sweep", key: "samples", value: int("--samples", n)?, flag: "--samples" });
+        }
+        if let Some(s) = self.seed {
+            out.push(Override { section: "sweep", key: "seed", value: int("--seed", s)?, flag: "--seed" });
+        }
+        if let Some(t) = self.t_end_s {
+            out.push(Override { section: "simulation", key: "t_end_s", value: toml::Value::Float(t), flag: "--t-end" });
+        }
+        if let Some(h) = self.dt_s {
+            out.push(Override { section: "simulation", key: "dt_s", value: toml::Value::Float(h), flag: "--dt" });
+        }
+        if let Some(i) = &self.integrator {
+            out.push(Override {
+                section: "simulation",
+                key: "integrator",
+                value: toml::Value::String(i.clone()),
+                flag: "--integrator",
+            });
+        }
+        Ok(out)
+    }
+}
+
+/// Load a sweep file with the overrides set into it, all checked.
 pub fn load_sweep(path: &Path, ov: &Overrides) -> Result<(Case, SweepSpec), InputError> {
-    let case = Case::load(path)?;
-    let mut spec = SweepSpec::parse(&case)?;
-    if let Some(n) = ov.samples {
-        spec.samples = n;
-        spec.check_samples("command line", "--samples")?;
-    }
-    if let Some(s) = ov.seed {
-        spec.seed = s;
-    }
+    let file = path.display().to_string();
+    let text =
+        std::fs::read_to_string(path).map_err(|e| InputError::new(&file, "", format!("cannot read the file: {e}")))?;
+    parse_sweep(&file, &text, ov)
+}
+
+/// [`load_sweep`] on text already read.
+pub fn parse_sweep(file: &str, text: &str, ov: &Overrides) -> Result<(Case, SweepSpec), InputError> {
+    let entries = ov.entries()?;
+    let case = Case::parse_with(file, text, &entries)?;
+    let spec = SweepSpec::parse(&case).map_err(|e| relabel(e, file, &entries))?;
     Ok((case, spec))
 }
 
@@ -65,42 +106,30 @@ pub struct RunReport {
     pub fallback_chunks: Vec<String>,
 }
 
-fn manifest(plan: &Plan, backend: &str, adapter: &str, extra: Vec<(&str, Value)>) -> String {
-    let mut m = output::manifest_base(&plan.case, "run");
-    m.insert("seed".into(), json!(plan.spec.seed));
-    m.insert("samples".into(), json!(plan.spec.samples));
-    m.insert("runs".into(), json!(plan.total_runs()));
-    m.insert("method".into(), json!(plan.spec.method.name()));
-    m.insert("confidence".into(), json!(plan.spec.confidence));
-    m.insert("coverage".into(), json!(plan.spec.coverage));
-    m.insert(
-        "uncertain".into(),
-        Value::Array(
-            plan.spec
-                .uncertain
-                .iter()
-                .map(|u| json!({"parameter": u.key, "distribution": format!("{:?}", u.dist)}))
-                .collect(),
-        ),
+/// The manifest of a run (or a merge) of `plan`.
+fn manifest(plan: &Plan, command: &str, backend: &str, adapter: &str, files: &[&str]) -> Manifest {
+    let mut m = Manifest::base(&plan.case, command, backend, plan.dt, plan.steps());
+    m.adapter = Some(adapter.to_string());
+    m.band_interval_s = Some(plan.spec.band_interval_s);
+    m.confidence = Some(plan.spec.confidence);
+    m.coverage = Some(plan.spec.coverage);
+    m.files = files.iter().map(|f| f.to_string()).collect();
+    m.limits_c = Some(plan.spec.limits.iter().map(|l| (l.node.clone(), l.limit_c)).collect());
+    m.method = Some(plan.spec.method.name().to_string());
+    m.model = Some(plan.model().name().to_string());
+    m.runs = Some(plan.total_runs());
+    m.samples = Some(plan.spec.samples);
+    m.seed = Some(plan.spec.seed);
+    m.shard =
+        Some(ShardRecord { end_run: plan.range.end, first_run: plan.range.start, k: plan.shard.k, n: plan.shard.n });
+    m.uncertain = Some(
+        plan.spec
+            .uncertain
+            .iter()
+            .map(|u| UncertainRecord { distribution: u.dist.clone(), parameter: u.key.clone() })
+            .collect(),
     );
-    m.insert(
-        "limits_c".into(),
-        Value::Object(plan.spec.limits.iter().map(|(_, n, l)| (n.clone(), json!(l))).collect()),
-    );
-    m.insert("backend".into(), json!(backend));
-    m.insert("adapter".into(), json!(adapter));
-    m.insert("integrator".into(), json!(plan.case.simulation.integrator.name()));
-    m.insert("dt_s".into(), json!(plan.dt));
-    m.insert("steps".into(), json!(plan.steps()));
-    m.insert("band_interval_s".into(), json!(plan.spec.band_interval_s));
-    m.insert(
-        "shard".into(),
-        json!({"k": plan.shard.k, "n": plan.shard.n, "first_run": plan.range.start, "end_run": plan.range.end}),
-    );
-    for (k, v) in extra {
-        m.insert(k.into(), v);
-    }
-    serde_json::to_string_pretty(&Value::Object(m)).expect("plain JSON") + "\n"
+    m
 }
 
 /// Write the statistics, figures and report of a complete sweep.
@@ -111,19 +140,26 @@ fn write_complete(
     bands: &Bands,
     info: &[(String, String)],
 ) -> Result<Stats> {
-    let stats = report::compute(plan, rows);
-    let conf = plan.spec.confidence;
-    let files = vec![
-        ("summary.csv", report::summary_csv(&stats, conf)),
-        ("exceedance.csv", report::exceedance_csv(&stats, conf, plan.spec.coverage)),
-        ("sensitivity.csv", report::sensitivity_csv(plan, &stats)),
-        ("bands.csv", report::bands_csv(plan, bands)),
+    let stats = sweep_stats::compute(plan, rows);
+    let summary = tables::summary(&stats);
+    let exceedance = tables::exceedance(&stats);
+    let sensitivity = tables::sensitivity(&stats);
+    let band_table = tables::bands(plan.model().nodes(), &plan.band_times, bands);
+    let named = [
+        ("summary.csv", &summary),
+        ("exceedance.csv", &exceedance),
+        ("sensitivity.csv", &sensitivity),
+        ("bands.csv", &band_table),
     ];
-    for (name, text) in &files {
-        dir.write(name, text)?;
+    for (name, table) in &named {
+        dir.write(name, table.to_csv())?;
     }
-    report::figures(dir.path(), plan, rows, &stats, bands).map_err(anyhow::Error::msg)?;
-    dir.write("report.html", report::report_html(plan, &stats, &files, dir.path(), info))?;
+    let figs = figures::figures(plan, rows, &stats, bands).map_err(anyhow::Error::msg)?;
+    for f in &figs {
+        dir.write(&format!("{}.png", f.stem), &f.png)?;
+        dir.write(&format!("{}.svg", f.stem), &f.svg)?;
+    }
+    dir.write("report.html", report::report_html(plan, &stats, &named, &figs, info))?;
     Ok(stats)
 }
 
@@ -164,73 +200,72 @@ fn fingerprint(plan: &Plan, backend: &dyn Backend) -> String {
     )
 }
 
+/// The rows, bands and notes of an interrupted run, from its checkpoint.
+fn read_checkpoint(dir: &OutputDir, plan: &Plan, print: &str) -> Result<(Checkpoint, Resume)> {
+    let cp = Checkpoint::read(&dir.path().join("checkpoint.json")).map_err(anyhow::Error::msg)?;
+    if cp.fingerprint != print {
+        bail!(InputError::flag(
+            "--resume",
+            format!(
+                "the checkpoint in {} is of another sweep, seed, sample count, shard or backend",
+                dir.path().display()
+            )
+        ));
+    }
+    let csv_path = dir.path().join("variants.csv");
+    let f = std::fs::OpenOptions::new().write(true).open(&csv_path)?;
+    f.set_len(cp.csv_bytes)?;
+    drop(f);
+    let rows = read_variants(&csv_path, plan.model(), &plan.spec).map_err(anyhow::Error::msg)?;
+    if rows.len() != cp.rows {
+        bail!("{}: the checkpoint and variants.csv disagree; run without --resume", dir.path().display());
+    }
+    let mut bf = std::fs::File::open(dir.path().join(&cp.bands))?;
+    let bands = Bands::read_from(&mut bf).map_err(anyhow::Error::msg)?;
+    Ok((cp, Resume { rows, bands }))
+}
+
 /// Run a planned sweep (or one shard of it) on `backend` into `out`,
 /// checkpointing finished chunks so that an interrupted run can resume.
-pub fn run_sweep(plan: &Plan, backend: &dyn Backend, out: &Path, opts: RunOptions) -> Result<RunReport> {
+/// A chunk the backend fails twice is computed on `fallback`.
+pub fn run_sweep(
+    plan: &Plan,
+    backend: &dyn Backend,
+    fallback: Option<&dyn Backend>,
+    out: &Path,
+    opts: RunOptions,
+) -> Result<RunReport> {
     let dir = OutputDir::resumable(out, opts.force, opts.resume)?;
     let csv_path = dir.path().join("variants.csv");
     let print = fingerprint(plan, backend);
-    let mut resumed_rows = 0;
-    let mut earlier_fallback: Vec<String> = Vec::new();
-    // The band file of the latest checkpoint.
-    let mut last_bands: Option<String> = None;
-    let resume = if opts.resume {
-        let cp_path = dir.path().join("checkpoint.json");
-        let cp: Value = serde_json::from_str(&std::fs::read_to_string(&cp_path)?)
-            .with_context(|| format!("{}: unreadable checkpoint", cp_path.display()))?;
-        if cp["fingerprint"].as_str() != Some(print.as_str()) {
-            bail!(InputError::flag(
-                "--resume",
-                format!(
-                    "the checkpoint in {} is of another sweep, seed, sample count, shard or backend",
-                    dir.path().display()
-                )
-            ));
-        }
-        let bytes = cp["csv_bytes"].as_u64().unwrap_or(0);
-        let f = std::fs::OpenOptions::new().write(true).open(&csv_path)?;
-        f.set_len(bytes)?;
-        drop(f);
-        let rows = read_variants(&csv_path, &plan.spec).map_err(anyhow::Error::msg)?;
-        if rows.len() as u64 != cp["rows"].as_u64().unwrap_or(u64::MAX) {
-            bail!("{}: the checkpoint and variants.csv disagree; run without --resume", dir.path().display());
-        }
-        let bands_name = cp["bands"].as_str().unwrap_or("bands.bin").to_string();
-        let mut bf = std::fs::File::open(dir.path().join(&bands_name))?;
-        last_bands = Some(bands_name);
-        let bands = Bands::read_from(&mut bf).map_err(anyhow::Error::msg)?;
-        earlier_fallback = cp["fallback_chunks"]
-            .as_array()
-            .map(|a| a.iter().filter_map(|v| v.as_str().map(str::to_string)).collect())
-            .unwrap_or_default();
-        resumed_rows = rows.len();
-        Some(crate::engine::driver::Resume { rows, bands })
+    let (mut earlier_fallback, mut last_bands, resume) = if opts.resume {
+        let (cp, r) = read_checkpoint(&dir, plan, &print)?;
+        (cp.fallback_chunks, Some(cp.bands), Some(r))
     } else {
-        None
+        (Vec::new(), None, None)
     };
+    let resumed_rows = resume.as_ref().map_or(0, |r| r.rows.len());
     let file = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
         .open(&csv_path)
         .with_context(|| csv_path.display().to_string())?;
-    let mut csv = std::io::BufWriter::new(file);
-    if resume.is_none() {
-        csv.write_all(variants_header(&plan.spec).as_bytes())?;
-    }
+    let mut csv = VariantsWriter::new(std::io::BufWriter::new(file), plan.model(), &plan.spec, resume.is_none())?;
     let bar = progress_bar(plan.range.len() as u64, opts.quiet);
     let mut rows_done = resumed_rows;
     let mut last_cp = Instant::now();
-    let outcome = crate::engine::driver::run_plan_from(
+    let outcome = run_plan_from(
         plan,
         backend,
+        fallback,
         resume,
         opts.chunk,
         |rows, bands, fallback| {
-            csv.write_all(variants_rows(rows).as_bytes())?;
+            csv.write(rows)?;
             rows_done += rows.len();
             if last_cp.elapsed().as_secs_f64() >= opts.checkpoint_every_s && rows_done < plan.range.len() {
                 csv.flush()?;
-                let bytes = csv.get_ref().metadata()?.len();
+                let csv_bytes = std::fs::metadata(&csv_path)?.len();
                 // The bands of this checkpoint go to a file of their own, named
                 // in the checkpoint: a kill between the two writes leaves the
                 // previous checkpoint and its own bands intact.
@@ -238,9 +273,14 @@ pub fn run_sweep(plan: &Plan, backend: &dyn Backend, out: &Path, opts: RunOption
                 bands.write_to(&mut buf)?;
                 let bands_name = format!("bands-{rows_done}.bin");
                 dir.write_atomic(&bands_name, buf).map_err(std::io::Error::other)?;
-                let all_fallback: Vec<&String> = earlier_fallback.iter().chain(fallback).collect();
-                let cp = json!({"fingerprint": print, "rows": rows_done, "csv_bytes": bytes, "bands": bands_name, "fallback_chunks": all_fallback});
-                dir.write_atomic("checkpoint.json", cp.to_string()).map_err(std::io::Error::other)?;
+                let cp = Checkpoint {
+                    bands: bands_name.clone(),
+                    csv_bytes,
+                    fallback_chunks: earlier_fallback.iter().chain(fallback).cloned().collect(),
+                    fingerprint: print.clone(),
+                    rows: rows_done,
+                };
+                dir.write_atomic("checkpoint.json", cp.to_json()).map_err(std::io::Error::other)?;
                 if let Some(old) = last_bands.replace(bands_name) {
                     let _ = std::fs::remove_file(dir.path().join(old));
                 }
@@ -251,8 +291,7 @@ pub fn run_sweep(plan: &Plan, backend: &dyn Backend, out: &Path, opts: RunOption
         |n| bar.inc(n),
     )?;
     bar.finish_and_clear();
-    csv.flush()?;
-    drop(csv);
+    csv.into_inner()?;
     let mut outcome = outcome;
     earlier_fallback.append(&mut outcome.fallback_chunks);
     outcome.fallback_chunks = earlier_fallback;
@@ -269,32 +308,22 @@ pub fn run_sweep(plan: &Plan, backend: &dyn Backend, out: &Path, opts: RunOption
         &format!("{} ({adapter})", backend.name()),
         format!("{:.2} s ({vsps:.3e} variant-steps/s)", outcome.wall_s),
     );
-    let extra = vec![
-        ("wall_time_s", json!(outcome.wall_s)),
-        ("variant_steps_per_s", json!(vsps)),
-        ("failed_variants", json!(failed)),
-        ("fallback_chunks", json!(outcome.fallback_chunks)),
-        ("partial", json!(!plan.shard.is_whole())),
-    ];
-    let stats = if plan.shard.is_whole() {
-        let s = write_complete(&dir, plan, &outcome.rows, &outcome.bands, &info)?;
-        dir.write("manifest.json", manifest(plan, backend.name(), &adapter, with_files(extra, SWEEP_FILES)))?;
-        Some(s)
+    let whole = plan.shard.is_whole();
+    let mut m = manifest(plan, "run", backend.name(), &adapter, if whole { SWEEP_FILES } else { SHARD_FILES });
+    m.wall_time_s = outcome.wall_s;
+    m.variant_steps_per_s = Some(vsps);
+    m.failed_variants = Some(failed);
+    m.fallback_chunks = Some(outcome.fallback_chunks.clone());
+    m.partial = Some(!whole);
+    let stats = if whole {
+        Some(write_complete(&dir, plan, &outcome.rows, &outcome.bands, &info)?)
     } else {
         let mut buf = Vec::new();
         outcome.bands.write_to(&mut buf)?;
         dir.write("bands.bin", buf)?;
-        dir.write(
-            "manifest.json",
-            manifest(
-                plan,
-                backend.name(),
-                &adapter,
-                with_files(extra, &["variants.csv", "bands.bin", "manifest.json"]),
-            ),
-        )?;
         None
     };
+    dir.write("manifest.json", m.to_json())?;
     let out = dir.commit()?;
     Ok(RunReport {
         out,
@@ -312,6 +341,7 @@ fn run_info(plan: &Plan, backend: &str, wall: String) -> Vec<(String, String)> {
     let sp = &plan.spec;
     vec![
         ("sweep file".to_string(), plan.case.file.clone()),
+        ("model".to_string(), format!("{} ({} nodes)", plan.model().name(), plan.model().node_count())),
         (
             "method, samples, seed".to_string(),
             format!("{}, {} ({} runs), {}", sp.method.name(), sp.samples, plan.total_runs(), sp.seed),
@@ -323,11 +353,6 @@ fn run_info(plan: &Plan, backend: &str, wall: String) -> Vec<(String, String)> {
         ),
         ("wall time".to_string(), wall),
     ]
-}
-
-fn with_files<'a>(mut extra: Vec<(&'a str, Value)>, files: &[&str]) -> Vec<(&'a str, Value)> {
-    extra.push(("files", json!(files)));
-    extra
 }
 
 fn progress_bar(total: u64, quiet: bool) -> indicatif::ProgressBar {
@@ -343,51 +368,58 @@ fn progress_bar(total: u64, quiet: bool) -> indicatif::ProgressBar {
 }
 
 /// Join shard folders into the files an unsharded run writes.
-pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<RunReport> {
+pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Vec<Limit>)> {
     if dirs.is_empty() {
         bail!(InputError::flag("DIR", "give the shard folders to merge"));
     }
     let mut shards = Vec::new();
     for d in dirs {
-        let mpath = d.join("manifest.json");
-        let text = std::fs::read_to_string(&mpath)
-            .map_err(|e| InputError::new(&mpath.display().to_string(), "", format!("cannot read: {e}")))?;
-        let m: Value = serde_json::from_str(&text)
-            .map_err(|e| InputError::new(&mpath.display().to_string(), "", format!("not a manifest: {e}")))?;
-        shards.push((d.clone(), m));
+        let m = Manifest::read(d)?;
+        let shard = m.shard.ok_or_else(|| {
+            InputError::new(&d.join("manifest.json").display().to_string(), "shard", "missing: not a sweep's folder")
+        })?;
+        shards.push((d.clone(), m, shard));
     }
-    shards.sort_by_key(|(_, m)| m["shard"]["k"].as_u64().unwrap_or(0));
-    let first = &shards[0].1;
-    let same = |key: &str| shards.iter().all(|(_, m)| m[key] == first[key]);
-    for key in ["sweep_file_text", "seed", "samples", "method", "dt_s", "runs"] {
-        if !same(key) {
-            bail!(InputError::new("merge", key, "the shards come from different sweeps (or flags): this key differs"));
+    shards.sort_by_key(|s| s.2.k);
+    let first = shards[0].1.clone();
+    // Everything that defines the sweep must be the same in every shard.
+    let key_of = |m: &Manifest| (m.sweep_file_text.clone(), m.seed, m.samples, m.method.clone(), m.dt_s, m.runs);
+    for (d, m, _) in &shards {
+        let (a, b) = (key_of(m), key_of(&first));
+        let differs = [
+            ("sweep_file_text", a.0 != b.0),
+            ("seed", a.1 != b.1),
+            ("samples", a.2 != b.2),
+            ("method", a.3 != b.3),
+            ("dt_s", a.4 != b.4),
+            ("runs", a.5 != b.5),
+        ];
+        if let Some((key, _)) = differs.iter().find(|(_, d)| *d) {
+            bail!(InputError::new(
+                &d.join("manifest.json").display().to_string(),
+                *key,
+                format!("differs from {}: the shards come from different sweeps (or flags)", shards[0].0.display())
+            ));
         }
     }
-    let n = first["shard"]["n"].as_u64().unwrap_or(0);
-    let mut ks: Vec<u64> = shards.iter().map(|(_, m)| m["shard"]["k"].as_u64().unwrap_or(0)).collect();
-    if shards.iter().any(|(_, m)| m["shard"]["n"].as_u64() != Some(n)) {
+    let n = shards[0].2.n;
+    if shards.iter().any(|s| s.2.n != n) {
         bail!(InputError::new("merge", "shard", "the shards were cut for different N"));
     }
-    ks.sort_unstable();
+    let ks: Vec<u64> = shards.iter().map(|s| s.2.k).collect();
     if ks != (1..=n).collect::<Vec<_>>() {
         bail!(InputError::new("merge", "shard", format!("need each of the shards 1..={n} once, got {ks:?}")));
     }
-    // Re-make the plan from the sweep file as it was run.
-    let file = first["sweep_file"].as_str().unwrap_or("sweep.toml").to_string();
-    let text = first["sweep_file_text"].as_str().unwrap_or_default();
-    let case = Case::parse(&file, text)?;
-    let mut spec = SweepSpec::parse(&case)?;
-    spec.samples = first["samples"].as_u64().unwrap_or(spec.samples);
-    spec.seed = first["seed"].as_u64().unwrap_or(spec.seed);
-    let mut case = case;
-    // The step the shards used (an automatic step is the same for all).
-    case.simulation.dt_s = first["dt_s"].as_f64();
+    // Re-make the plan from the sweep file as it was run, with the step
+    // the shards used (an automatic step is the same for all).
+    let ov = Overrides { samples: first.samples, seed: first.seed, dt_s: Some(first.dt_s), ..Overrides::default() };
+    let (case, spec) = parse_sweep(&first.sweep_file, &first.sweep_file_text, &ov)?;
     let plan = Plan::new(case, spec, Shard::WHOLE)?;
+    let dir = OutputDir::create(out, force)?;
     let mut rows = Vec::with_capacity(plan.total_runs());
     let mut bands: Option<Bands> = None;
-    for (d, _) in &shards {
-        let r = read_variants(&d.join("variants.csv"), &plan.spec).map_err(anyhow::Error::msg)?;
+    for (d, _, _) in &shards {
+        let r = read_variants(&d.join("variants.csv"), plan.model(), &plan.spec).map_err(anyhow::Error::msg)?;
         rows.extend(r);
         let mut f = std::fs::File::open(d.join("bands.bin")).with_context(|| format!("{}/bands.bin", d.display()))?;
         let b = Bands::read_from(&mut f).map_err(|e| anyhow::anyhow!("{}/bands.bin: {e}", d.display()))?;
@@ -400,49 +432,42 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<RunReport> {
         bail!("the shards' variants do not tile 0..{}: a shard folder is incomplete", plan.total_runs());
     }
     let bands = bands.expect("at least one shard");
-    let dir = OutputDir::create(out, force)?;
-    let mut text = variants_header(&plan.spec);
-    text.push_str(&variants_rows(&rows));
-    dir.write("variants.csv", text)?;
-    let wall: f64 = shards.iter().map(|(_, m)| m["wall_time_s"].as_f64().unwrap_or(0.0)).sum();
-    let backend = first["backend"].as_str().unwrap_or("cpu").to_string();
-    let adapter = first["adapter"].as_str().unwrap_or("").to_string();
+    dir.write("variants.csv", variants_csv(plan.model(), &plan.spec, &rows))?;
+    let wall: f64 = shards.iter().map(|s| s.1.wall_time_s).sum();
+    let backend = first.backend.clone();
+    let adapter = first.adapter.clone().unwrap_or_default();
     let failed = rows.iter().filter(|r| r.failure.is_some()).count();
     let vsps = plan.steps() as f64 * rows.len() as f64 / wall.max(1e-9);
     let info = run_info(&plan, &format!("{backend} ({adapter})"), format!("{wall:.2} s summed over {n} shards"));
     let stats = write_complete(&dir, &plan, &rows, &bands, &info)?;
-    let fallback: Vec<Value> =
-        shards.iter().flat_map(|(_, m)| m["fallback_chunks"].as_array().cloned().unwrap_or_default()).collect();
-    let extra = vec![
-        ("wall_time_s", json!(wall)),
-        ("variant_steps_per_s", json!(vsps)),
-        ("failed_variants", json!(failed)),
-        ("fallback_chunks", Value::Array(fallback.clone())),
-        ("partial", json!(false)),
-        ("merged_from", json!(dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>())),
-    ];
-    let mut manifest_text = manifest(&plan, &backend, &adapter, with_files(extra, SWEEP_FILES));
-    manifest_text = manifest_text.replace("\"command\": \"run\"", "\"command\": \"merge\"");
-    dir.write("manifest.json", manifest_text)?;
+    let fallback: Vec<String> = shards.iter().flat_map(|s| s.1.fallback_chunks.clone().unwrap_or_default()).collect();
+    let mut m = manifest(&plan, "merge", &backend, &adapter, SWEEP_FILES);
+    m.wall_time_s = wall;
+    m.variant_steps_per_s = Some(vsps);
+    m.failed_variants = Some(failed);
+    m.fallback_chunks = Some(fallback.clone());
+    m.partial = Some(false);
+    m.merged_from = Some(dirs.iter().map(|d| d.display().to_string()).collect());
+    dir.write("manifest.json", m.to_json())?;
     let out = dir.commit()?;
-    Ok(RunReport {
+    let report = RunReport {
         out,
         stats: Some(stats),
         failed,
         runs: rows.len(),
         wall_s: wall,
         variant_steps_per_s: vsps,
-        fallback_chunks: fallback.iter().filter_map(|v| v.as_str().map(str::to_string)).collect(),
-    })
+        fallback_chunks: fallback,
+    };
+    Ok((report, plan.spec.limits.clone()))
 }
 
 /// The short table printed at the end of a run.
-pub fn print_table(plan_limits: &[(usize, String, f64)], s: &Stats) {
+pub fn print_table(limits: &[Limit], s: &Stats) {
     println!("{:<18} {:>9} {:>9} {:>9} {:>12} {:>10}", "node", "p50 C", "p99 C", "max C", "P(exceed)", "margin K");
+    let pct = |n: &sweep_stats::NodeSummary, name: &str| n.percentile(name).map_or(f64::NAN, |p| p.value);
     for (k, n) in s.nodes.iter().enumerate() {
-        let p50 = n.pct[2].0;
-        let p99 = n.pct[4].0;
-        let (pe, margin) = match plan_limits.iter().position(|l| l.0 == k) {
+        let (pe, margin) = match limits.iter().position(|l| l.index == k) {
             Some(j) => {
                 let e = &s.exceedance[j];
                 (
@@ -452,7 +477,15 @@ pub fn print_table(plan_limits: &[(usize, String, f64)], s: &Stats) {
             }
             None => ("-".into(), "-".into()),
         };
-        println!("{:<18} {:>9.2} {:>9.2} {:>9.2} {:>12} {:>10}", EHA_NODES[k], p50, p99, n.max, pe, margin);
+        println!(
+            "{:<18} {:>9.2} {:>9.2} {:>9.2} {:>12} {:>10}",
+            n.node,
+            pct(n, "p50"),
+            pct(n, "p99"),
+            n.max,
+            pe,
+            margin
+        );
     }
     if s.failed > 0 {
         println!("{} variants failed and are left out of the statistics (see status in variants.csv)", s.failed);
@@ -471,16 +504,22 @@ pub struct ColumnDiff {
     pub checked: bool,
 }
 
-/// Compare the rows of the same variants from two backends.
-pub fn compare_rows(a: &[Row], b: &[Row], limits: &[(usize, String, f64)]) -> Vec<ColumnDiff> {
-    let mut cols: Vec<ColumnDiff> = Vec::new();
-    let mut push = |name: String, checked: bool, get: &dyn Fn(&Row) -> f64| {
-        let mut d = ColumnDiff { column: name, max_abs: 0.0, max_rel: 0.0, variant: 0, checked };
+/// Compare the rows of the same variants from two backends, over every
+/// output column of `variants.csv`.
+pub fn compare_rows(plan: &Plan, a: &[Row], b: &[Row]) -> Vec<ColumnDiff> {
+    let mut out = Vec::new();
+    for c in columns(plan.model(), &plan.spec) {
+        let checked = match c.field.quantity() {
+            Quantity::Temperature => true,
+            Quantity::Time => false,
+            Quantity::Other => continue,
+        };
+        let mut d = ColumnDiff { column: c.name.clone(), max_abs: 0.0, max_rel: 0.0, variant: 0, checked };
         for (x, y) in a.iter().zip(b) {
             if x.failure.is_some() || y.failure.is_some() {
                 continue;
             }
-            let (u, v) = (get(x), get(y));
+            let (u, v) = (c.field.get(x), c.field.get(y));
             if u.is_nan() && v.is_nan() {
                 continue;
             }
@@ -491,24 +530,30 @@ pub fn compare_rows(a: &[Row], b: &[Row], limits: &[(usize, String, f64)]) -> Ve
                 d.variant = x.index;
             }
         }
-        cols.push(d);
-    };
-    for (k, node) in EHA_NODES.iter().enumerate() {
-        push(format!("peak_{node}_c"), true, &|r: &Row| r.peak_c[k]);
-        push(format!("final_{node}_c"), true, &|r: &Row| r.final_c[k]);
-        push(format!("t_peak_{node}_s"), false, &|r: &Row| r.t_peak_s[k]);
+        out.push(d);
     }
-    for (j, (_, node, _)) in limits.iter().enumerate() {
-        push(format!("t_cross_{node}_s"), false, &|r: &Row| r.cross_s[j]);
-    }
-    cols
+    out
 }
 
-/// Run the plan on two backends and compare; returns the per-column
-/// differences, the two status mismatches, and each backend's wall time.
-pub fn verify(plan: &Plan, gpu: &dyn Backend, cpu: &dyn Backend) -> Result<(Vec<ColumnDiff>, usize, f64, f64)> {
-    let a = run_plan(plan, gpu, |_| Ok(()), |_| {})?;
-    let b = run_plan(plan, cpu, |_| Ok(()), |_| {})?;
-    let mismatched = a.rows.iter().zip(&b.rows).filter(|(x, y)| x.failure.is_some() != y.failure.is_some()).count();
-    Ok((compare_rows(&a.rows, &b.rows, &plan.spec.limits), mismatched, a.wall_s, b.wall_s))
+/// What `verify` found.
+pub struct Verification {
+    pub columns: Vec<ColumnDiff>,
+    /// Variants that failed on one backend and not on the other.
+    pub mismatched: usize,
+    /// Each backend's wall time (s).
+    pub wall_a_s: f64,
+    pub wall_b_s: f64,
+}
+
+/// Run the plan on two backends and compare.
+pub fn verify(plan: &Plan, a: &dyn Backend, b: &dyn Backend) -> Result<Verification> {
+    let ra = run_plan(plan, a, |_| Ok(()), |_| {})?;
+    let rb = run_plan(plan, b, |_| Ok(()), |_| {})?;
+    let mismatched = ra.rows.iter().zip(&rb.rows).filter(|(x, y)| x.failure.is_some() != y.failure.is_some()).count();
+    Ok(Verification {
+        columns: compare_rows(plan, &ra.rows, &rb.rows),
+        mismatched,
+        wall_a_s: ra.wall_s,
+        wall_b_s: rb.wall_s,
+    })
 }

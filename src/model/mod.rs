@@ -6,7 +6,7 @@
 //! ```
 //!
 //! where `sig_s(t)` are the [`NSIG`] schedule signals of
-//! [`crate::schedule`] (1, w, w*p, T_a offset, phi*w, phi*w*p, dp/dt) and
+//! [`crate::model::schedule`] (1, w, w*p, T_a offset, phi*w, phi*w*p, dp/dt) and
 //! `A_s`, `b_s` hold every parameter of the variant. This module is the only
 //! place in the project where the equations are written; the CPU integrators,
 //! the steady-state solve and the GPU shader all consume [`Affine`] and know
@@ -17,11 +17,6 @@ pub mod schedule;
 
 use crate::model::params::{to_kelvin, Params};
 use crate::model::schedule::{sig, Channels, Signals, NSIG};
-
-/// Largest node count of any model (the EHA).
-pub const MAX_NODES: usize = 8;
-/// Columns of a coefficient row: one per node, then the constant term.
-pub const COLS: usize = MAX_NODES + 1;
 
 /// Node ids of the eight-node EHA model, in MODEL.md order.
 pub const EHA_NODES: [&str; 8] = [
@@ -38,6 +33,21 @@ pub const EHA_NODES: [&str; 8] = [
 /// Node ids of the four-node conventional pump (seed Eq. 13).
 pub const CONVENTIONAL_NODES: [&str; 4] = ["inlet", "outlet", "leakage", "shell"];
 
+/// Largest node count of any model: the size of every per-node array in
+/// the project (Rust, the GPU structs and the shader's prelude). It is
+/// computed from the node lists, so a model with more nodes raises it.
+pub const MAX_NODES: usize = max(EHA_NODES.len(), CONVENTIONAL_NODES.len());
+/// Columns of a coefficient row: one per node, then the constant term.
+pub const COLS: usize = MAX_NODES + 1;
+
+const fn max(a: usize, b: usize) -> usize {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
 /// Which model a system describes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -49,6 +59,34 @@ pub enum ModelKind {
 }
 
 impl ModelKind {
+    /// Every model, in the order of [`ModelKind::NAMES`].
+    pub const ALL: [ModelKind; 2] = [ModelKind::Eha, ModelKind::Conventional];
+    /// The names of `model = "..."` in case and sweep files.
+    pub const NAMES: [&'static str; 2] = ["eha", "conventional"];
+
+    /// The model named `s` in a case file.
+    pub fn parse(s: &str) -> Option<ModelKind> {
+        ModelKind::NAMES.iter().position(|&n| n == s).map(|i| ModelKind::ALL[i])
+    }
+
+    /// Its name in case files and manifests.
+    pub fn name(self) -> &'static str {
+        ModelKind::NAMES[self as usize]
+    }
+
+    /// The index of node id `node`.
+    pub fn node_index(self, node: &str) -> Option<usize> {
+        self.nodes().iter().position(|&n| n == node)
+    }
+
+    /// The pump outlet node (the hottest oil of both models).
+    pub fn outlet(self) -> usize {
+        match self {
+            ModelKind::Eha => eha::OUTLET,
+            ModelKind::Conventional => conv::OUTLET,
+        }
+    }
+
     /// The node ids of the model.
     pub fn nodes(self) -> &'static [&'static str] {
         match self {
@@ -122,14 +160,51 @@ impl Flows {
     }
 }
 
-/// Accumulates the node equations in watts, then divides by the capacities.
+/// A volume flow of the model at the nominal operating point, scaled by
+/// `w(t)` in time: from node `from` into node `to` (m^3/s); `None` is the
+/// outside (the conventional pump's tank and the circuit beyond it).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Flow {
+    pub from: Option<usize>,
+    pub to: Option<usize>,
+    pub q: f64,
+}
+
+/// Accumulates the node equations in watts, then divides by the capacities;
+/// records every flow it is given, so that mass balance can be checked on
+/// the very list the equations were built from.
 struct Assembler<'a> {
     p: &'a Params,
     n: usize,
     w: [[[f64; COLS]; MAX_NODES]; NSIG],
+    /// Heat capacity of each node (J/K).
+    capacity: [f64; MAX_NODES],
+    flows: Vec<Flow>,
+}
+
+/// The nodes of a pump, in the model that holds it.
+struct PumpNodes {
+    inlet: usize,
+    outlet: usize,
+    leakage: usize,
+    shell: usize,
 }
 
 impl Assembler<'_> {
+    fn new(p: &Params, n: usize) -> Assembler<'_> {
+        Assembler { p, n, w: [[[0.0; COLS]; MAX_NODES]; NSIG], capacity: [0.0; MAX_NODES], flows: Vec::new() }
+    }
+
+    /// Node `k` is an oil volume `v` (m^3).
+    fn oil(&mut self, k: usize, v: f64) {
+        self.capacity[k] = self.p.rho * v * self.p.c_p;
+    }
+
+    /// Node `k` is a wall of mass `m` (kg) and specific heat `c`.
+    fn wall(&mut self, k: usize, m: f64, c: f64) {
+        self.capacity[k] = m * c;
+    }
+
     fn a(&mut self, s: usize, row: usize, col: usize, v: f64) {
         self.w[s][row][col] += v;
     }
@@ -148,7 +223,10 @@ impl Assembler<'_> {
     /// (`p_high(t) = p_high*p_high_frac(t)`, `dp_wp` is -1, 0 or 1) and its
     /// constant part `dp_w` (Pa), so that
     /// `Q_x*(p_j - p_k) = qx*(dp_wp*p_high*[w*p] + dp_w*[w])`.
+    /// The same flow leaves `k` at `T_k` (its outflow is implied; where it
+    /// goes is recorded by the next node's inflow, or by [`Self::drain`]).
     fn flow(&mut self, j: usize, k: usize, qx: f64, dp_wp: f64, dp_w: f64) {
+        self.flows.push(Flow { from: Some(j), to: Some(k), q: qx });
         let p = self.p;
         let g = p.rho * qx * p.c_p; // W/K per unit w
         self.a(sig::W, k, j, g);
@@ -164,9 +242,17 @@ impl Assembler<'_> {
     /// Supply from a reservoir at a fixed temperature (the conventional
     /// pump's tank): `rho*Q_x*c_p*(T_src - T_k)`, no pressure drop.
     fn supply(&mut self, k: usize, qx: f64, t_src_k: f64) {
+        self.flows.push(Flow { from: None, to: Some(k), q: qx });
         let g = self.p.rho * qx * self.p.c_p;
         self.a(sig::W, k, k, -g);
         self.b(sig::W, k, g * t_src_k);
+    }
+
+    /// A flow that leaves the model from node `k` (to the circuit beyond
+    /// it). Its heat is already in `k`'s inflow terms; it is recorded for
+    /// the mass balance only.
+    fn drain(&mut self, k: usize, qx: f64) {
+        self.flows.push(Flow { from: Some(k), to: None, q: qx });
     }
 
     /// Conduction `G*(T_b - T_a)` into `a` and its opposite into `b`.
@@ -199,7 +285,37 @@ impl Assembler<'_> {
         self.a(sig::DP, k, k, p.alpha_p * volume * p.p_high * weight);
     }
 
-    fn finish(self, kind: ModelKind, capacity: [f64; MAX_NODES]) -> Affine {
+    /// The pump both models share (seed Eqs. 3-6 and 13): its outlet,
+    /// leakage and shell nodes. Its inlet is the model's own (the EHA's
+    /// closed loop or the conventional pump's tank), written by the model.
+    fn pump(&mut self, f: &Flows, at: &PumpNodes) {
+        let p = self.p;
+        self.oil(at.inlet, p.V_i);
+        self.oil(at.outlet, p.V_p);
+        self.oil(at.leakage, p.V_l);
+        self.wall(at.shell, p.m_wp, p.c_wp);
+        let (pl, pc) = (p.p_low, p.p_case);
+        let loss = 1.0 / p.eta_hm - 1.0; // L_m = Q*dp*(1/eta_hm - 1)
+                                         // Pump outlet: the whole geometric flow from the inlet, lifted from
+                                         // p_low to p_high, plus the ideal shaft work Q*dp and the viscous
+                                         // share of the mechanical loss.
+        self.flow(at.inlet, at.outlet, f.q, -1.0, pl);
+        self.q_dp(at.outlet, f.q, sig::WP, sig::W);
+        self.q_dp(at.outlet, f.q * loss * (1.0 - p.f_dry), sig::WP, sig::W);
+        self.compression(at.outlet, p.V_p, 1.0);
+
+        // Leakage (case drain): external leakage throttled p_high -> p_case,
+        // cooled by the pump shell.
+        self.flow(at.outlet, at.leakage, f.q_el, 1.0, -pc);
+        self.conduct(at.leakage, at.shell, p.k_fwp * p.A_fwp);
+
+        // Pump shell: dry-friction share of the loss, loss to air.
+        self.q_dp(at.shell, f.q * loss * p.f_dry, sig::WP, sig::W);
+        self.ambient(at.shell, p.k_wpa * p.A_wpa);
+    }
+
+    fn finish(self, kind: ModelKind) -> (Affine, Vec<Flow>) {
+        let capacity = self.capacity;
         let mut coef = self.w;
         for s in coef.iter_mut() {
             for (k, row) in s.iter_mut().enumerate().take(self.n) {
@@ -208,108 +324,24 @@ impl Assembler<'_> {
                 }
             }
         }
-        Affine { kind, n: self.n, coef, capacity }
+        (Affine { kind, n: self.n, coef, capacity }, self.flows)
     }
 }
 
 impl Affine {
     /// The model `kind` for the parameters `p`.
     pub fn new(kind: ModelKind, p: &Params) -> Affine {
-        match kind {
-            ModelKind::Eha => Affine::eha(p),
-            ModelKind::Conventional => Affine::conventional(p),
-        }
+        build(kind, p).0
     }
 
     /// The eight-node EHA of MODEL.md.
     pub fn eha(p: &Params) -> Affine {
-        use eha::*;
-        let f = Flows::of(p);
-        let oil = |v: f64| p.rho * v * p.c_p;
-        let mut capacity = [0.0; MAX_NODES];
-        capacity[INLET] = oil(p.V_i);
-        capacity[OUTLET] = oil(p.V_p);
-        capacity[LEAKAGE] = oil(p.V_l);
-        capacity[PUMP_SHELL] = p.m_wp * p.c_wp;
-        capacity[ACC] = oil(p.V_acc);
-        capacity[ACC_SHELL] = p.m_wa * p.c_wa;
-        capacity[CYL] = oil(p.V_c);
-        capacity[CYL_SHELL] = p.m_wc * p.c_wc;
-
-        let (pl, pc) = (p.p_low, p.p_case);
-        let loss = 1.0 / p.eta_hm - 1.0; // L_m = Q*dp*(1/eta_hm - 1)
-        let mut m = Assembler { p, n: 8, w: [[[0.0; COLS]; MAX_NODES]; NSIG] };
-
-        // Pump inlet: return from the cylinder (at p_low, its pressure drop is
-        // counted in the cylinder), internal leakage from the outlet, boost
-        // flow from the accumulator (both at p_low).
-        m.flow(CYL, INLET, f.q_d, 0.0, 0.0);
-        m.flow(OUTLET, INLET, f.q_il, 1.0, -pl);
-        m.flow(ACC, INLET, f.q_el, 0.0, 0.0);
-        m.compression(INLET, p.V_i, 0.0); // p_low is not scheduled
-
-        // Pump outlet: the whole geometric flow from the inlet, lifted from
-        // p_low to p_high, plus the ideal shaft work Q*dp and the viscous
-        // share of the mechanical loss.
-        m.flow(INLET, OUTLET, f.q, -1.0, pl);
-        m.q_dp(OUTLET, f.q, sig::WP, sig::W);
-        m.q_dp(OUTLET, f.q * loss * (1.0 - p.f_dry), sig::WP, sig::W);
-        m.compression(OUTLET, p.V_p, 1.0);
-
-        // Leakage (case drain): external leakage throttled p_high -> p_case,
-        // cooled by the pump shell.
-        m.flow(OUTLET, LEAKAGE, f.q_el, 1.0, -pc);
-        m.conduct(LEAKAGE, PUMP_SHELL, p.k_fwp * p.A_fwp);
-
-        // Pump shell: dry-friction share of the loss, loss to air.
-        m.q_dp(PUMP_SHELL, f.q * loss * p.f_dry, sig::WP, sig::W);
-        m.ambient(PUMP_SHELL, p.k_wpa * p.A_wpa);
-
-        // Accumulator: case drain p_case -> p_low, its shell.
-        m.flow(LEAKAGE, ACC, f.q_el, 0.0, pc - pl);
-        m.conduct(ACC, ACC_SHELL, p.k_fwa * p.A_fwa);
-        m.ambient(ACC_SHELL, p.k_waa * p.A_waa);
-
-        // Cylinder: delivered flow p_high -> p_low, a share phi of its
-        // hydraulic power Q_d*dp leaves as work on the load.
-        m.flow(OUTLET, CYL, f.q_d, 1.0, -pl);
-        m.q_dp(CYL, -p.phi * f.q_d, sig::FWP, sig::FW);
-        m.compression(CYL, p.V_c, 0.5); // (dp_high + dp_low)/(2 dt)
-        m.conduct(CYL, CYL_SHELL, p.k_fwc * p.A_fwc);
-        m.ambient(CYL_SHELL, p.k_wca * p.A_wca);
-        m.finish(ModelKind::Eha, capacity)
+        Affine::new(ModelKind::Eha, p)
     }
 
-    /// The four-node conventional pump of seed Eq. 13 (MODEL.md's reading):
-    /// the pump draws `Q - Q_il` from a tank at `T_in`; delivered flow and
-    /// case drain leave the model.
+    /// The four-node conventional pump of seed Eq. 13.
     pub fn conventional(p: &Params) -> Affine {
-        use conv::*;
-        let f = Flows::of(p);
-        let oil = |v: f64| p.rho * v * p.c_p;
-        let mut capacity = [0.0; MAX_NODES];
-        capacity[INLET] = oil(p.V_i);
-        capacity[OUTLET] = oil(p.V_p);
-        capacity[LEAKAGE] = oil(p.V_l);
-        capacity[SHELL] = p.m_wp * p.c_wp;
-        let (pl, pc) = (p.p_low, p.p_case);
-        let loss = 1.0 / p.eta_hm - 1.0;
-        let mut m = Assembler { p, n: 4, w: [[[0.0; COLS]; MAX_NODES]; NSIG] };
-
-        m.flow(OUTLET, INLET, f.q_il, 1.0, -pl);
-        m.supply(INLET, f.q - f.q_il, to_kelvin(p.T_in));
-
-        m.flow(INLET, OUTLET, f.q, -1.0, pl);
-        m.q_dp(OUTLET, f.q, sig::WP, sig::W);
-        m.q_dp(OUTLET, f.q * loss * (1.0 - p.f_dry), sig::WP, sig::W);
-        m.compression(OUTLET, p.V_p, 1.0);
-
-        m.flow(OUTLET, LEAKAGE, f.q_el, 1.0, -pc);
-        m.conduct(LEAKAGE, SHELL, p.k_fwp * p.A_fwp);
-
-        m.q_dp(SHELL, f.q * loss * p.f_dry, sig::WP, sig::W);
-        m.ambient(SHELL, p.k_wpa * p.A_wpa);
-        m.finish(ModelKind::Conventional, capacity)
+        Affine::new(ModelKind::Conventional, p)
     }
 
     /// The effective system at signal values `s`.
@@ -346,6 +378,73 @@ impl Affine {
         }
         out
     }
+}
+
+/// Every flow of model `kind` for the parameters `p`, as its equations
+/// were assembled from them.
+pub fn flows(kind: ModelKind, p: &Params) -> Vec<Flow> {
+    build(kind, p).1
+}
+
+fn build(kind: ModelKind, p: &Params) -> (Affine, Vec<Flow>) {
+    match kind {
+        ModelKind::Eha => build_eha(p),
+        ModelKind::Conventional => build_conventional(p),
+    }
+}
+
+/// The eight-node EHA of MODEL.md.
+fn build_eha(p: &Params) -> (Affine, Vec<Flow>) {
+    use eha::*;
+    let f = Flows::of(p);
+    let (pl, pc) = (p.p_low, p.p_case);
+    let mut m = Assembler::new(p, EHA_NODES.len());
+    m.oil(ACC, p.V_acc);
+    m.wall(ACC_SHELL, p.m_wa, p.c_wa);
+    m.oil(CYL, p.V_c);
+    m.wall(CYL_SHELL, p.m_wc, p.c_wc);
+
+    // Pump inlet: return from the cylinder (at p_low, its pressure drop is
+    // counted in the cylinder), internal leakage from the outlet, boost
+    // flow from the accumulator (both at p_low).
+    m.flow(CYL, INLET, f.q_d, 0.0, 0.0);
+    m.flow(OUTLET, INLET, f.q_il, 1.0, -pl);
+    m.flow(ACC, INLET, f.q_el, 0.0, 0.0);
+    m.compression(INLET, p.V_i, 0.0); // p_low is not scheduled
+
+    m.pump(&f, &PumpNodes { inlet: INLET, outlet: OUTLET, leakage: LEAKAGE, shell: PUMP_SHELL });
+
+    // Accumulator: case drain p_case -> p_low, its shell.
+    m.flow(LEAKAGE, ACC, f.q_el, 0.0, pc - pl);
+    m.conduct(ACC, ACC_SHELL, p.k_fwa * p.A_fwa);
+    m.ambient(ACC_SHELL, p.k_waa * p.A_waa);
+
+    // Cylinder: delivered flow p_high -> p_low, a share phi of its
+    // hydraulic power Q_d*dp leaves as work on the load.
+    m.flow(OUTLET, CYL, f.q_d, 1.0, -pl);
+    m.q_dp(CYL, -p.phi * f.q_d, sig::FWP, sig::FW);
+    m.compression(CYL, p.V_c, 0.5); // (dp_high + dp_low)/(2 dt)
+    m.conduct(CYL, CYL_SHELL, p.k_fwc * p.A_fwc);
+    m.ambient(CYL_SHELL, p.k_wca * p.A_wca);
+    m.finish(ModelKind::Eha)
+}
+
+/// The four-node conventional pump of seed Eq. 13 (MODEL.md's reading):
+/// the pump draws `Q - Q_il` from a tank at `T_in`; delivered flow and
+/// case drain leave the model.
+fn build_conventional(p: &Params) -> (Affine, Vec<Flow>) {
+    use conv::*;
+    let f = Flows::of(p);
+    let mut m = Assembler::new(p, CONVENTIONAL_NODES.len());
+
+    // Pump inlet: internal leakage from the outlet, the rest from the tank.
+    m.flow(OUTLET, INLET, f.q_il, 1.0, -p.p_low);
+    m.supply(INLET, f.q - f.q_il, to_kelvin(p.T_in));
+
+    m.pump(&f, &PumpNodes { inlet: INLET, outlet: OUTLET, leakage: LEAKAGE, shell: SHELL });
+    m.drain(OUTLET, f.q_d); // delivered to the circuit
+    m.drain(LEAKAGE, f.q_el); // case drain to the tank
+    m.finish(ModelKind::Conventional)
 }
 
 /// `a[.., ..n] t + a[.., MAX_NODES]`.
@@ -436,19 +535,6 @@ mod tests {
         let d2 = sh.rhs(&s, &u);
         for k in 0..8 {
             assert!((d1[k] - d2[k]).abs() < 1e-9 * (1.0 + d1[k].abs()));
-        }
-    }
-
-    #[test]
-    fn flow_heat_cancels_around_the_loop_at_uniform_temperature() {
-        // Mass balance: with alpha_p = 0 the advective terms vanish at a
-        // uniform temperature, so each row of the w-matrix sums to zero.
-        let mut p = paper_fig6();
-        p.alpha_p = 0.0;
-        let a = Affine::eha(&p);
-        for k in 0..8 {
-            let s: f64 = a.coef[sig::W][k][..8].iter().sum();
-            assert!(s.abs() < 1e-12, "row {k}: {s}");
         }
     }
 }

@@ -229,16 +229,31 @@ mod tests {
     use super::*;
 
     #[test]
-    fn table_and_struct_agree() {
-        let mut p = Params::unset();
+    fn every_key_of_a_case_file_reaches_its_own_field() {
+        // Each parameter gets a distinct value in the TOML text; the parsed
+        // struct must hold each under the key it was written with.
+        let mut text = String::from("[simulation]\nt_end_s = 10.0\n[parameters]\n");
+        let value = |i: usize, s: &ParamSpec| match s.range {
+            Range::UnitOpenClosed | Range::Unit => 0.5 + 0.001 * i as f64,
+            Range::Celsius => 20.0 + i as f64,
+            _ => 1.0 + i as f64,
+        };
         for (i, s) in SPECS.iter().enumerate() {
-            *p.get_mut(s.key).unwrap() = i as f64;
+            let v = match s.key {
+                "p_high" => 21e6,
+                "p_low" | "p_case" => 1e5,
+                "alpha_p" => 6e-4,
+                _ => value(i, s),
+            };
+            text.push_str(&format!("{} = {v:?}\n", s.key));
         }
+        let case = crate::input::case::Case::parse("t.toml", &text).unwrap();
         for (i, s) in SPECS.iter().enumerate() {
-            assert_eq!(p.get(s.key), Some(i as f64), "{}", s.key);
+            let want: f64 =
+                text.lines().find_map(|l| l.strip_prefix(&format!("{} = ", s.key))).unwrap().parse().unwrap();
+            assert_eq!(case.params.get(s.key), Some(want), "{} (entry {i})", s.key);
         }
-        assert_eq!(SPECS.len(), std::mem::size_of::<Params>() / 8);
-        assert!(p.get("nope").is_none());
+        assert!(case.params.get("nope").is_none());
     }
 
     #[test]

@@ -16,7 +16,11 @@
 use statrs::distribution::{ContinuousCDF, Normal};
 
 /// A marginal distribution of one uncertain parameter (in file units).
-#[derive(Clone, Debug, PartialEq)]
+/// Serialised as the sweep file writes it: `dist` names the kind, the
+/// other keys are its parameters (a `relative` range is stored resolved,
+/// as the `uniform` it stands for).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "dist", rename_all = "lowercase", deny_unknown_fields)]
 pub enum Dist {
     Uniform {
         min: f64,
@@ -49,6 +53,25 @@ fn std_normal() -> Normal {
 }
 
 impl Dist {
+    /// The distribution in the sweep file's syntax, as an inline TOML
+    /// table: `{ dist = "uniform", min = 700.0, max = 1300.0 }`.
+    pub fn to_toml(&self) -> String {
+        let (name, keys): (&str, Vec<(&str, f64)>) = match *self {
+            Dist::Uniform { min, max } => ("uniform", vec![("min", min), ("max", max)]),
+            Dist::Normal { mean, std } => ("normal", vec![("mean", mean), ("std", std)]),
+            Dist::TruncNormal { mean, std, min, max } => {
+                ("truncnormal", vec![("mean", mean), ("std", std), ("min", min), ("max", max)])
+            }
+            Dist::LogNormal { median, sigma } => ("lognormal", vec![("median", median), ("sigma", sigma)]),
+            Dist::Triangular { min, mode, max } => ("triangular", vec![("min", min), ("mode", mode), ("max", max)]),
+        };
+        let mut s = format!("{{ dist = \"{name}\"");
+        for (k, v) in keys {
+            s.push_str(&format!(", {k} = {v:?}"));
+        }
+        s + " }"
+    }
+
     /// The inverse CDF at `u` in (0, 1).
     pub fn quantile(&self, u: f64) -> f64 {
         let n = std_normal();

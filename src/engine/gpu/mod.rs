@@ -8,7 +8,7 @@
 //! prelude ([`prelude`]). [`GpuContext::new`] finds an adapter and builds the
 //! pipeline once; [`GpuContext::from_device`] takes a device a test made.
 
-use crate::engine::{Backend, BackendError, ChunkJob, VariantOutput};
+use crate::engine::{Backend, BackendError, ChunkJob, StepClock, VariantOutput, MAX_LIMITS, NEVER};
 use crate::model::schedule::NSIG;
 use crate::model::{Affine, COLS, MAX_NODES};
 use bytemuck::{Pod, Zeroable};
@@ -19,8 +19,6 @@ use wgpu::util::DeviceExt;
 /// Words per signal vector in the stage table (NSIG signals, padding, and
 /// the step in the last slot).
 pub const SIGW: usize = 8;
-/// Most limits a GPU run tracks crossing times for.
-pub const MAX_LIMITS: usize = 8;
 /// Workgroup size on adapters without a better-known choice, passed to the
 /// shader as a pipeline-overridable constant.
 pub const WORKGROUP: u32 = 64;
@@ -45,7 +43,7 @@ const _: () = assert!(MAX_NODES == 8, "the shader's arrays hold 8 nodes");
 /// The shader's constants, generated from the Rust ones.
 pub fn prelude() -> String {
     format!(
-        "const MAX_NODES: u32 = {MAX_NODES}u;\nconst CONST_COL: u32 = {}u;\nconst SIGW: u32 = {SIGW}u;\nconst MAX_LIMITS: u32 = {MAX_LIMITS}u;\n",
+        "const MAX_NODES: u32 = {MAX_NODES}u;\nconst CONST_COL: u32 = {}u;\nconst SIGW: u32 = {SIGW}u;\nconst MAX_LIMITS: u32 = {MAX_LIMITS}u;\nconst NEVER: u32 = {NEVER}u;\n",
         COLS - 1
     )
 }
@@ -490,6 +488,8 @@ impl Pack {
                 let mut st = VState::zeroed();
                 for (j, &(_, lim)) in job.limits.iter().enumerate() {
                     st.limit[j] = (lim - t0) as f32;
+                    // Above the limit from the start: crossed at step 0.
+                    st.cross_step[j] = if t0 > lim { 0 } else { NEVER };
                 }
                 st
             })
@@ -500,7 +500,7 @@ impl Pack {
 
 /// The affine kernel's coefficients of one stretch, entry-major: the 64
 /// entries of `D = M - I`, then `c0`, then `c1` of every variant, from the
-/// RK4 step map of `crate::fast` (f64, then cast).
+/// RK4 step map of [`crate::integrate::rk4_step_map`] (f64, then cast).
 fn step_maps(
     systems: &[Affine],
     schedule: &crate::model::schedule::Schedule,
@@ -511,8 +511,8 @@ fn step_maps(
     let per = MAX_NODES * MAX_NODES + 2 * MAX_NODES;
     // The maps in parallel (nine RK4 steps per variant: on a fast GPU this,
     // not the shader, would otherwise bound the rate), then transposed.
-    let maps: Vec<crate::engine::cpu::StepMap> =
-        systems.par_iter().map(|a| crate::engine::cpu::rk4_step_map(a, schedule, seg)).collect();
+    let maps: Vec<crate::integrate::StepMap> =
+        systems.par_iter().map(|a| crate::integrate::rk4_step_map(a, schedule, seg)).collect();
     let mut out = vec![0f32; per * nv];
     for (v, map) in maps.iter().enumerate() {
         for k in 0..MAX_NODES {
@@ -551,9 +551,8 @@ pub fn signal_table(job: &ChunkJob) -> Vec<f32> {
 }
 
 fn unpack(job: &ChunkJob, pack: &Pack, state: &[VState], bands: &[f32]) -> Vec<VariantOutput> {
-    let times = job.grid.step_times();
-    let time_of = |step: u32| if step == 0 { 0.0 } else { times[step as usize - 1] };
-    let n = job.systems[0].n;
+    let clock = StepClock::new(job);
+    let n = job.nodes();
     let bt = job.band_steps.len();
     state
         .iter()
@@ -561,37 +560,17 @@ fn unpack(job: &ChunkJob, pack: &Pack, state: &[VState], bands: &[f32]) -> Vec<V
         .map(|(v, st)| {
             let r = pack.t_ref[v];
             if st.status != 0 {
-                return VariantOutput {
-                    peak: [f64::NAN; MAX_NODES],
-                    t_peak: [f64::NAN; MAX_NODES],
-                    last: [f64::NAN; MAX_NODES],
-                    cross: vec![None; job.limits.len()],
-                    bands: Vec::new(),
-                    failure: Some(format!("non-finite state at t = {} s (gpu)", time_of(st.fail_step))),
-                };
+                return VariantOutput::failed(job.limits.len(), clock.failure_time(st.fail_step as u64));
             }
             let mut peak = [0.0; MAX_NODES];
             let mut t_peak = [0.0; MAX_NODES];
             let mut last = [0.0; MAX_NODES];
             for k in 0..n {
                 peak[k] = st.peak[k] as f64 + r;
-                t_peak[k] = time_of(st.peak_step[k]);
+                t_peak[k] = clock.at(st.peak_step[k] as u64);
                 last[k] = st.y[k] as f64 + r;
             }
-            let cross = job
-                .limits
-                .iter()
-                .enumerate()
-                .map(|(j, &(_, lim))| {
-                    if r > lim {
-                        Some(0.0)
-                    } else if st.cross_step[j] == 0 {
-                        None
-                    } else {
-                        Some(time_of(st.cross_step[j]))
-                    }
-                })
-                .collect();
+            let cross = (0..job.limits.len()).map(|j| clock.crossing(st.cross_step[j])).collect();
             let mut b = Vec::with_capacity((1 + bt) * n);
             b.extend(std::iter::repeat_n(r as f32, n));
             for s in 0..bt {
@@ -636,11 +615,19 @@ impl Backend for GpuBackend {
         self.chunk_limit(band_total).min(65_536)
     }
 
+    fn supports(&self, grid: &crate::integrate::TimeGrid, limits: usize) -> Result<(), String> {
+        if grid.segments.iter().any(|s| s.exact) {
+            return Err("integrator = \"exact\" runs on the CPU backend only".into());
+        }
+        if limits > MAX_LIMITS {
+            return Err(format!("{limits} limits: the GPU state holds {MAX_LIMITS}"));
+        }
+        Ok(())
+    }
+
     fn run(&self, job: &ChunkJob) -> Result<Vec<VariantOutput>, BackendError> {
         let err = |message: String| BackendError { backend: "gpu".into(), message };
-        if job.grid.segments.iter().any(|s| s.exact) {
-            return Err(err("integrator = \"exact\" runs on the CPU backend only".into()));
-        }
+        self.supports(job.grid, job.limits.len()).map_err(err)?;
         let max = self.chunk_limit(job.band_steps.len());
         let mut out = Vec::with_capacity(job.systems.len());
         let mut lo = 0;

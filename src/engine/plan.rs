@@ -1,0 +1,194 @@
+//! A checked sweep: the case, the sweep sections, the design, the shard,
+//! the common step and time grid, the band samples and the limits. Made
+//! before any variant is integrated or a GPU is touched.
+
+use super::row::Row;
+use crate::input::case::{validate_variant, Case};
+use crate::input::sweep::SweepSpec;
+use crate::input::InputError;
+use crate::integrate::{auto_step, TimeGrid};
+use crate::model::params::{to_kelvin, Params};
+use crate::model::{Affine, ModelKind};
+use crate::sampling::Design;
+use rayon::prelude::*;
+use std::ops::Range;
+
+/// One slice `k` of `n` (1-based) of a sweep's runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shard {
+    pub k: u64,
+    pub n: u64,
+}
+
+impl Shard {
+    pub const WHOLE: Shard = Shard { k: 1, n: 1 };
+
+    /// Parse `K/N` with `1 <= K <= N`.
+    pub fn parse(s: &str) -> Result<Shard, InputError> {
+        let bad = |m: String| InputError::flag("--shard", m);
+        let (a, b) = s.split_once('/').ok_or_else(|| bad(format!("{s:?}: expected K/N, e.g. 3/8")))?;
+        let k: u64 = a.trim().parse().map_err(|_| bad(format!("{s:?}: K must be a whole number")))?;
+        let n: u64 = b.trim().parse().map_err(|_| bad(format!("{s:?}: N must be a whole number")))?;
+        if n == 0 || k == 0 || k > n {
+            return Err(bad(format!("{s:?}: need 1 <= K <= N")));
+        }
+        Ok(Shard { k, n })
+    }
+
+    /// The runs of this shard out of `total`.
+    pub fn range(&self, total: usize) -> Range<usize> {
+        let lo = (total as u128 * (self.k - 1) as u128 / self.n as u128) as usize;
+        let hi = (total as u128 * self.k as u128 / self.n as u128) as usize;
+        lo..hi
+    }
+
+    pub fn is_whole(&self) -> bool {
+        self.n == 1
+    }
+}
+
+/// A checked sweep, ready to run.
+pub struct Plan {
+    pub case: Case,
+    pub spec: SweepSpec,
+    pub design: Design,
+    pub shard: Shard,
+    /// Runs of this shard.
+    pub range: Range<usize>,
+    /// The common RK4 step (s) and grid.
+    pub dt: f64,
+    pub grid: TimeGrid,
+    /// Band sample steps (into the grid's step ends) and their times (s);
+    /// time 0 comes first in `band_times`.
+    pub band_steps: Vec<usize>,
+    pub band_times: Vec<f64>,
+    /// (node, limit K) for the first-crossing times.
+    pub limits_k: Vec<(usize, f64)>,
+}
+
+impl Plan {
+    /// Build and check the plan. Every draw of the whole design is checked
+    /// against the parameter ranges up front; with an automatic step, the
+    /// step is the same for every shard (the bound over all variants).
+    pub fn new(case: Case, spec: SweepSpec, shard: Shard) -> Result<Plan, InputError> {
+        let design =
+            Design::new(spec.method, spec.uncertain.len(), spec.samples as usize, spec.seed, spec.rank_corr.as_deref());
+        let total = design.runs();
+        if shard.n as usize > total {
+            return Err(InputError::flag(
+                "--shard",
+                format!("{}/{}: more shards than the {total} runs", shard.k, shard.n),
+            ));
+        }
+        let range = shard.range(total);
+        let file = case.file.clone();
+        check_memory(&file, &spec, range.len())?;
+        // Every draw in range, in parallel; the first bad one by index.
+        let bad = (0..total).into_par_iter().find_first(|&i| {
+            let p = variant_params(&case.params, &spec, &design, i);
+            validate_variant(&p, &case.schedule).is_err()
+        });
+        if let Some(i) = bad {
+            let p = variant_params(&case.params, &spec, &design, i);
+            let v = validate_variant(&p, &case.schedule).unwrap_err();
+            let sampled = spec.uncertain.iter().any(|u| u.key == v.key);
+            let key = if sampled { format!("uncertain.{}", v.key) } else { "uncertain".to_string() };
+            return Err(InputError::new(
+                &file,
+                key,
+                format!(
+                    "draw {i} gives {}; truncate the distribution (truncnormal, or uniform bounds) so that every draw is",
+                    v
+                ),
+            ));
+        }
+        let dt = match case.simulation.dt_s {
+            Some(dt) => dt,
+            None => {
+                let stable = (0..total)
+                    .into_par_iter()
+                    .map(|i| case.stable_step(&variant_params(&case.params, &spec, &design, i)))
+                    .reduce(|| f64::INFINITY, f64::min);
+                auto_step(stable, case.simulation.output_interval_s.min(case.simulation.t_end_s))
+            }
+        };
+        let grid = case.grid_with(dt);
+        let band_steps = grid.sample_steps(spec.band_interval_s);
+        let times = grid.step_times();
+        let mut band_times = vec![0.0];
+        band_times.extend(band_steps.iter().map(|&i| times[i]));
+        let limits_k = spec.limits.iter().map(|l| (l.index, to_kelvin(l.limit_c))).collect();
+        Ok(Plan { case, spec, design, shard, range, dt, grid, band_steps, band_times, limits_k })
+    }
+
+    /// Total runs of the design (all shards).
+    pub fn total_runs(&self) -> usize {
+        self.design.runs()
+    }
+
+    /// Parameters of run `i`.
+    pub fn params(&self, i: usize) -> Params {
+        variant_params(&self.case.params, &self.spec, &self.design, i)
+    }
+
+    /// Steps of the grid.
+    pub fn steps(&self) -> usize {
+        self.grid.steps()
+    }
+
+    /// The model every variant runs.
+    pub fn model(&self) -> ModelKind {
+        self.case.model
+    }
+
+    /// Run `i`'s system (kelvin).
+    pub fn system(&self, p: &Params) -> Affine {
+        Affine::new(self.case.model, p)
+    }
+}
+
+/// Bytes one variant's row takes in memory until the statistics are done.
+pub fn row_bytes(spec: &SweepSpec) -> usize {
+    std::mem::size_of::<Row>() + 8 * (spec.uncertain.len() + spec.limits.len()) + 32
+}
+
+/// Memory the machine can give (Linux: MemAvailable), if known.
+fn available_memory() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Refuse a shard whose rows would not fit in memory, saying how much it
+/// would need (the rows stay in memory for the statistics).
+fn check_memory(file: &str, spec: &SweepSpec, runs: usize) -> Result<(), InputError> {
+    let need = runs as u64 * row_bytes(spec) as u64 + (256 << 20);
+    if let Some(avail) = available_memory() {
+        if need > avail {
+            return Err(InputError::new(
+                file,
+                "sweep.samples (or --samples)",
+                format!(
+                    "{runs} runs need about {:.1} GiB for their rows, more than the {:.1} GiB available; split the sweep with --shard K/N",
+                    need as f64 / (1u64 << 30) as f64,
+                    avail as f64 / (1u64 << 30) as f64
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The nominal parameters with run `i`'s draws applied.
+pub fn variant_params(nominal: &Params, spec: &SweepSpec, design: &Design, i: usize) -> Params {
+    let mut p = *nominal;
+    if spec.uncertain.is_empty() {
+        return p;
+    }
+    let u = design.point(i);
+    for (j, unc) in spec.uncertain.iter().enumerate() {
+        *p.get_mut(&unc.key).expect("checked key") = unc.dist.quantile(u[j]);
+    }
+    p
+}

@@ -1,0 +1,65 @@
+//! The reference backend: f64 RK4 one variant at a time through
+//! [`crate::integrate::integrate`], the same code `simulate` runs. It is the
+//! baseline of `bench` and the check of the fast kernels.
+
+use super::{Backend, BackendError, ChunkJob, StepClock, Tracker, VariantOutput};
+use crate::integrate::integrate;
+use crate::model::MAX_NODES;
+use rayon::prelude::*;
+
+/// Scalar reference RK4 over rayon.
+pub struct ReferenceBackend;
+
+/// Integrate variant `v` of `job` with the reference integrator.
+pub fn run_one(job: &ChunkJob, clock: &StepClock, v: usize) -> VariantOutput {
+    let aff = &job.systems[v];
+    let n = aff.n;
+    let mut y0 = [0.0; MAX_NODES];
+    y0[..n].fill(job.t0[v]);
+    let mut bands = Vec::with_capacity((1 + job.band_steps.len()) * n);
+    bands.extend(y0[..n].iter().map(|&x| x as f32));
+    let mut next = 0;
+    let mut track = Tracker::start(n, &y0, job.limits);
+    let res = integrate(aff, job.schedule, job.grid, y0, |i, _, y| {
+        track.observe(n, i as u64 + 1, y, job.limits);
+        if next < job.band_steps.len() && job.band_steps[next] == i {
+            bands.extend(y[..n].iter().map(|&x| x as f32));
+            next += 1;
+        }
+    });
+    match res {
+        Ok(e) => {
+            let mut t_peak = [0.0; MAX_NODES];
+            for k in 0..n {
+                t_peak[k] = clock.at(track.peak_step[k]);
+            }
+            VariantOutput {
+                peak: track.peak,
+                t_peak,
+                last: e.last,
+                cross: track.cross.iter().map(|&c| clock.crossing(c)).collect(),
+                bands,
+                failure: None,
+            }
+        }
+        Err(t) => {
+            let step = job.grid.step_times().iter().position(|&s| s >= t).map_or(job.grid.steps(), |i| i + 1);
+            VariantOutput::failed(job.limits.len(), clock.failure_time(step as u64))
+        }
+    }
+}
+
+impl Backend for ReferenceBackend {
+    fn name(&self) -> &'static str {
+        "cpu-reference"
+    }
+
+    fn adapter(&self) -> String {
+        format!("rayon, {} threads, scalar reference RK4", rayon::current_num_threads())
+    }
+
+    fn run(&self, job: &ChunkJob) -> Result<Vec<VariantOutput>, BackendError> {
+        let clock = StepClock::new(job);
+        Ok((0..job.systems.len()).into_par_iter().map(|v| run_one(job, &clock, v)).collect())
+    }
+}

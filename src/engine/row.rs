@@ -1,0 +1,251 @@
+//! One variant's results as `variants.csv` holds them, and the one column
+//! table that defines that file: each column's name, its decimals, how it
+//! is read from and written to a [`Row`], and whether `verify` checks it.
+//! The header, the rounding, the writer, the reader and the backend
+//! comparison all go through [`columns`].
+
+use super::{Failure, VariantOutput};
+use crate::input::sweep::SweepSpec;
+use crate::model::params::to_celsius;
+use crate::model::{ModelKind, MAX_NODES};
+
+/// One variant's results, rounded as `variants.csv` writes them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Row {
+    pub index: u64,
+    /// The sampled values, in the order of `spec.uncertain`.
+    pub sampled: Vec<f64>,
+    /// Peak, time of peak and final temperature per node of the model (C,
+    /// s); entries past the node count are unused.
+    pub peak_c: [f64; MAX_NODES],
+    pub t_peak_s: [f64; MAX_NODES],
+    pub final_c: [f64; MAX_NODES],
+    /// First crossing time of each limit (s), `None` if never.
+    pub cross_s: Vec<Option<f64>>,
+    pub failure: Option<Failure>,
+}
+
+/// What one column of `variants.csv` holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Field {
+    Index,
+    /// The `j`-th uncertain parameter.
+    Sampled(usize),
+    /// Node `k`'s peak temperature.
+    Peak(usize),
+    TPeak(usize),
+    Final(usize),
+    /// The `j`-th limit's first crossing time.
+    Cross(usize),
+    Status,
+}
+
+/// What a column measures, for `verify`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Quantity {
+    /// A temperature: the backends must agree within the tolerance.
+    Temperature,
+    /// A time: reported (a flat peak can move a step between backends).
+    Time,
+    /// An input or a label: the same by construction.
+    Other,
+}
+
+impl Field {
+    /// Decimals of temperatures (C) in the file.
+    pub const TEMPERATURE_DECIMALS: usize = 4;
+    /// Decimals of times (s) in the file.
+    pub const TIME_DECIMALS: usize = 3;
+
+    /// Fixed decimals the column is written with; `None`: sampled inputs,
+    /// written in the shortest form that reads back to the same double.
+    pub fn decimals(self) -> Option<usize> {
+        match self {
+            Field::Peak(_) | Field::Final(_) => Some(Field::TEMPERATURE_DECIMALS),
+            Field::TPeak(_) | Field::Cross(_) => Some(Field::TIME_DECIMALS),
+            _ => None,
+        }
+    }
+
+    pub fn quantity(self) -> Quantity {
+        match self {
+            Field::Peak(_) | Field::Final(_) => Quantity::Temperature,
+            Field::TPeak(_) | Field::Cross(_) => Quantity::Time,
+            _ => Quantity::Other,
+        }
+    }
+
+    /// The column's value in `r` (NaN where it is empty).
+    pub fn get(self, r: &Row) -> f64 {
+        match self {
+            Field::Index => r.index as f64,
+            Field::Sampled(j) => r.sampled[j],
+            Field::Peak(k) => r.peak_c[k],
+            Field::TPeak(k) => r.t_peak_s[k],
+            Field::Final(k) => r.final_c[k],
+            Field::Cross(j) => r.cross_s[j].unwrap_or(f64::NAN),
+            Field::Status => f64::NAN,
+        }
+    }
+
+    /// The cell text of the column for `r`.
+    pub fn format(self, r: &Row) -> String {
+        match self {
+            Field::Index => r.index.to_string(),
+            Field::Status => match &r.failure {
+                None => "ok".to_string(),
+                Some(f) => format!("failed: {f}"),
+            },
+            // Shortest representation that reads back to the same f64.
+            Field::Sampled(j) => format!("{:?}", r.sampled[j]),
+            f => {
+                let x = f.get(r);
+                let d = f.decimals().unwrap_or(4);
+                if x.is_finite() {
+                    format!("{x:.d$}")
+                } else {
+                    String::new()
+                }
+            }
+        }
+    }
+
+    /// Read the cell text `s` of the column into `r`.
+    pub fn parse_into(self, r: &mut Row, s: &str) -> Result<(), String> {
+        let num = || -> Result<f64, String> {
+            if s.is_empty() {
+                Ok(f64::NAN)
+            } else {
+                s.parse().map_err(|_| format!("bad number {s:?}"))
+            }
+        };
+        match self {
+            Field::Index => r.index = s.parse().map_err(|_| format!("bad variant index {s:?}"))?,
+            Field::Sampled(j) => r.sampled[j] = num()?,
+            Field::Peak(k) => r.peak_c[k] = num()?,
+            Field::TPeak(k) => r.t_peak_s[k] = num()?,
+            Field::Final(k) => r.final_c[k] = num()?,
+            Field::Cross(j) => r.cross_s[j] = Some(num()?).filter(|t| t.is_finite()),
+            Field::Status => {
+                r.failure = match s {
+                    "ok" => None,
+                    other => Some(Failure::Other(other.strip_prefix("failed: ").unwrap_or(other).to_string())),
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One column of `variants.csv`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Column {
+    pub name: String,
+    pub field: Field,
+}
+
+/// The columns of `variants.csv` for a sweep of `model`: `variant`, every
+/// sampled parameter, then per node of the model its peak, time of peak and
+/// final temperature, the first crossing of each limit, and `status`.
+pub fn columns(model: ModelKind, spec: &SweepSpec) -> Vec<Column> {
+    let col = |name: String, field| Column { name, field };
+    let mut out = vec![col("variant".into(), Field::Index)];
+    for (j, u) in spec.uncertain.iter().enumerate() {
+        out.push(col(u.key.clone(), Field::Sampled(j)));
+    }
+    for (k, node) in model.nodes().iter().enumerate() {
+        out.push(col(format!("peak_{node}_c"), Field::Peak(k)));
+        out.push(col(format!("t_peak_{node}_s"), Field::TPeak(k)));
+        out.push(col(format!("final_{node}_c"), Field::Final(k)));
+    }
+    for (j, l) in spec.limits.iter().enumerate() {
+        out.push(col(format!("t_cross_{}_s", l.node), Field::Cross(j)));
+    }
+    out.push(col("status".into(), Field::Status));
+    out
+}
+
+/// Round to `decimals` places so that the value `variants.csv` shows reads
+/// back bit-identical to the one the statistics used: `N / 10^d` with `N`
+/// an integer is the double nearest that decimal, which prints with `d`
+/// decimals as exactly that decimal.
+pub fn rounded(x: f64, decimals: usize) -> f64 {
+    if !x.is_finite() {
+        return f64::NAN;
+    }
+    let scale = 10f64.powi(decimals as i32);
+    let r = (x * scale).round() / scale;
+    if r == 0.0 {
+        0.0 // no negative zero in the CSV
+    } else {
+        r
+    }
+}
+
+impl Row {
+    /// The row of a variant that has no results.
+    pub fn failed(index: u64, sampled: Vec<f64>, limits: usize, why: Failure) -> Row {
+        Row {
+            index,
+            sampled,
+            peak_c: [f64::NAN; MAX_NODES],
+            t_peak_s: [f64::NAN; MAX_NODES],
+            final_c: [f64::NAN; MAX_NODES],
+            cross_s: vec![None; limits],
+            failure: Some(why),
+        }
+    }
+
+    /// The row of a backend's output for the first `n` nodes, rounded as
+    /// the file writes it.
+    pub fn from_output(index: u64, sampled: Vec<f64>, n: usize, o: &VariantOutput) -> Row {
+        if let Some(f) = &o.failure {
+            return Row::failed(index, sampled, o.cross.len(), f.clone());
+        }
+        let (td, sd) = (Field::TEMPERATURE_DECIMALS, Field::TIME_DECIMALS);
+        let mut row = Row {
+            index,
+            sampled,
+            peak_c: [f64::NAN; MAX_NODES],
+            t_peak_s: [f64::NAN; MAX_NODES],
+            final_c: [f64::NAN; MAX_NODES],
+            cross_s: o.cross.iter().map(|t| t.map(|t| rounded(t, sd))).collect(),
+            failure: None,
+        };
+        for k in 0..n {
+            row.peak_c[k] = rounded(to_celsius(o.peak[k]), td);
+            row.t_peak_s[k] = rounded(o.t_peak[k], sd);
+            row.final_c[k] = rounded(to_celsius(o.last[k]), td);
+        }
+        row
+    }
+
+    /// An empty row for a reader to fill.
+    pub fn blank(sampled: usize, limits: usize) -> Row {
+        Row {
+            index: 0,
+            sampled: vec![f64::NAN; sampled],
+            peak_c: [f64::NAN; MAX_NODES],
+            t_peak_s: [f64::NAN; MAX_NODES],
+            final_c: [f64::NAN; MAX_NODES],
+            cross_s: vec![None; limits],
+            failure: None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rounding_reads_back_identically() {
+        for i in 0..200_000 {
+            let x = -50.0 + i as f64 * 0.001_234_567;
+            let r = rounded(x, 4);
+            assert_eq!(format!("{r:.4}").parse::<f64>().unwrap(), r, "{x}");
+            let t = rounded(x * 10.0, 3);
+            assert_eq!(format!("{t:.3}").parse::<f64>().unwrap(), t, "{x}");
+        }
+    }
+}

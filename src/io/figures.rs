@@ -1,0 +1,131 @@
+//! The sweep's figures, drawn from the statistics, the rows and the bands
+//! into [`Figure`]s (SVG text and PNG bytes); nothing here touches a file.
+
+use crate::engine::bands::Bands;
+use crate::engine::plan::Plan;
+use crate::engine::row::Row;
+use crate::engine::simulate::{Simulation, Trace};
+use crate::io::plot::{self, Band, Bars, Figure, HLine, Item, Panel, Series};
+use crate::model::ModelKind;
+use crate::stats::sweep::Stats;
+
+fn limit_of(plan: &Plan, k: usize) -> Option<f64> {
+    plan.spec.limits.iter().find(|l| l.index == k).map(|l| l.limit_c)
+}
+
+/// The sweep's figures: `bands`, `peaks_histogram` (when a variant
+/// succeeded) and `tornado` (when a parameter is uncertain).
+pub fn figures(plan: &Plan, rows: &[Row], s: &Stats, bands: &Bands) -> Result<Vec<Figure>, String> {
+    let nodes = plan.model().nodes();
+    let mut out = Vec::new();
+    let minutes: Vec<f64> = plan.band_times.iter().map(|t| t / 60.0).collect();
+    let panels: Vec<Panel> = nodes
+        .iter()
+        .enumerate()
+        .map(|(k, node)| {
+            let q = |p: f64| (0..plan.band_times.len()).map(|i| bands.quantile(i, k, p)).collect::<Vec<_>>();
+            Panel {
+                title: format!("{node}: p5-p95 band, p50 line"),
+                x_label: "time (min)".into(),
+                y_label: "temperature (C)".into(),
+                series: vec![],
+                bands: vec![Band {
+                    label: "p5 / p50 / p95".into(),
+                    x: minutes.clone(),
+                    lo: q(0.05),
+                    mid: q(0.5),
+                    hi: q(0.95),
+                }],
+                hlines: limit_of(plan, k).map(|l| HLine { y: l, label: format!("limit {l} C") }).into_iter().collect(),
+            }
+        })
+        .collect();
+    let items: Vec<Item> = panels.iter().map(Item::Lines).collect();
+    out.push(plot::render("bands", &items, 4, 480, 340)?);
+
+    let ok: Vec<&Row> = rows.iter().filter(|r| r.failure.is_none()).collect();
+    let hists: Vec<Bars> = nodes
+        .iter()
+        .enumerate()
+        .map(|(k, node)| {
+            let x: Vec<f64> = ok.iter().map(|r| r.peak_c[k]).collect();
+            let (lo, hi) = x.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+            let nb = 40;
+            let w = ((hi - lo) / nb as f64).max(1e-6);
+            let mut counts = vec![0.0; nb];
+            for v in &x {
+                counts[(((v - lo) / w) as usize).min(nb - 1)] += 1.0;
+            }
+            Bars {
+                title: format!("peak {node}"),
+                x_label: "peak temperature (C)".into(),
+                y_label: "variants".into(),
+                bins: counts
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &c)| (lo + i as f64 * w, lo + (i + 1) as f64 * w, c))
+                    .collect(),
+                vline: limit_of(plan, k).map(|l| (l, format!("limit {l} C"))),
+            }
+        })
+        .collect();
+    if !ok.is_empty() {
+        let items: Vec<Item> = hists.iter().map(Item::Bars).collect();
+        out.push(plot::render("peaks_histogram", &items, 4, 420, 300)?);
+    }
+
+    // Tornado: the node of the first limit (or the pump outlet).
+    let k = plan.spec.limits.first().map(|l| l.index).unwrap_or(plan.model().outlet());
+    if !plan.spec.uncertain.is_empty() {
+        let (what, values): (&str, Vec<f64>) = match &s.sobol {
+            Some(so) => ("Sobol total index", so[k].total.clone()),
+            None => ("Spearman rank correlation", s.rank.iter().map(|r| r[k].0).collect()),
+        };
+        let mut bars: Vec<(String, f64)> =
+            plan.spec.uncertain.iter().map(|u| u.key.clone()).zip(values).filter(|(_, v)| v.is_finite()).collect();
+        bars.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()).then(a.0.cmp(&b.0)));
+        let t = plot::Tornado { title: format!("{what} of peak {} temperature", nodes[k]), x_label: what.into(), bars };
+        out.push(plot::render_tornado("tornado", &t, 760, 90 + 34 * plan.spec.uncertain.len() as u32)?);
+    }
+    Ok(out)
+}
+
+/// The figure of a simulation, `temperatures`: the case's model (for the
+/// EHA the paper's Fig. 6) and the conventional pump beside it where asked
+/// (its Fig. 8), temperature against time in minutes.
+pub fn simulation_figure(case: &crate::input::case::Case, sim: &Simulation) -> Result<Figure, String> {
+    let panel = |tr: &Trace, title: String| Panel {
+        title,
+        x_label: "time (min)".into(),
+        y_label: "temperature (C)".into(),
+        series: tr
+            .kind
+            .nodes()
+            .iter()
+            .enumerate()
+            .map(|(k, node)| Series {
+                label: node.to_string(),
+                points: tr.time_s.iter().zip(&tr.temps_c).map(|(t, r)| (t / 60.0, r[k])).collect(),
+            })
+            .collect(),
+        bands: vec![],
+        hlines: vec![],
+    };
+    let title = |kind: ModelKind| match kind {
+        ModelKind::Eha => format!("EHA, eight nodes ({})", case.name),
+        ModelKind::Conventional => "Conventional pump with tank, four nodes".to_string(),
+    };
+    let mut first = panel(&sim.primary, title(case.model));
+    if case.name == "paper-fig6" && case.model == ModelKind::Eha {
+        first.hlines = vec![
+            HLine { y: 117.0, label: "paper Fig. 6: pump outlet 117 C".into() },
+            HLine { y: 105.0, label: "paper Fig. 6: cylinder shell 105 C".into() },
+        ];
+    }
+    let mut panels = vec![first];
+    if let Some(c) = &sim.conventional {
+        panels.push(panel(c, title(ModelKind::Conventional)));
+    }
+    let items: Vec<Item> = panels.iter().map(Item::Lines).collect();
+    plot::render("temperatures", &items, items.len(), 760, 520)
+}

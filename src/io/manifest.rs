@@ -1,0 +1,198 @@
+//! `manifest.json` and the checkpoint of an interrupted run, as typed
+//! structs (serde). Fields are declared in alphabetical order, the order
+//! the file has always had; the fields a command does not write are
+//! `None` and left out.
+
+use crate::input::case::Case;
+use crate::input::InputError;
+use crate::model::params::{Params, SPECS};
+use crate::model::schedule::Schedule;
+use crate::sampling::Dist;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// The schedule as the manifest records it (keys as in the sweep file).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ScheduleRecord {
+    #[serde(rename = "T_a_offset")]
+    pub t_a_offset: Vec<f64>,
+    pub omega_frac: Vec<f64>,
+    pub p_high_frac: Vec<f64>,
+    pub phi_frac: Vec<f64>,
+    pub time_s: Vec<f64>,
+}
+
+impl ScheduleRecord {
+    pub fn of(s: &Schedule) -> ScheduleRecord {
+        ScheduleRecord {
+            t_a_offset: s.t_a_offset.clone(),
+            omega_frac: s.omega_frac.clone(),
+            p_high_frac: s.p_high_frac.clone(),
+            phi_frac: s.phi_frac.clone(),
+            time_s: s.time_s.clone(),
+        }
+    }
+}
+
+/// Which runs of the design a folder holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ShardRecord {
+    pub end_run: usize,
+    pub first_run: usize,
+    pub k: u64,
+    pub n: u64,
+}
+
+/// One uncertain parameter and its distribution in the sweep file's syntax.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct UncertainRecord {
+    pub distribution: Dist,
+    pub parameter: String,
+}
+
+/// `manifest.json` of `run`, `merge` and `simulate`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adapter: Option<String>,
+    pub backend: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub band_interval_s: Option<f64>,
+    pub case: String,
+    pub command: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub confidence: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coverage: Option<f64>,
+    pub dt_s: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failed_variants: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fallback_chunks: Option<Vec<String>>,
+    pub files: Vec<String>,
+    pub integrator: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub limits_c: Option<BTreeMap<String, f64>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub merged_from: Option<Vec<String>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub method: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub models: Option<Vec<String>>,
+    pub parameters: BTreeMap<String, f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub partial: Option<bool>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub runs: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub samples: Option<u64>,
+    pub schedule: ScheduleRecord,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<ShardRecord>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stable_step_s: Option<f64>,
+    pub steps: usize,
+    pub sweep_file: String,
+    pub sweep_file_text: String,
+    pub t_end_s: f64,
+    pub tool: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uncertain: Option<Vec<UncertainRecord>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub variant_steps_per_s: Option<f64>,
+    pub version: String,
+    pub wall_time_s: f64,
+}
+
+/// Every resolved parameter under its MODEL.md name, in file units.
+pub fn parameters(p: &Params) -> BTreeMap<String, f64> {
+    SPECS.iter().map(|s| (s.key.to_string(), p.get(s.key).expect("a key of the table"))).collect()
+}
+
+impl Manifest {
+    /// The fields every command writes, for `case` run by `command`.
+    pub fn base(case: &Case, command: &str, backend: &str, dt_s: f64, steps: usize) -> Manifest {
+        Manifest {
+            adapter: None,
+            backend: backend.to_string(),
+            band_interval_s: None,
+            case: case.name.clone(),
+            command: command.to_string(),
+            confidence: None,
+            coverage: None,
+            dt_s,
+            failed_variants: None,
+            fallback_chunks: None,
+            files: Vec::new(),
+            integrator: case.simulation.integrator.name().to_string(),
+            limits_c: None,
+            merged_from: None,
+            method: None,
+            model: None,
+            models: None,
+            parameters: parameters(&case.params),
+            partial: None,
+            runs: None,
+            samples: None,
+            schedule: ScheduleRecord::of(&case.schedule),
+            seed: None,
+            shard: None,
+            stable_step_s: None,
+            steps,
+            sweep_file: case.file.clone(),
+            sweep_file_text: case.text.clone(),
+            t_end_s: case.simulation.t_end_s,
+            tool: "eha-sweep".to_string(),
+            uncertain: None,
+            variant_steps_per_s: None,
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            wall_time_s: 0.0,
+        }
+    }
+
+    /// The file's text: pretty JSON and a final newline.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("plain values") + "\n"
+    }
+
+    /// Read the manifest of a results folder.
+    pub fn read(dir: &Path) -> Result<Manifest, InputError> {
+        let path = dir.join("manifest.json");
+        let shown = path.display().to_string();
+        let text =
+            std::fs::read_to_string(&path).map_err(|e| InputError::new(&shown, "", format!("cannot read: {e}")))?;
+        serde_json::from_str(&text)
+            .map_err(|e| InputError::new(&shown, "", format!("not a manifest of this version of eha-sweep: {e}")))
+    }
+}
+
+/// The checkpoint of an interrupted run (`checkpoint.json` in the staging
+/// folder): what it belongs to, how far it got, where its bands are.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Checkpoint {
+    /// The band histograms of the finished chunks (a file of its own per
+    /// checkpoint, so a kill between two writes leaves a consistent pair).
+    pub bands: String,
+    /// Bytes of `variants.csv` that belong to the finished chunks.
+    pub csv_bytes: u64,
+    pub fallback_chunks: Vec<String>,
+    /// What must not change between the run and its resumption.
+    pub fingerprint: String,
+    pub rows: usize,
+}
+
+impl Checkpoint {
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).expect("plain values")
+    }
+
+    pub fn read(path: &Path) -> Result<Checkpoint, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        serde_json::from_str(&text).map_err(|e| format!("{}: unreadable checkpoint: {e}", path.display()))
+    }
+}

@@ -1,0 +1,79 @@
+//! `variants.csv`, written and read through the one column table of
+//! [`crate::engine::row::columns`] and the `csv` crate.
+
+use crate::engine::row::{columns, Column, Row};
+use crate::input::sweep::SweepSpec;
+use crate::model::ModelKind;
+use std::io::Write;
+use std::path::Path;
+
+/// A `variants.csv` writer: the header, then rows as they come.
+pub struct VariantsWriter<W: Write> {
+    cols: Vec<Column>,
+    out: csv::Writer<W>,
+}
+
+impl<W: Write> VariantsWriter<W> {
+    /// A writer for a sweep of `model`; with `header` false the file is
+    /// being continued (a resumed run).
+    pub fn new(out: W, model: ModelKind, spec: &SweepSpec, header: bool) -> std::io::Result<Self> {
+        let cols = columns(model, spec);
+        let mut out = csv::WriterBuilder::new().terminator(csv::Terminator::Any(b'\n')).from_writer(out);
+        if header {
+            out.write_record(cols.iter().map(|c| c.name.as_str())).map_err(std::io::Error::other)?;
+        }
+        Ok(VariantsWriter { cols, out })
+    }
+
+    pub fn write(&mut self, rows: &[Row]) -> std::io::Result<()> {
+        for r in rows {
+            self.out.write_record(self.cols.iter().map(|c| c.field.format(r))).map_err(std::io::Error::other)?;
+        }
+        Ok(())
+    }
+
+    pub fn flush(&mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
+
+    /// The underlying writer (flushed).
+    pub fn into_inner(self) -> std::io::Result<W> {
+        self.out.into_inner().map_err(|e| std::io::Error::other(e.to_string()))
+    }
+}
+
+/// The whole file for `rows`, as bytes.
+pub fn variants_csv(model: ModelKind, spec: &SweepSpec, rows: &[Row]) -> Vec<u8> {
+    let mut w = VariantsWriter::new(Vec::new(), model, spec, true).expect("writing to memory");
+    w.write(rows).expect("writing to memory");
+    w.into_inner().expect("writing to memory")
+}
+
+/// Read `variants.csv` back into rows (for `merge` and `--resume`); the
+/// columns must be those the sweep defines.
+pub fn read_variants(path: &Path, model: ModelKind, spec: &SweepSpec) -> Result<Vec<Row>, String> {
+    let shown = path.display();
+    let mut rdr = csv::Reader::from_path(path).map_err(|e| format!("{shown}: {e}"))?;
+    let cols = columns(model, spec);
+    let header = rdr.headers().map_err(|e| format!("{shown}: {e}"))?.clone();
+    if header.len() != cols.len() || header.iter().zip(&cols).any(|(h, c)| h != c.name) {
+        let want: Vec<&str> = cols.iter().map(|c| c.name.as_str()).collect();
+        let first_bad = header.iter().zip(&want).position(|(h, w)| h != *w).unwrap_or(header.len().min(want.len()));
+        return Err(format!(
+            "{shown}: the columns do not match the sweep file (column {}: found {:?}, the sweep defines {:?})",
+            first_bad + 1,
+            header.get(first_bad).unwrap_or(""),
+            want.get(first_bad).copied().unwrap_or("")
+        ));
+    }
+    let mut rows = Vec::new();
+    for (line, rec) in rdr.records().enumerate() {
+        let rec = rec.map_err(|e| format!("{shown}: {e}"))?;
+        let mut row = Row::blank(spec.uncertain.len(), spec.limits.len());
+        for (c, cell) in cols.iter().zip(rec.iter()) {
+            c.field.parse_into(&mut row, cell).map_err(|e| format!("{shown}: row {}, `{}`: {e}", line + 1, c.name))?;
+        }
+        rows.push(row);
+    }
+    Ok(rows)
+}

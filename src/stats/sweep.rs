@@ -1,0 +1,212 @@
+//! The statistics of a finished sweep, computed from its rows into plain
+//! structs (the files that carry them are written by [`crate::io`]). Pure
+//! functions of the rows, so an unsharded run and a merge of its shards
+//! give the same numbers.
+
+use crate::engine::plan::Plan;
+use crate::engine::row::Row;
+use crate::sampling::Method;
+use crate::stats::sensitivity::{prcc, sobol_indices, spearman, SobolIndices};
+use crate::stats::{self, PERCENTILES};
+
+/// Bootstrap resamples for the Sobol intervals.
+pub const BOOTSTRAP: usize = 200;
+
+/// One percentile of a node's peak temperature, with its
+/// distribution-free confidence interval (`None` where the sample is too
+/// small for a bound).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Percentile {
+    /// Its name in the files (`p50`, `p99_9`).
+    pub name: &'static str,
+    pub q: f64,
+    pub value: f64,
+    pub ci: (Option<f64>, Option<f64>),
+}
+
+/// Statistics of one node's peak temperature.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NodeSummary {
+    pub node: &'static str,
+    pub n: usize,
+    pub mean: f64,
+    pub std: f64,
+    pub min: f64,
+    pub max: f64,
+    /// One per entry of [`PERCENTILES`], in that order.
+    pub pct: Vec<Percentile>,
+    pub mean_ci: (f64, f64),
+}
+
+impl NodeSummary {
+    /// The percentile named `name` (`p50`, `p99`, ...).
+    pub fn percentile(&self, name: &str) -> Option<&Percentile> {
+        self.pct.iter().find(|p| p.name == name)
+    }
+}
+
+/// Exceedance of one limit.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Exceedance {
+    /// The node's index in the model, and its id.
+    pub index: usize,
+    pub node: String,
+    pub limit_c: f64,
+    pub n: usize,
+    pub count: usize,
+    pub probability: f64,
+    pub ci: (f64, f64),
+    /// (rank from the top, value) of the Wilks bound.
+    pub wilks: Option<(u64, f64)>,
+    /// First-crossing times of the variants that crossed (s), sorted.
+    pub cross_sorted: Vec<f64>,
+}
+
+/// Everything the files are made from.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Stats {
+    /// The sweep's confidence (every interval) and Wilks coverage.
+    pub confidence: f64,
+    pub coverage: f64,
+    /// The uncertain parameters, in the order of the rows' inputs.
+    pub parameters: Vec<String>,
+    pub ok: usize,
+    pub failed: usize,
+    pub nodes: Vec<NodeSummary>,
+    pub exceedance: Vec<Exceedance>,
+    /// Per parameter, per node: (spearman, prcc).
+    pub rank: Vec<Vec<(f64, f64)>>,
+    /// Per node (Saltelli designs only).
+    pub sobol: Option<Vec<SobolIndices>>,
+    /// Saltelli blocks dropped because one of their runs failed.
+    pub sobol_dropped: usize,
+}
+
+/// Compute every statistic from the rows (failed rows excluded).
+pub fn compute(plan: &Plan, rows: &[Row]) -> Stats {
+    let conf = plan.spec.confidence;
+    let ok: Vec<&Row> = rows.iter().filter(|r| r.failure.is_none()).collect();
+    let n_nodes = plan.model().node_count();
+    let nodes = plan
+        .model()
+        .nodes()
+        .iter()
+        .enumerate()
+        .map(|(k, node)| {
+            let x: Vec<f64> = ok.iter().map(|r| r.peak_c[k]).collect();
+            let s = stats::sorted(&x);
+            let (mean, std) = stats::mean_std(&x);
+            let pct = PERCENTILES
+                .iter()
+                .map(|&(name, q)| Percentile {
+                    name,
+                    q,
+                    value: stats::quantile_sorted(&s, q),
+                    ci: stats::quantile_ci_sorted(&s, q, conf),
+                })
+                .collect();
+            NodeSummary {
+                node,
+                n: s.len(),
+                mean,
+                std,
+                min: s.first().copied().unwrap_or(f64::NAN),
+                max: s.last().copied().unwrap_or(f64::NAN),
+                pct,
+                mean_ci: if s.len() > 1 { stats::mean_ci(&x, conf) } else { (f64::NAN, f64::NAN) },
+            }
+        })
+        .collect();
+    let exceedance = plan
+        .spec
+        .limits
+        .iter()
+        .enumerate()
+        .map(|(j, l)| {
+            let x: Vec<f64> = ok.iter().map(|r| r.peak_c[l.index]).collect();
+            let count = x.iter().filter(|&&v| v > l.limit_c).count();
+            let s = stats::sorted(&x);
+            let cross: Vec<f64> = ok.iter().filter_map(|r| r.cross_s[j]).collect();
+            Exceedance {
+                index: l.index,
+                node: l.node.clone(),
+                limit_c: l.limit_c,
+                n: x.len(),
+                count,
+                probability: if x.is_empty() { f64::NAN } else { count as f64 / x.len() as f64 },
+                ci: stats::clopper_pearson(count as u64, x.len() as u64, conf),
+                wilks: stats::wilks_bound(&s, plan.spec.coverage, conf),
+                cross_sorted: stats::sorted(&cross),
+            }
+        })
+        .collect();
+    let d = plan.spec.uncertain.len();
+    let inputs: Vec<Vec<f64>> = (0..d).map(|j| ok.iter().map(|r| r.sampled[j]).collect()).collect();
+    let rank = (0..d)
+        .map(|j| {
+            (0..n_nodes)
+                .map(|k| {
+                    let y: Vec<f64> = ok.iter().map(|r| r.peak_c[k]).collect();
+                    if y.len() < d + 3 {
+                        return (f64::NAN, f64::NAN);
+                    }
+                    (spearman(&inputs[j], &y), f64::NAN)
+                })
+                .collect::<Vec<_>>()
+        })
+        .collect::<Vec<_>>();
+    // PRCC needs all inputs at once: one pass per node.
+    let mut rank = rank;
+    if ok.len() >= d + 3 && d > 0 {
+        for k in 0..n_nodes {
+            let y: Vec<f64> = ok.iter().map(|r| r.peak_c[k]).collect();
+            for (j, v) in prcc(&inputs, &y).into_iter().enumerate() {
+                rank[j][k].1 = v;
+            }
+        }
+    }
+    let (sobol, sobol_dropped) = if plan.spec.method == Method::Saltelli { saltelli(plan, rows) } else { (None, 0) };
+    Stats {
+        confidence: conf,
+        coverage: plan.spec.coverage,
+        parameters: plan.spec.uncertain.iter().map(|u| u.key.clone()).collect(),
+        ok: ok.len(),
+        failed: rows.len() - ok.len(),
+        nodes,
+        exceedance,
+        rank,
+        sobol,
+        sobol_dropped,
+    }
+}
+
+/// f(A), f(B) and f(AB_j) of one node over the base points.
+type SaltelliOutputs = (Vec<f64>, Vec<f64>, Vec<Vec<f64>>);
+
+fn saltelli(plan: &Plan, rows: &[Row]) -> (Option<Vec<SobolIndices>>, usize) {
+    let d = plan.spec.uncertain.len();
+    let block = d + 2;
+    let mut dropped = 0;
+    let mut per_node: Vec<SaltelliOutputs> =
+        (0..plan.model().node_count()).map(|_| (vec![], vec![], vec![vec![]; d])).collect();
+    for b in rows.chunks(block) {
+        if b.len() < block || b.iter().any(|r| r.failure.is_some()) {
+            dropped += 1;
+            continue;
+        }
+        for (k, (fa, fb, fab)) in per_node.iter_mut().enumerate() {
+            fa.push(b[0].peak_c[k]);
+            fb.push(b[1].peak_c[k]);
+            for j in 0..d {
+                fab[j].push(b[2 + j].peak_c[k]);
+            }
+        }
+    }
+    if per_node[0].0.len() < 2 {
+        return (None, dropped);
+    }
+    let conf = plan.spec.confidence;
+    let out =
+        per_node.iter().map(|(fa, fb, fab)| sobol_indices(fa, fb, fab, BOOTSTRAP, conf, plan.spec.seed)).collect();
+    (Some(out), dropped)
+}
