@@ -27,3 +27,24 @@ pub fn stderr(o: &Output) -> String {
 pub fn scratch() -> tempfile::TempDir {
     tempfile::tempdir().expect("a temp dir")
 }
+
+/// The GPU backend shared by the tests of one process, or None (the tests
+/// skip) where wgpu finds no adapter; with `CI` set a missing adapter is a
+/// failure, not a skip.
+pub fn shared_gpu() -> Option<&'static eha_sweep::engine::gpu::GpuBackend> {
+    use eha_sweep::engine::gpu::{GpuBackend, GpuContext};
+    static CTX: std::sync::OnceLock<Option<GpuBackend>> = std::sync::OnceLock::new();
+    let b = CTX.get_or_init(|| match GpuContext::new(true) {
+        Ok(ctx) => Some(GpuBackend::new(ctx)),
+        Err(e) => {
+            if std::env::var_os("CI").is_some() {
+                panic!("CI is set and the GPU tests found no adapter: {e}");
+            }
+            None
+        }
+    });
+    if b.is_none() {
+        eprintln!("SKIPPED on the GPU: no wgpu adapter (install Mesa's llvmpipe, or set CI to make this a failure)");
+    }
+    b.as_ref()
+}

@@ -13,26 +13,35 @@ fn every_parameter_is_documented() {
 }
 
 #[test]
-fn readme_names_the_commands_and_files() {
+fn readme_documents_every_command_and_every_file() {
+    use clap::CommandFactory;
     let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
-    for needle in [
-        "cargo test --release",
-        "eha-sweep run",
-        "merge",
-        "--shard",
-        "--backend gpu",
-        "variants.csv",
-        "summary.csv",
-        "exceedance.csv",
-        "sensitivity.csv",
-        "bands.csv",
-        "manifest.json",
-        "timeseries.csv",
-    ] {
-        assert!(readme.contains(needle), "README.md does not mention {needle}");
+    // Every subcommand the binary has, as `eha-sweep <name>`.
+    for sub in eha_sweep::cli::Cli::command().get_subcommands() {
+        let name = sub.get_name();
+        assert!(readme.contains(&format!("eha-sweep {name} ")), "README.md does not show `eha-sweep {name}`");
     }
+    // Every file a sweep or a shard writes, in the table of what a run writes.
+    let files = eha_sweep::jobs::sweep::SWEEP_FILES.iter().chain(eha_sweep::jobs::sweep::SHARD_FILES);
+    for f in files {
+        let stem = f.split('.').next().unwrap();
+        let documented = readme
+            .lines()
+            .any(|l| l.starts_with("| ") && (l.contains(&format!("`{f}`")) || l.contains(&format!("`{stem}.*`"))));
+        assert!(documented || readme.contains(&format!("`{f}`")), "README.md does not document {f}");
+    }
+    for f in ["timeseries.csv", "conventional_timeseries.csv", "steady_state.csv"] {
+        assert!(readme.contains(&format!("`{f}`")), "README.md does not document {f}");
+    }
+    for flag in ["--shard", "--backend gpu", "--resume", "model = \"conventional\""] {
+        assert!(readme.contains(flag), "README.md does not mention {flag}");
+    }
+    // The quick start's test command is what CI runs.
+    let quick = readme.split("## Quick start").nth(1).expect("a quick start section");
+    let test_cmd = quick.lines().find(|l| l.starts_with("cargo test")).expect("a test command in the quick start");
+    let test_cmd = test_cmd.split('#').next().unwrap().trim();
     let ci = std::fs::read_to_string(root().join(".ci/run")).unwrap();
-    assert!(ci.contains("cargo test --release"), ".ci/run must run the README's test command");
+    assert!(ci.lines().any(|l| l.trim().starts_with(test_cmd)), ".ci/run must run the README's `{test_cmd}`");
 }
 
 #[test]

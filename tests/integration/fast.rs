@@ -2,14 +2,16 @@
 //! constant operating point and on a mission with ramps, any block padding,
 //! and the same bits on every instruction set.
 
-use eha_sweep::engine::driver::{Plan, Shard};
-use eha_sweep::engine::{Backend, ChunkJob, CpuBackend, ReferenceBackend, VariantOutput};
+use eha_sweep::engine::cpu::CpuBackend;
+use eha_sweep::engine::plan::{Plan, Shard};
+use eha_sweep::engine::reference::ReferenceBackend;
+use eha_sweep::engine::{Backend, ChunkJob, VariantOutput};
 use eha_sweep::jobs::sweep::{load_sweep, Overrides};
 use eha_sweep::model::Affine;
 
 fn plan(file: &str, samples: u64) -> Plan {
     let path = crate::common::root().join(file);
-    let (case, spec) = load_sweep(&path, &Overrides { samples: Some(samples), seed: None }).unwrap();
+    let (case, spec) = load_sweep(&path, &Overrides { samples: Some(samples), ..Overrides::default() }).unwrap();
     Plan::new(case, spec, Shard::WHOLE).unwrap()
 }
 

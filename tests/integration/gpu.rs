@@ -3,8 +3,9 @@
 //! chunk boundaries, both models. With `CI` set and no adapter, these tests
 //! fail; elsewhere they say that they were skipped.
 
+use eha_sweep::engine::cpu::CpuBackend;
 use eha_sweep::engine::gpu::{GpuBackend, GpuContext};
-use eha_sweep::engine::{Backend, ChunkJob, CpuBackend, VariantOutput};
+use eha_sweep::engine::{Backend, ChunkJob, VariantOutput};
 use eha_sweep::input::reference::paper_fig6;
 use eha_sweep::integrate::TimeGrid;
 use eha_sweep::model::params::to_kelvin;
@@ -162,13 +163,15 @@ fn chunk_boundaries_two_to_the_k_plus_minus_one() {
 fn mission_sweep_matches_the_cpu_variant_by_variant() {
     let Some(g) = gpu() else { return };
     let path = crate::common::root().join("sweeps/certification-hot-day.toml");
-    let (case, spec) =
-        eha_sweep::jobs::sweep::load_sweep(&path, &eha_sweep::jobs::sweep::Overrides { samples: Some(40), seed: None })
-            .unwrap();
-    let plan = eha_sweep::engine::driver::Plan::new(case, spec, eha_sweep::engine::driver::Shard::WHOLE).unwrap();
-    let (cols, mismatched, _, _) = eha_sweep::jobs::sweep::verify(&plan, g, &CpuBackend).unwrap();
-    assert_eq!(mismatched, 0);
-    for c in cols.iter().filter(|c| c.checked) {
+    let (case, spec) = eha_sweep::jobs::sweep::load_sweep(
+        &path,
+        &eha_sweep::jobs::sweep::Overrides { samples: Some(40), ..Default::default() },
+    )
+    .unwrap();
+    let plan = eha_sweep::engine::plan::Plan::new(case, spec, eha_sweep::engine::plan::Shard::WHOLE).unwrap();
+    let v = eha_sweep::jobs::sweep::verify(&plan, g, &CpuBackend).unwrap();
+    assert_eq!(v.mismatched, 0);
+    for c in v.columns.iter().filter(|c| c.checked) {
         assert!(c.max_abs < 0.05, "{}: {} K at variant {}", c.column, c.max_abs, c.variant);
     }
 }

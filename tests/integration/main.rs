@@ -1,9 +1,13 @@
 //! All integration tests, one binary (as ripgrep and cargo itself do).
 #![allow(clippy::needless_range_loop)]
 
+mod analytic;
+mod architecture;
 mod cli_simulate;
+mod committed;
 mod common;
 mod docs;
+mod exporters;
 mod fast;
 mod gpu;
 mod paper;

@@ -1,17 +1,17 @@
 //! The reproduction of the seed paper's Fig. 6 and Fig. 8.
 
 use crate::common::{root, run_in, scratch};
+use eha_sweep::engine::simulate::simulate;
 use eha_sweep::input::reference::paper_fig6_case;
 use eha_sweep::jobs::calibrate::calibrate;
-use eha_sweep::jobs::simulate::simulate;
 use eha_sweep::model::eha::*;
 
 #[test]
 fn reproduces_fig6_and_fig8() {
     let case = paper_fig6_case();
     let sim = simulate(&case).unwrap();
-    let ss = sim.eha.steady_c.clone().unwrap();
-    let fin: Vec<f64> = sim.eha.extremes.last[..8].iter().map(|&k| k - 273.15).collect();
+    let ss = sim.primary.steady_c.clone().unwrap();
+    let fin: Vec<f64> = sim.primary.extremes.last[..8].iter().map(|&k| k - 273.15).collect();
     // Both the steady solve and the end of the transient sit on the paper.
     for v in [&ss, &fin] {
         assert!((v[OUTLET] - 117.0).abs() < 0.5, "pump outlet {}", v[OUTLET]);
@@ -54,17 +54,29 @@ fn calibration_recovers_the_committed_values() {
 fn committed_reproduction_is_current() {
     let dir = scratch();
     let out = dir.path().join("fig6");
-    let case = root().join("sweeps/paper-fig6.toml");
-    let o = run_in(dir.path(), &["simulate", case.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    // From the checkout, with the path as the README gives it (the manifest records it).
+    let o = run_in(&root(), &["simulate", "sweeps/paper-fig6.toml", "--out", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     for f in ["timeseries.csv", "conventional_timeseries.csv", "steady_state.csv"] {
         let got = std::fs::read_to_string(out.join(f)).unwrap();
         let want = std::fs::read_to_string(root().join("results/paper-fig6").join(f)).unwrap();
         assert!(got == want, "results/paper-fig6/{f} is stale: rerun `eha-sweep simulate sweeps/paper-fig6.toml --out results/paper-fig6 --force`");
     }
-    for f in ["temperatures.png", "temperatures.svg", "manifest.json"] {
-        assert!(out.join(f).metadata().unwrap().len() > 1000, "{f} is missing or empty");
+    for f in ["temperatures.png", "temperatures.svg"] {
+        let got = std::fs::read(out.join(f)).unwrap();
+        let want = std::fs::read(root().join("results/paper-fig6").join(f)).unwrap();
+        assert!(got == want, "results/paper-fig6/{f} is stale: rerun `eha-sweep simulate sweeps/paper-fig6.toml --out results/paper-fig6 --force`");
     }
+    let strip = |p: &std::path::Path| {
+        let mut m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
+        m.as_object_mut().unwrap().remove("wall_time_s");
+        m
+    };
+    assert_eq!(
+        strip(&out.join("manifest.json")),
+        strip(&root().join("results/paper-fig6/manifest.json")),
+        "results/paper-fig6/manifest.json is stale"
+    );
     let m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap()).unwrap();
     assert_eq!(m["parameters"]["k_fwp"], 1000.0);

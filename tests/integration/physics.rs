@@ -234,3 +234,37 @@ fn conventional_pump_inlet_mixes_tank_and_internal_leakage() {
     assert!(ss[0] > to_kelvin(p.T_in) && ss[0] < to_kelvin(p.T_in) + 1.0);
     assert!(ss[1] > ss[0]);
 }
+
+/// Mass balance per node on the very list of flows the equations were
+/// assembled from: what flows into each node flows out of it, and what
+/// enters the model from outside leaves it again.
+#[test]
+fn every_node_passes_on_the_oil_it_receives() {
+    let base = paper_fig6();
+    // Several operating points: leakage split and efficiency move the flows.
+    for (eta_v, split) in [(0.92, 0.8), (0.75, 0.3), (1.0, 0.5), (0.6, 1.0), (0.9, 0.0)] {
+        let mut p = base;
+        p.eta_v = eta_v;
+        p.leak_split = split;
+        for kind in ModelKind::ALL {
+            let flows = eha_sweep::model::flows(kind, &p);
+            let q = p.D * p.omega;
+            for k in 0..kind.node_count() {
+                let inflow: f64 = flows.iter().filter(|f| f.to == Some(k)).map(|f| f.q).sum();
+                let outflow: f64 = flows.iter().filter(|f| f.from == Some(k)).map(|f| f.q).sum();
+                assert!(
+                    (inflow - outflow).abs() <= 1e-12 * q,
+                    "{kind:?} eta_v {eta_v} split {split}: node {} takes in {inflow} m^3/s, passes on {outflow}",
+                    kind.nodes()[k]
+                );
+            }
+            let from_outside: f64 = flows.iter().filter(|f| f.from.is_none()).map(|f| f.q).sum();
+            let to_outside: f64 = flows.iter().filter(|f| f.to.is_none()).map(|f| f.q).sum();
+            assert!((from_outside - to_outside).abs() <= 1e-12 * q, "{kind:?}: {from_outside} in, {to_outside} out");
+            assert!(flows.iter().all(|f| f.from != f.to && f.q >= 0.0), "{kind:?}: {flows:?}");
+            if kind == ModelKind::Eha {
+                assert_eq!(from_outside, 0.0, "the EHA's loop is closed");
+            }
+        }
+    }
+}

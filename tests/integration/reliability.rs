@@ -2,8 +2,9 @@
 //! failing backend chunk, a fuzzed parser, and a table of bad inputs.
 
 use crate::common::{root, run_in, scratch, stderr};
-use eha_sweep::engine::driver::{Plan, Shard};
-use eha_sweep::engine::{Backend, BackendError, ChunkJob, CpuBackend, VariantOutput};
+use eha_sweep::engine::cpu::CpuBackend;
+use eha_sweep::engine::plan::{Plan, Shard};
+use eha_sweep::engine::{Backend, BackendError, ChunkJob, VariantOutput};
 use eha_sweep::jobs::sweep::{load_sweep, run_sweep, Overrides, RunOptions};
 use proptest::prelude::*;
 use std::path::Path;
@@ -92,7 +93,7 @@ fn a_failing_chunk_is_retried_then_computed_on_the_cpu() {
     // Two failures: the first chunk fails and fails its retry.
     let flaky = Flaky { fail: 2, calls: AtomicUsize::new(0) };
     let opts = RunOptions { quiet: true, ..Default::default() };
-    let rep = run_sweep(&plan, &flaky, &dir.path().join("f"), opts).unwrap();
+    let rep = run_sweep(&plan, &flaky, Some(&CpuBackend), &dir.path().join("f"), opts).unwrap();
     assert_eq!(rep.fallback_chunks.len(), 1, "{:?}", rep.fallback_chunks);
     assert!(rep.fallback_chunks[0].contains("device lost (injected)"));
     let m: serde_json::Value =
@@ -100,12 +101,12 @@ fn a_failing_chunk_is_retried_then_computed_on_the_cpu() {
     assert_eq!(m["fallback_chunks"].as_array().unwrap().len(), 1);
     assert!(m["fallback_chunks"][0].as_str().unwrap().contains("computed on the cpu backend"));
     // The results are those of a clean CPU run.
-    let clean = run_sweep(&plan, &CpuBackend, &dir.path().join("c"), opts).unwrap();
+    let clean = run_sweep(&plan, &CpuBackend, Some(&CpuBackend), &dir.path().join("c"), opts).unwrap();
     assert!(clean.fallback_chunks.is_empty());
     same_files(&dir.path().join("f"), &dir.path().join("c"));
     // One failure: the retry succeeds, no fallback.
     let once = Flaky { fail: 1, calls: AtomicUsize::new(0) };
-    let rep = run_sweep(&plan, &once, &dir.path().join("o"), opts).unwrap();
+    let rep = run_sweep(&plan, &once, Some(&CpuBackend), &dir.path().join("o"), opts).unwrap();
     assert!(rep.fallback_chunks.is_empty());
 }
 
@@ -236,12 +237,86 @@ fn bad_inputs_table() {
 }
 
 #[test]
-fn unwritable_output_folder_is_an_environment_error() {
+fn a_file_where_the_results_folder_should_be_is_refused() {
     let dir = scratch();
     std::fs::write(dir.path().join("file"), "not a folder").unwrap();
     let sweep = fixture("small-sweep.toml");
-    let o = run_in(dir.path(), &["run", &sweep, "--out", "file/out", "-q"]);
-    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
-    assert!(stderr(&o).contains("file"), "{}", stderr(&o));
-    assert!(!stderr(&o).contains("panicked"));
+    for out in ["file/out", "file"] {
+        let o = run_in(dir.path(), &["run", &sweep, "--out", out, "-q"]);
+        assert_eq!(o.status.code(), Some(2), "{out}: {}", stderr(&o));
+        assert!(stderr(&o).contains("file: is a file, not a folder"), "{out}: {}", stderr(&o));
+        assert!(!stderr(&o).contains("panicked"));
+    }
+    assert_eq!(std::fs::read_to_string(dir.path().join("file")).unwrap(), "not a folder");
+}
+
+/// Two jobs aimed at one results folder at once: the folder is one job's,
+/// whole, and the other is refused with exit 2 and the folder's name.
+#[test]
+fn two_runs_at_once_on_one_folder() {
+    let dir = scratch();
+    let big = crate::common::root().join("sweeps/certification-hot-day.toml");
+    let small = fixture("small-sweep.toml");
+    for (first, second) in [(big.to_str().unwrap(), small.as_str()), (small.as_str(), big.to_str().unwrap())] {
+        let out = dir.path().join("shared-out");
+        let _ = std::fs::remove_dir_all(&out);
+        let spawn = |sweep: &str, samples: &str| {
+            crate::common::bin()
+                .current_dir(dir.path())
+                .args(["run", sweep, "--out", "shared-out", "-q", "--backend", "cpu", "--samples", samples])
+                .stdout(std::process::Stdio::null())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .unwrap()
+        };
+        let a = spawn(first, "3000");
+        let b = spawn(second, "300");
+        let (a, b) = (a.wait_with_output().unwrap(), b.wait_with_output().unwrap());
+        let codes = [a.status.code(), b.status.code()];
+        assert!(
+            codes.contains(&Some(0)) && codes.contains(&Some(2)),
+            "exit codes {codes:?}: {} / {}",
+            stderr(&a),
+            stderr(&b)
+        );
+        let loser = if a.status.code() == Some(2) { &a } else { &b };
+        assert!(stderr(loser).contains("shared-out"), "{}", stderr(loser));
+        // The folder is whole and one run's: its rows, manifest and summary agree.
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap()).unwrap();
+        let rows = std::fs::read_to_string(out.join("variants.csv")).unwrap().lines().count() - 1;
+        assert_eq!(m["runs"].as_u64(), Some(rows as u64));
+        let summary = std::fs::read_to_string(out.join("summary.csv")).unwrap();
+        let n: usize = summary.lines().nth(1).unwrap().split(',').nth(1).unwrap().parse().unwrap();
+        assert_eq!(n, rows, "summary.csv counts another run's rows");
+        for f in eha_sweep::jobs::sweep::SWEEP_FILES {
+            assert!(out.join(f).exists(), "{f} missing");
+        }
+        // No staging folder is left behind.
+        let left: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.contains("incomplete"))
+            .collect();
+        assert!(left.is_empty(), "left {left:?}");
+    }
+}
+
+/// The folder lock holds within one process too, for every job that
+/// writes a folder.
+#[test]
+fn a_folder_being_written_is_refused_to_a_second_writer() {
+    use eha_sweep::io::folder::{OutputDir, OutputError};
+    let dir = scratch();
+    let target = dir.path().join("r");
+    let first = OutputDir::create(&target, false).unwrap();
+    assert!(matches!(OutputDir::create(&target, false), Err(OutputError::Busy(_))));
+    assert!(matches!(OutputDir::resumable(&target, true, false), Err(OutputError::Busy(_))));
+    first.write("a.txt", "x").unwrap();
+    first.commit().unwrap();
+    // Released at commit: the folder now exists and needs --force.
+    assert!(matches!(OutputDir::create(&target, false), Err(OutputError::Exists(_))));
+    let again = OutputDir::create(&target, true).unwrap();
+    drop(again);
+    assert!(target.join("a.txt").exists(), "an uncommitted writer must not touch the folder");
 }

@@ -298,3 +298,120 @@ fn slurm_and_kubernetes_scripts_run_shards_that_merge() {
     same_files(&dir.path().join("whole"), &dir.path().join("m1"));
     same_files(&dir.path().join("whole"), &dir.path().join("m2"));
 }
+
+/// `model = "conventional"`: the four-node pump through the same sampling,
+/// backends, statistics, bands and report, with its own node ids only.
+#[test]
+fn a_conventional_pump_sweep_has_its_own_nodes_only() {
+    let dir = scratch();
+    let sweep = root().join("sweeps/conventional-pump.toml");
+    let s = sweep.to_str().unwrap();
+    run_ok(dir.path(), &["run", s, "--out", "conv", "--samples", "60", "-q", "--backend", "cpu"]);
+    let out = dir.path().join("conv");
+    let header = std::fs::read_to_string(out.join("variants.csv")).unwrap().lines().next().unwrap().to_string();
+    let node_cols: Vec<&str> = header.split(',').filter(|c| c.starts_with("peak_")).collect();
+    assert_eq!(node_cols, ["peak_inlet_c", "peak_outlet_c", "peak_leakage_c", "peak_shell_c"]);
+    for eha in eha_sweep::model::EHA_NODES {
+        assert!(!header.contains(eha), "an EHA node in {header}");
+    }
+    assert!(header.ends_with("t_cross_leakage_s,t_cross_shell_s,status"), "{header}");
+    let summary = std::fs::read_to_string(out.join("summary.csv")).unwrap();
+    let nodes: Vec<&str> = summary.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    assert_eq!(nodes, eha_sweep::model::CONVENTIONAL_NODES);
+    let bands = std::fs::read_to_string(out.join("bands.csv")).unwrap();
+    assert_eq!(bands.lines().next().unwrap().split(',').count(), 1 + 3 * 4);
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["model"], "conventional");
+    assert!(std::fs::read_to_string(out.join("report.html")).unwrap().contains("conventional (4 nodes)"));
+    // The reference backend agrees with the throughput kernel (no GPU needed).
+    let v = {
+        let (case, spec) = eha_sweep::jobs::sweep::load_sweep(
+            &sweep,
+            &eha_sweep::jobs::sweep::Overrides { samples: Some(16), ..Default::default() },
+        )
+        .unwrap();
+        let plan = eha_sweep::engine::plan::Plan::new(case, spec, eha_sweep::engine::plan::Shard::WHOLE).unwrap();
+        eha_sweep::jobs::sweep::verify(
+            &plan,
+            &eha_sweep::engine::reference::ReferenceBackend,
+            &eha_sweep::engine::cpu::CpuBackend,
+        )
+        .unwrap()
+    };
+    assert_eq!(v.mismatched, 0);
+    assert_eq!(v.columns.iter().filter(|c| c.checked).count(), 2 * 4);
+    for c in v.columns.iter().filter(|c| c.checked) {
+        assert!(c.max_abs < 1e-3, "{}: {}", c.column, c.max_abs);
+    }
+    // `simulate` of the same file writes the conventional node columns.
+    run_ok(dir.path(), &["simulate", s, "--out", "sim"]);
+    let ts = std::fs::read_to_string(dir.path().join("sim/timeseries.csv")).unwrap();
+    assert_eq!(ts.lines().next().unwrap(), "time_s,inlet_c,outlet_c,leakage_c,shell_c");
+    assert!(!dir.path().join("sim/conventional_timeseries.csv").exists());
+}
+
+#[test]
+fn a_limit_on_a_node_of_the_other_model_is_refused() {
+    let dir = scratch();
+    let text = std::fs::read_to_string(root().join("sweeps/conventional-pump.toml")).unwrap();
+    let bad = text.replace("leakage = 52.0", "pump_outlet = 52.0");
+    let path = dir.path().join("conventional-pump.toml");
+    std::fs::write(&path, bad).unwrap();
+    std::fs::copy(root().join("sweeps/paper-fig6.toml"), dir.path().join("paper-fig6.toml")).unwrap();
+    let o = run_in(dir.path(), &["run", path.to_str().unwrap(), "-q"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("limits.pump_outlet"), "{}", stderr(&o));
+    let bad_model = text.replace("model = \"conventional\"", "model = \"conventinal\"");
+    std::fs::write(&path, bad_model).unwrap();
+    let o = run_in(dir.path(), &["run", path.to_str().unwrap(), "-q"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("`model`") && stderr(&o).contains("\"conventional\""), "{}", stderr(&o));
+}
+
+#[test]
+fn bad_sweep_draw_that_breaks_the_schedule_names_the_parameter() {
+    // phi up to 0.99 on a schedule that asks 1.05 times it: the draw, not
+    // the file, breaks `phi*phi_frac <= 1`, and the error says which.
+    assert_bad_sweep(
+        |t| {
+            t.replace("[uncertain]", "[schedule]\ntime_s = [0, 600]\nphi_frac = [1.05, 1.05]\n\n[uncertain]\nphi = { dist = \"uniform\", min = 0.9, max = 0.99 }")
+        },
+        "`uncertain.phi`: draw",
+    );
+    assert_bad_sweep(
+        |t| {
+            t.replace("[uncertain]", "[schedule]\ntime_s = [0, 600]\nphi_frac = [1.05, 1.05]\n\n[uncertain]\nphi = { dist = \"uniform\", min = 0.9, max = 0.99 }")
+        },
+        "schedule.phi_frac[0]",
+    );
+}
+
+#[test]
+fn auto_backend_says_why_it_runs_on_the_cpu() {
+    let dir = scratch();
+    let o =
+        run_in(dir.path(), &["run", &fixture("small-sweep.toml"), "--out", "o", "--backend", "auto", "--samples", "8"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let err = stderr(&o);
+    // On a machine with a hardware GPU the sweep runs there and says so.
+    assert!(err.contains("note: --backend auto runs on the CPU: ") || err.contains("backend gpu"), "{err}");
+}
+
+#[test]
+fn bench_flags_pass_the_checks_of_the_file() {
+    let dir = scratch();
+    let sweep = root().join("sweeps/bench-peers.toml");
+    let s = sweep.to_str().unwrap();
+    // A step above the stability bound, named as the flag.
+    let o = run_in(dir.path(), &["bench", s, "--dt", "5", "--variants", "8", "--baseline", "0"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("`--dt`") && stderr(&o).contains("largest stable step"), "{}", stderr(&o));
+    // A horizon that would give too many steps for the file's step.
+    let o = run_in(dir.path(), &["bench", s, "--t-end", "1e12", "--variants", "8", "--baseline", "0"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("`--t-end`") || stderr(&o).contains("simulation.dt_s"), "{}", stderr(&o));
+    let o = run_in(dir.path(), &["bench", s, "--integrator", "euler", "--variants", "8", "--baseline", "0"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("`--integrator`"), "{}", stderr(&o));
+}

@@ -1,0 +1,79 @@
+//! Every committed result is what the code produces now: each sweep under
+//! `results/` is run again and compared file by file with what is
+//! committed; only what measures the machine (wall time, throughput, the
+//! adapter line) may differ.
+
+use crate::common::{root, run_in, scratch, stderr};
+use std::path::Path;
+
+/// (sweep file, committed folder) of every committed sweep result.
+const SWEEPS: &[(&str, &str)] = &[
+    ("sweeps/certification-hot-day.toml", "results/certification-hot-day"),
+    ("sweeps/sensitivity.toml", "results/sensitivity"),
+    ("sweeps/conventional-pump.toml", "results/conventional-pump"),
+];
+
+/// The manifest with its machine-dependent fields removed.
+fn manifest_without_timing(dir: &Path) -> serde_json::Value {
+    let mut m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("manifest.json")).unwrap()).unwrap();
+    let o = m.as_object_mut().unwrap();
+    for k in ["wall_time_s", "variant_steps_per_s", "adapter"] {
+        o.remove(k);
+    }
+    m
+}
+
+/// report.html with its rows of timing and adapter masked.
+fn report_without_timing(dir: &Path) -> String {
+    std::fs::read_to_string(dir.join("report.html"))
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with("<tr><th>wall time</th>") && !l.starts_with("<tr><th>backend</th>"))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+fn regenerate_hint(sweep: &str, folder: &str) -> String {
+    format!("{folder} is stale: rerun `eha-sweep run {sweep} --out {folder} --force --backend cpu` and commit it, saying why the numbers moved")
+}
+
+#[test]
+fn committed_sweep_results_are_current() {
+    let dir = scratch();
+    for (sweep, folder) in SWEEPS {
+        let out = dir.path().join(folder.replace('/', "_"));
+        let o = run_in(&root(), &["run", sweep, "--out", out.to_str().unwrap(), "--backend", "cpu", "-q"]);
+        assert!(o.status.success(), "{sweep}: {}", stderr(&o));
+        let committed = root().join(folder);
+        let mut names: Vec<String> = std::fs::read_dir(&committed)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        let mut made: Vec<String> =
+            std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+        made.sort();
+        assert_eq!(names, made, "{}", regenerate_hint(sweep, folder));
+        for f in &names {
+            match f.as_str() {
+                "manifest.json" => assert_eq!(
+                    manifest_without_timing(&committed),
+                    manifest_without_timing(&out),
+                    "{f}: {}",
+                    regenerate_hint(sweep, folder)
+                ),
+                "report.html" => assert!(
+                    report_without_timing(&committed) == report_without_timing(&out),
+                    "{f}: {}",
+                    regenerate_hint(sweep, folder)
+                ),
+                _ => assert!(
+                    std::fs::read(committed.join(f)).unwrap() == std::fs::read(out.join(f)).unwrap(),
+                    "{f}: {}",
+                    regenerate_hint(sweep, folder)
+                ),
+            }
+        }
+    }
+}

@@ -1,0 +1,173 @@
+//! The exporters on a small hand-made result, against golden files in
+//! `tests/golden/`: what the CSV tables, a figure and the report look like
+//! byte for byte. A deliberate change of format regenerates them with
+//! `UPDATE_GOLDEN=1 cargo test --release exporters`, and the diff is
+//! reviewed like code.
+
+use crate::common::root;
+use eha_sweep::engine::bands::Bands;
+use eha_sweep::engine::row::Row;
+use eha_sweep::engine::Failure;
+use eha_sweep::io::plot::{render_tornado, Tornado};
+use eha_sweep::io::{report, tables};
+use eha_sweep::model::ModelKind;
+use eha_sweep::stats::sensitivity::SobolIndices;
+use eha_sweep::stats::sweep::{Exceedance, NodeSummary, Percentile, Stats};
+use eha_sweep::stats::PERCENTILES;
+
+fn golden(name: &str, got: &[u8]) {
+    let path = root().join("tests/golden").join(name);
+    if std::env::var_os("UPDATE_GOLDEN").is_some() {
+        std::fs::write(&path, got).unwrap();
+        return;
+    }
+    let want = std::fs::read(&path).unwrap_or_else(|_| panic!("{}: missing; run with UPDATE_GOLDEN=1", path.display()));
+    assert!(
+        want == got,
+        "{name} differs from tests/golden/{name}:\n--- golden\n{}\n--- now\n{}",
+        String::from_utf8_lossy(&want),
+        String::from_utf8_lossy(got)
+    );
+}
+
+/// Two nodes, two parameters, one limit: every kind of cell (a missing
+/// interval, an empty crossing list, Sobol indices) appears once.
+fn stats() -> Stats {
+    let node = |node: &'static str, shift: f64, with_ci: bool| NodeSummary {
+        node,
+        n: 100,
+        mean: 80.0 + shift,
+        std: 1.25,
+        min: 77.5 + shift,
+        max: 84.0 + shift,
+        pct: PERCENTILES
+            .iter()
+            .map(|&(name, q)| Percentile {
+                name,
+                q,
+                value: 78.0 + shift + 5.0 * q,
+                ci: if with_ci && q < 0.99 {
+                    (Some(77.9 + shift + 5.0 * q), Some(78.1 + shift + 5.0 * q))
+                } else {
+                    (None, None)
+                },
+            })
+            .collect(),
+        mean_ci: (79.75 + shift, 80.25 + shift),
+    };
+    Stats {
+        confidence: 0.95,
+        coverage: 0.95,
+        parameters: vec!["k_fwp".into(), "eta_hm".into()],
+        ok: 100,
+        failed: 1,
+        nodes: vec![node("inlet", 0.0, true), node("outlet", 4.0, false)],
+        exceedance: vec![
+            Exceedance {
+                index: 1,
+                node: "outlet".into(),
+                limit_c: 87.5,
+                n: 100,
+                count: 3,
+                probability: 0.03,
+                ci: (0.006_229, 0.085_176),
+                wilks: Some((2, 87.25)),
+                cross_sorted: vec![610.5, 700.0, 1200.25],
+            },
+            Exceedance {
+                index: 0,
+                node: "inlet".into(),
+                limit_c: 95.0,
+                n: 100,
+                count: 0,
+                probability: 0.0,
+                ci: (0.0, 0.036_217),
+                wilks: None,
+                cross_sorted: vec![],
+            },
+        ],
+        rank: vec![vec![(0.5, 0.61), (0.25, f64::NAN)], vec![(-0.75, -0.8), (0.1, 0.2)]],
+        sobol: Some(vec![
+            SobolIndices {
+                first: vec![0.3, 0.6],
+                first_ci: vec![(0.25, 0.35), (0.5, 0.7)],
+                total: vec![0.35, 0.66],
+                total_ci: vec![(0.3, 0.4), (0.6, 0.72)],
+            };
+            2
+        ]),
+        sobol_dropped: 0,
+    }
+}
+
+#[test]
+fn tables_match_their_golden_files() {
+    let s = stats();
+    golden("summary.csv", &tables::summary(&s).to_csv());
+    golden("exceedance.csv", &tables::exceedance(&s).to_csv());
+    golden("sensitivity.csv", &tables::sensitivity(&s).to_csv());
+    let mut b = Bands::new(2, 2);
+    for v in [[300.0f32, 310.0, 301.0, 312.0], [302.0, 311.0, 303.5, 313.25]] {
+        b.add(&v);
+    }
+    golden("bands.csv", &tables::bands(&["inlet", "outlet"], &[0.0, 30.0], &b).to_csv());
+}
+
+#[test]
+fn variants_csv_quotes_what_needs_it_and_reads_back() {
+    let (case, spec) = eha_sweep::jobs::sweep::load_sweep(
+        &root().join("sweeps/conventional-pump.toml"),
+        &eha_sweep::jobs::sweep::Overrides::default(),
+    )
+    .unwrap();
+    assert_eq!(case.model, ModelKind::Conventional);
+    let mut ok = Row::blank(spec.uncertain.len(), spec.limits.len());
+    ok.index = 0;
+    for (j, v) in ok.sampled.iter_mut().enumerate() {
+        *v = 0.1 + j as f64 / 3.0;
+    }
+    for k in 0..4 {
+        ok.peak_c[k] = 40.0 + k as f64 + 0.123_4;
+        ok.t_peak_s[k] = 100.0 * k as f64 + 0.2;
+        ok.final_c[k] = 39.0 + k as f64;
+    }
+    ok.cross_s = vec![Some(1234.5), None];
+    let failed = Row::failed(1, ok.sampled.clone(), 2, Failure::Other("odd \"reason\", with a comma".into()));
+    let bytes = eha_sweep::io::variants::variants_csv(case.model, &spec, &[ok.clone(), failed.clone()]);
+    golden("variants.csv", &bytes);
+    let dir = crate::common::scratch();
+    let path = dir.path().join("variants.csv");
+    std::fs::write(&path, &bytes).unwrap();
+    let back = eha_sweep::io::variants::read_variants(&path, case.model, &spec).unwrap();
+    assert_eq!(back.len(), 2);
+    assert_eq!(back[0].peak_c[..4], ok.peak_c[..4]);
+    assert_eq!(back[0].cross_s, ok.cross_s);
+    assert_eq!(back[0].sampled, ok.sampled);
+    assert_eq!(back[1].failure.as_ref().unwrap().to_string(), "odd \"reason\", with a comma");
+    // A file of the other model's columns is refused, naming the column.
+    let err = eha_sweep::io::variants::read_variants(&path, ModelKind::Eha, &spec).unwrap_err();
+    assert!(err.contains("peak_pump_inlet_c"), "{err}");
+}
+
+#[test]
+fn a_figure_and_the_report_match_their_golden_files() {
+    let t = Tornado {
+        title: "Sobol total index of peak outlet temperature".into(),
+        x_label: "Sobol total index".into(),
+        bars: vec![("eta_hm".into(), 0.66), ("k_fwp".into(), -0.35)],
+    };
+    let fig = render_tornado("tornado", &t, 400, 160).unwrap();
+    golden("tornado.svg", fig.svg.as_bytes());
+    assert!(fig.png.starts_with(b"\x89PNG\r\n\x1a\n"), "not a PNG");
+    let (case, spec) = eha_sweep::jobs::sweep::load_sweep(
+        &root().join("tests/fixtures/small-sweep.toml"),
+        &eha_sweep::jobs::sweep::Overrides::default(),
+    )
+    .unwrap();
+    let plan = eha_sweep::engine::plan::Plan::new(case, spec, eha_sweep::engine::plan::Shard::WHOLE).unwrap();
+    let s = stats();
+    let (a, b) = (tables::summary(&s), tables::exceedance(&s));
+    let info = vec![("sweep file".to_string(), "small-sweep.toml".to_string())];
+    let html = report::report_html(&plan, &s, &[("summary.csv", &a), ("exceedance.csv", &b)], &[fig], &info);
+    golden("report.html", html.as_bytes());
+}
