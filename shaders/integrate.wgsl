@@ -1,12 +1,22 @@
 // RK4 integration of many affine systems du/dt = sum_s sig_s(t) (A_s u + b_s),
 // one variant per invocation. The shader knows no physics: the coefficients
-// come from Rust (src/model.rs, shifted to the rise u = T - T_ref in f64),
-// the signals of every RK4 stage from the schedule (src/gpu.rs).
+// come from Rust (src/model/mod.rs, shifted to the rise u = T - T_ref in f64),
+// the signals of every RK4 stage from the schedule (src/engine/gpu/mod.rs).
 //
-// The constants MAX_NODES, CONST_COL, SIGW, MAX_LIMITS and NEVER are prepended by
-// src/gpu.rs from the Rust constants, so they cannot drift apart.
+// Everything this file shares with Rust is prepended by `prelude` in
+// src/engine/gpu/mod.rs, generated from the Rust definitions so that they
+// cannot drift apart: the constants (MAX_NODES, CONST_COL, MAX_LIMITS,
+// LIMIT_VEC4S, SIGW, NEVER, PATTERN_BITS and the step-map layout MAP_D,
+// MAP_D_WORDS, MAP_C0, MAP_C1, MAP_WORDS) and the declarations of the bindings
+// (d, pattern, coef, sigtab, band_steps, state, bands) from its table
+// BINDINGS. No node or limit count is written here.
 
 override WG: u32 = 64u;
+
+// One value per node.
+alias Nodes = array<f32, MAX_NODES>;
+// One field of a pattern word.
+const PATTERN_MASK: u32 = (1u << PATTERN_BITS) - 1u;
 
 struct Dispatch {
     n_variants: u32,
@@ -22,47 +32,33 @@ struct Dispatch {
     pad0: u32,
     pad1: u32,
     pad2: u32,
-    limit_node: array<vec4<u32>, 2>,
+    // The node of limit j at [j / 4][j % 4].
+    limit_node: array<vec4<u32>, LIMIT_VEC4S>,
 }
 
 struct VState {
-    y: array<f32, 8>,
-    comp: array<f32, 8>,
-    peak: array<f32, 8>,
-    peak_step: array<u32, 8>,
-    limit: array<f32, 8>,
-    cross_step: array<u32, 8>,
+    y: Nodes,
+    comp: Nodes,
+    peak: Nodes,
+    peak_step: array<u32, MAX_NODES>,
+    limit: array<f32, MAX_LIMITS>,
+    cross_step: array<u32, MAX_LIMITS>,
     next_band: u32,
     status: u32,
     fail_step: u32,
     pad: u32,
 }
 
-@group(0) @binding(0) var<uniform> d: Dispatch;
-// Non-zero coefficient slots: signal | row << 8 | column << 16.
-@group(0) @binding(1) var<storage, read> pattern: array<u32>;
-// Coefficients, entry-major: coef[e * n_variants + v], so that neighbouring
-// invocations read neighbouring words.
-@group(0) @binding(2) var<storage, read> coef: array<f32>;
-// Signals of each step's three RK4 stage times: sigtab[(step * 3 + stage) * SIGW + s];
-// slot SIGW - 1 of stage 0 holds the step h.
-@group(0) @binding(3) var<storage, read> sigtab: array<f32>;
-// Global step indices after which a band sample is taken, increasing.
-@group(0) @binding(4) var<storage, read> band_steps: array<u32>;
-@group(0) @binding(5) var<storage, read_write> state: array<VState>;
-// Band samples: bands[(v * band_total + b) * MAX_NODES + k].
-@group(0) @binding(6) var<storage, read_write> bands: array<f32>;
-
 // dy = A(stage) y + b(stage) for variant v, stage signals at sigtab[sbase..].
-fn deriv(v: u32, sbase: u32, y: ptr<function, array<f32, 8>>, dy: ptr<function, array<f32, 8>>) {
+fn deriv(v: u32, sbase: u32, y: ptr<function, Nodes>, dy: ptr<function, Nodes>) {
     for (var k = 0u; k < MAX_NODES; k = k + 1u) {
         (*dy)[k] = 0.0;
     }
     for (var e = 0u; e < d.n_entries; e = e + 1u) {
         let p = pattern[e];
-        let s = p & 0xffu;
-        let row = (p >> 8u) & 0xffu;
-        let col = (p >> 16u) & 0xffu;
+        let s = p & PATTERN_MASK;
+        let row = (p >> PATTERN_BITS) & PATTERN_MASK;
+        let col = (p >> (2u * PATTERN_BITS)) & PATTERN_MASK;
         let c = coef[e * d.n_variants + v] * sigtab[sbase + s];
         if (col == CONST_COL) {
             (*dy)[row] = (*dy)[row] + c;
@@ -80,8 +76,8 @@ fn non_finite(x: f32) -> bool {
 // is a thousandth of the state, so plain f32 addition would lose its low
 // digits every step), then track peaks, limit crossings and band samples
 // after global step i. Returns false if the state stopped being finite.
-fn advance(v: u32, i: u32, inc: ptr<function, array<f32, 8>>, y: ptr<function, array<f32, 8>>,
-           comp: ptr<function, array<f32, 8>>, st: ptr<function, VState>) -> bool {
+fn advance(v: u32, i: u32, inc: ptr<function, Nodes>, y: ptr<function, Nodes>,
+           comp: ptr<function, Nodes>, st: ptr<function, VState>) -> bool {
     let n = d.n_nodes;
     var bad = false;
     for (var k = 0u; k < n; k = k + 1u) {
@@ -134,11 +130,11 @@ fn integrate(@builtin(global_invocation_id) gid: vec3<u32>) {
     for (var i = d.step_begin; i < d.step_end; i = i + 1u) {
         let base = i * 3u * SIGW;
         let h = sigtab[base + SIGW - 1u];
-        var k1: array<f32, 8>;
-        var k2: array<f32, 8>;
-        var k3: array<f32, 8>;
-        var k4: array<f32, 8>;
-        var tmp: array<f32, 8>;
+        var k1: Nodes;
+        var k2: Nodes;
+        var k3: Nodes;
+        var k4: Nodes;
+        var tmp: Nodes;
         deriv(v, base, &y, &k1);
         for (var k = 0u; k < n; k = k + 1u) {
             tmp[k] = y[k] + 0.5 * h * k1[k];
@@ -152,7 +148,7 @@ fn integrate(@builtin(global_invocation_id) gid: vec3<u32>) {
             tmp[k] = y[k] + h * k3[k];
         }
         deriv(v, base + 2u * SIGW, &tmp, &k4);
-        var inc: array<f32, 8>;
+        var inc: Nodes;
         for (var k = 0u; k < n; k = k + 1u) {
             inc[k] = h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k]);
         }
@@ -167,9 +163,10 @@ fn integrate(@builtin(global_invocation_id) gid: vec3<u32>) {
 
 // Where the Jacobian is constant one RK4 step is the affine map
 // y <- y + D y + c0 + n c1 (D = M - I, n the step within the stretch), from
-// src/fast.rs in f64. Here the binding `coef` holds, entry-major, the 64
-// entries of D, then c0, then c1 of every variant; they stay in private
-// memory for the whole dispatch.
+// rk4_step_map in src/integrate/mod.rs in f64. Here the binding `coef` holds,
+// word-major, every variant's map in the layout of the MAP_* constants: the
+// MAP_D_WORDS entries of D (row-major) from MAP_D, c0 from MAP_C0, c1 from
+// MAP_C1; they stay in private memory for the whole dispatch.
 @compute @workgroup_size(WG)
 fn affine(@builtin(global_invocation_id) gid: vec3<u32>) {
     let v = gid.x + gid.y * d.row_stride;
@@ -182,21 +179,21 @@ fn affine(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let n = d.n_nodes;
     let nv = d.n_variants;
-    var dm: array<f32, 64>;
-    var c0: array<f32, 8>;
-    var c1: array<f32, 8>;
-    for (var e = 0u; e < MAX_NODES * MAX_NODES; e = e + 1u) {
-        dm[e] = coef[e * nv + v];
+    var dm: array<f32, MAP_D_WORDS>;
+    var c0: Nodes;
+    var c1: Nodes;
+    for (var e = 0u; e < MAP_D_WORDS; e = e + 1u) {
+        dm[e] = coef[(MAP_D + e) * nv + v];
     }
     for (var k = 0u; k < MAX_NODES; k = k + 1u) {
-        c0[k] = coef[(MAX_NODES * MAX_NODES + k) * nv + v];
-        c1[k] = coef[(MAX_NODES * MAX_NODES + MAX_NODES + k) * nv + v];
+        c0[k] = coef[(MAP_C0 + k) * nv + v];
+        c1[k] = coef[(MAP_C1 + k) * nv + v];
     }
     var y = st.y;
     var comp = st.comp;
     for (var i = d.step_begin; i < d.step_end; i = i + 1u) {
         let nl = f32(i - d.seg_first);
-        var inc: array<f32, 8>;
+        var inc: Nodes;
         for (var k = 0u; k < n; k = k + 1u) {
             var a = c0[k] + nl * c1[k];
             for (var j = 0u; j < n; j = j + 1u) {

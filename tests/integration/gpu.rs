@@ -177,9 +177,53 @@ fn mission_sweep_matches_the_cpu_variant_by_variant() {
 }
 
 #[test]
+fn conventional_pump_sweep_matches_the_cpu() {
+    let Some(g) = gpu() else { return };
+    use eha_sweep::model::{CONVENTIONAL_NODES, EHA_NODES};
+    let path = crate::common::root().join("sweeps/conventional-pump.toml");
+    let (case, spec) = eha_sweep::jobs::sweep::load_sweep(
+        &path,
+        &eha_sweep::jobs::sweep::Overrides { samples: Some(64), ..Default::default() },
+    )
+    .unwrap();
+    let plan = eha_sweep::engine::plan::Plan::new(case, spec, eha_sweep::engine::plan::Shard::WHOLE).unwrap();
+    assert_eq!(plan.model(), ModelKind::Conventional);
+    let v = eha_sweep::jobs::sweep::verify(&plan, g, &CpuBackend).unwrap();
+    assert_eq!(v.mismatched, 0);
+    for c in v.columns.iter().filter(|c| c.checked) {
+        assert!(c.max_abs < 0.05, "{}: {} K at variant {}", c.column, c.max_abs, c.variant);
+    }
+    // The columns are the conventional pump's nodes (peak, its time and the
+    // final temperature of each, in order; the limits' crossings), no EHA node.
+    let node = |column: &str| {
+        ["t_peak_", "peak_", "final_", "t_cross_"]
+            .iter()
+            .find_map(|p| column.strip_prefix(p))
+            .and_then(|rest| rest.strip_suffix("_c").or_else(|| rest.strip_suffix("_s")))
+            .unwrap_or_else(|| panic!("column {column} names no node"))
+            .to_string()
+    };
+    let peaks: Vec<String> =
+        v.columns.iter().filter(|c| c.column.starts_with("peak_")).map(|c| node(&c.column)).collect();
+    assert_eq!(peaks, CONVENTIONAL_NODES);
+    for c in &v.columns {
+        let k = node(&c.column);
+        assert!(CONVENTIONAL_NODES.contains(&k.as_str()), "column {} is not a conventional node's", c.column);
+        assert!(!EHA_NODES.iter().any(|e| c.column.contains(e)), "column {} names an EHA node", c.column);
+    }
+}
+
+/// The size of a struct field, from an accessor (no instance needed).
+fn field_size<T, F>(_: fn(&T) -> &F) -> usize {
+    std::mem::size_of::<F>()
+}
+
+#[test]
 fn shader_structs_match_the_rust_layout() {
-    // Offsets and sizes of the WGSL structs, from naga's own layout of the
-    // shader, against the #[repr(C)] Rust structs.
+    // Offset and size of every member of the WGSL structs and their total
+    // sizes, from naga's own layout of the shader, against the #[repr(C)]
+    // Rust structs; and the shader's bindings against the Rust table.
+    use eha_sweep::engine::gpu::{Access, BINDINGS};
     let module = naga::front::wgsl::parse_str(&eha_sweep::engine::gpu::shader_source()).expect("the shader parses");
     let find = |name: &str| {
         module
@@ -192,56 +236,89 @@ fn shader_structs_match_the_rust_layout() {
     use std::mem::{offset_of, size_of};
     type V = eha_sweep::engine::gpu::VState;
     type D = eha_sweep::engine::gpu::DispatchUniform;
-    // (struct, size, [(member, offset)])
-    type Layout = (&'static str, usize, Vec<(&'static str, usize)>);
+    let u32_size = size_of::<u32>();
+    // (struct, size, [(member, offset, size)])
+    type Layout = (&'static str, usize, Vec<(&'static str, usize, usize)>);
     let cases: Vec<Layout> = vec![
         (
             "VState",
             size_of::<V>(),
             vec![
-                ("y", offset_of!(V, y)),
-                ("comp", offset_of!(V, comp)),
-                ("peak", offset_of!(V, peak)),
-                ("peak_step", offset_of!(V, peak_step)),
-                ("limit", offset_of!(V, limit)),
-                ("cross_step", offset_of!(V, cross_step)),
-                ("next_band", offset_of!(V, next_band)),
-                ("status", offset_of!(V, status)),
-                ("fail_step", offset_of!(V, fail_step)),
-                ("pad", offset_of!(V, pad)),
+                ("y", offset_of!(V, y), field_size(|v: &V| &v.y)),
+                ("comp", offset_of!(V, comp), field_size(|v: &V| &v.comp)),
+                ("peak", offset_of!(V, peak), field_size(|v: &V| &v.peak)),
+                ("peak_step", offset_of!(V, peak_step), field_size(|v: &V| &v.peak_step)),
+                ("limit", offset_of!(V, limit), field_size(|v: &V| &v.limit)),
+                ("cross_step", offset_of!(V, cross_step), field_size(|v: &V| &v.cross_step)),
+                ("next_band", offset_of!(V, next_band), field_size(|v: &V| &v.next_band)),
+                ("status", offset_of!(V, status), field_size(|v: &V| &v.status)),
+                ("fail_step", offset_of!(V, fail_step), field_size(|v: &V| &v.fail_step)),
+                ("pad", offset_of!(V, pad), field_size(|v: &V| &v.pad)),
             ],
         ),
         (
             "Dispatch",
             size_of::<D>(),
             vec![
-                ("n_variants", offset_of!(D, n_variants)),
-                ("n_nodes", offset_of!(D, n_nodes)),
-                ("n_entries", offset_of!(D, n_entries)),
-                ("step_begin", offset_of!(D, step_begin)),
-                ("step_end", offset_of!(D, step_end)),
-                ("band_total", offset_of!(D, band_total)),
-                ("n_limits", offset_of!(D, n_limits)),
-                ("row_stride", offset_of!(D, row_stride)),
-                ("seg_first", offset_of!(D, seg_first)),
-                ("pad0", offset_of!(D, pad)),
-                ("pad1", offset_of!(D, pad) + 4),
-                ("pad2", offset_of!(D, pad) + 8),
-                ("limit_node", offset_of!(D, limit_node)),
+                ("n_variants", offset_of!(D, n_variants), field_size(|d: &D| &d.n_variants)),
+                ("n_nodes", offset_of!(D, n_nodes), field_size(|d: &D| &d.n_nodes)),
+                ("n_entries", offset_of!(D, n_entries), field_size(|d: &D| &d.n_entries)),
+                ("step_begin", offset_of!(D, step_begin), field_size(|d: &D| &d.step_begin)),
+                ("step_end", offset_of!(D, step_end), field_size(|d: &D| &d.step_end)),
+                ("band_total", offset_of!(D, band_total), field_size(|d: &D| &d.band_total)),
+                ("n_limits", offset_of!(D, n_limits), field_size(|d: &D| &d.n_limits)),
+                ("row_stride", offset_of!(D, row_stride), field_size(|d: &D| &d.row_stride)),
+                ("seg_first", offset_of!(D, seg_first), field_size(|d: &D| &d.seg_first)),
+                // Rust's pad: [u32; 3] is WGSL's pad0, pad1, pad2.
+                ("pad0", offset_of!(D, pad), u32_size),
+                ("pad1", offset_of!(D, pad) + u32_size, u32_size),
+                ("pad2", offset_of!(D, pad) + 2 * u32_size, u32_size),
+                ("limit_node", offset_of!(D, limit_node), field_size(|d: &D| &d.limit_node)),
             ],
         ),
     ];
-    for (name, size, fields) in cases {
+    // Every struct of the shader is among them.
+    for (_, t) in module.types.iter() {
+        if let naga::TypeInner::Struct { .. } = t.inner {
+            let name = t.name.as_deref().unwrap_or("(unnamed)");
+            assert!(cases.iter().any(|c| c.0 == name), "struct {name} of the shader is not checked");
+        }
+    }
+    for (name, size, fields) in &cases {
         match find(name) {
             naga::TypeInner::Struct { members, span } => {
-                assert_eq!(span as usize, size, "{name} size");
+                assert_eq!(span as usize, *size, "{name} size");
                 assert_eq!(members.len(), fields.len(), "{name} member count");
-                for (m, (f, off)) in members.iter().zip(fields) {
+                for (m, &(f, off, sz)) in members.iter().zip(fields) {
                     assert_eq!(m.name.as_deref(), Some(f), "{name} member order");
                     assert_eq!(m.offset as usize, off, "{name}.{f} offset");
+                    let naga_size = module.types[m.ty].inner.size(module.to_ctx());
+                    assert_eq!(naga_size as usize, sz, "{name}.{f} size");
                 }
             }
             other => panic!("{name} is not a struct: {other:?}"),
         }
     }
+    // Every binding of the shader is the table's, and only those.
+    let bound: Vec<_> = module.global_variables.iter().filter(|(_, g)| g.binding.is_some()).collect();
+    assert_eq!(bound.len(), BINDINGS.len(), "the shader's bindings");
+    for b in &BINDINGS {
+        let (_, g) = bound
+            .iter()
+            .find(|(_, g)| g.name.as_deref() == Some(b.name))
+            .unwrap_or_else(|| panic!("no binding {} in the shader", b.name));
+        let rb = g.binding.as_ref().unwrap();
+        assert_eq!((rb.group, rb.binding), (0, b.slot.index()), "{} binding", b.name);
+        let space = match b.access {
+            Access::Uniform => naga::AddressSpace::Uniform,
+            Access::Read => naga::AddressSpace::Storage { access: naga::StorageAccess::LOAD },
+            Access::ReadWrite => {
+                naga::AddressSpace::Storage { access: naga::StorageAccess::LOAD | naga::StorageAccess::STORE }
+            }
+        };
+        assert_eq!(g.space, space, "{} address space", b.name);
+    }
+    // The shader file itself declares no binding: they come from the prelude.
+    let file = std::fs::read_to_string(crate::common::root().join("shaders/integrate.wgsl")).unwrap();
+    assert!(!file.contains("@binding"), "shaders/integrate.wgsl declares a binding");
 }

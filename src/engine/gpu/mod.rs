@@ -4,17 +4,24 @@
 //!
 //! The shader gets no physics: the per-variant coefficients are
 //! [`Affine::shifted`] (f64, then cast), the stage signals come from the
-//! schedule, and the constants it shares with Rust are generated into a
-//! prelude ([`prelude`]). [`GpuContext::new`] finds an adapter and builds the
-//! pipeline once; [`GpuContext::from_device`] takes a device a test made.
+//! schedule, and everything it shares with Rust is generated into a prelude
+//! ([`prelude`]), the only place those numbers enter the shader: the
+//! constants of [`SHADER_CONSTS`] (node and limit counts, the step-map
+//! layout of the affine kernel) and the declarations of the bindings of
+//! [`BINDINGS`], the one table from which the bind group layout and every
+//! bind group are made as well. [`GpuContext::new`] finds an adapter and
+//! builds the pipelines once; [`GpuContext::from_device`] takes a device a
+//! test made. A context keeps its buffers from one chunk to the next.
 
 use crate::engine::{Backend, BackendError, ChunkJob, StepClock, VariantOutput, MAX_LIMITS, NEVER};
-use crate::model::schedule::NSIG;
+use crate::integrate::{rk4_step_map, Segment, StepMap};
+use crate::model::schedule::{Schedule, NSIG};
 use crate::model::{Affine, COLS, MAX_NODES};
 use bytemuck::{Pod, Zeroable};
-use std::sync::{Arc, Mutex};
+use std::fmt::Write as _;
+use std::mem::{offset_of, size_of, size_of_val};
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Instant;
-use wgpu::util::DeviceExt;
 
 /// Words per signal vector in the stage table (NSIG signals, padding, and
 /// the step in the last slot).
@@ -37,15 +44,218 @@ pub fn workgroup_size(info: &wgpu::AdapterInfo, limits: &wgpu::Limits) -> u32 {
 /// Wall time one submission should take (s), well under desktop watchdogs.
 pub const TARGET_SUBMISSION_S: f64 = 0.25;
 
-const _: () = assert!(NSIG < SIGW, "the last signal slot holds the step");
-const _: () = assert!(MAX_NODES == 8, "the shader's arrays hold 8 nodes");
+/// Bits of each field of a coefficient-pattern word: the signal, the row
+/// and the column of a non-zero slot, `s | row << B | col << 2 B`.
+pub const PATTERN_BITS: usize = 8;
+/// `vec4<u32>`s in `Dispatch::limit_node`: the elements of an array in a
+/// uniform buffer are 16 bytes apart, so the limits' nodes go four to one.
+pub const LIMIT_VEC4S: usize = MAX_LIMITS / 4;
 
-/// The shader's constants, generated from the Rust ones.
+/// The affine kernel's step map of one variant, in words of the binding it
+/// reads (word `w` of variant `v` at `coef[w * n_variants + v]`, so that
+/// neighbouring invocations read neighbouring words): `D = M - I` from word
+/// `MAP_D`, row-major (`D[k][j]` at `MAP_D + k * MAX_NODES + j`), ...
+pub const MAP_D: usize = 0;
+/// ... its `MAX_NODES x MAX_NODES` words, ...
+pub const MAP_D_WORDS: usize = MAX_NODES * MAX_NODES;
+/// ... then `c0` (`MAX_NODES` words), ...
+pub const MAP_C0: usize = MAP_D + MAP_D_WORDS;
+/// ... then `c1` (`MAX_NODES` words), ...
+pub const MAP_C1: usize = MAP_C0 + MAX_NODES;
+/// ... in all this many words per variant.
+pub const MAP_WORDS: usize = MAP_C1 + MAX_NODES;
+
+const _: () = assert!(NSIG < SIGW, "the last signal slot holds the step");
+const _: () = assert!(MAX_LIMITS.is_multiple_of(4), "Dispatch::limit_node packs the limits' nodes four to a vec4<u32>");
+const _: () = assert!(
+    3 * PATTERN_BITS <= 32 && NSIG <= 1 << PATTERN_BITS && COLS <= 1 << PATTERN_BITS,
+    "a pattern word holds a signal, a row and a column (the constant term's too)"
+);
+
+/// Every number the shader shares with Rust, by its name there (a WGSL
+/// `const` of type `u32`); [`prelude`] is the only place they enter it.
+pub const SHADER_CONSTS: [(&str, usize); 12] = [
+    ("MAX_NODES", MAX_NODES),
+    // The column of a coefficient row that holds the constant term.
+    ("CONST_COL", COLS - 1),
+    ("MAX_LIMITS", MAX_LIMITS),
+    ("LIMIT_VEC4S", LIMIT_VEC4S),
+    ("SIGW", SIGW),
+    ("NEVER", NEVER as usize),
+    ("PATTERN_BITS", PATTERN_BITS),
+    ("MAP_D", MAP_D),
+    ("MAP_D_WORDS", MAP_D_WORDS),
+    ("MAP_C0", MAP_C0),
+    ("MAP_C1", MAP_C1),
+    ("MAP_WORDS", MAP_WORDS),
+];
+
+const _: () = {
+    let mut i = 0;
+    while i < SHADER_CONSTS.len() {
+        assert!(SHADER_CONSTS[i].1 <= u32::MAX as usize, "the shader's constants are u32");
+        i += 1;
+    }
+};
+
+/// How the shader uses a binding.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Access {
+    Uniform,
+    /// A read-only storage buffer.
+    Read,
+    /// A read-write storage buffer (read back after the chunk).
+    ReadWrite,
+}
+
+impl Access {
+    /// The address space of its WGSL declaration, `var<...>`.
+    pub fn wgsl(self) -> &'static str {
+        match self {
+            Access::Uniform => "uniform",
+            Access::Read => "storage, read",
+            Access::ReadWrite => "storage, read_write",
+        }
+    }
+
+    fn binding_type(self) -> wgpu::BufferBindingType {
+        match self {
+            Access::Uniform => wgpu::BufferBindingType::Uniform,
+            Access::Read => wgpu::BufferBindingType::Storage { read_only: true },
+            Access::ReadWrite => wgpu::BufferBindingType::Storage { read_only: false },
+        }
+    }
+
+    /// What a buffer bound here is made for: filled by the queue, copied
+    /// out if the shader writes it.
+    fn usage(self) -> wgpu::BufferUsages {
+        use wgpu::BufferUsages as U;
+        match self {
+            Access::Uniform => U::UNIFORM | U::COPY_DST,
+            Access::Read => U::STORAGE | U::COPY_DST,
+            Access::ReadWrite => U::STORAGE | U::COPY_DST | U::COPY_SRC,
+        }
+    }
+}
+
+/// The bindings of group 0; a slot's value is its binding index.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Slot {
+    Dispatch,
+    Pattern,
+    Coef,
+    Sigtab,
+    BandSteps,
+    State,
+    Bands,
+}
+
+impl Slot {
+    /// Its `@binding(i)`.
+    pub const fn index(self) -> u32 {
+        self as u32
+    }
+}
+
+/// One binding of the shader's group 0.
+#[derive(Clone, Copy, Debug)]
+pub struct Binding {
+    pub slot: Slot,
+    /// The variable's name in the shader.
+    pub name: &'static str,
+    pub access: Access,
+    /// Its WGSL type.
+    pub ty: &'static str,
+    /// The smallest buffer it may bind (bytes): one element.
+    pub min_size: u64,
+    /// What it holds, written above its declaration in the prelude.
+    pub doc: &'static str,
+}
+
+/// The bind group of both kernels, in binding order: the one definition of
+/// the layout ([`GpuContext::from_device`]), of the bind groups and of the
+/// shader's declarations ([`prelude`]).
+pub const BINDINGS: [Binding; 7] = [
+    Binding {
+        slot: Slot::Dispatch,
+        name: "d",
+        access: Access::Uniform,
+        ty: "Dispatch",
+        min_size: size_of::<DispatchUniform>() as u64,
+        doc: "Per-dispatch scalars.",
+    },
+    Binding {
+        slot: Slot::Pattern,
+        name: "pattern",
+        access: Access::Read,
+        ty: "array<u32>",
+        min_size: 4,
+        doc: "Non-zero coefficient slots: signal | row << PATTERN_BITS | column << 2 PATTERN_BITS.",
+    },
+    Binding {
+        slot: Slot::Coef,
+        name: "coef",
+        access: Access::Read,
+        ty: "array<f32>",
+        min_size: 4,
+        doc: "Coefficients, entry-major: coef[e * n_variants + v], so that neighbouring invocations read \
+              neighbouring words; for the affine kernel a stretch's step maps (MAP_*), word-major alike.",
+    },
+    Binding {
+        slot: Slot::Sigtab,
+        name: "sigtab",
+        access: Access::Read,
+        ty: "array<f32>",
+        min_size: 4,
+        doc: "Signals of each step's three RK4 stage times: sigtab[(step * 3 + stage) * SIGW + s]; \
+              slot SIGW - 1 of stage 0 holds the step h.",
+    },
+    Binding {
+        slot: Slot::BandSteps,
+        name: "band_steps",
+        access: Access::Read,
+        ty: "array<u32>",
+        min_size: 4,
+        doc: "Global step indices after which a band sample is taken, increasing.",
+    },
+    Binding {
+        slot: Slot::State,
+        name: "state",
+        access: Access::ReadWrite,
+        ty: "array<VState>",
+        min_size: size_of::<VState>() as u64,
+        doc: "Per-variant state and results.",
+    },
+    Binding {
+        slot: Slot::Bands,
+        name: "bands",
+        access: Access::ReadWrite,
+        ty: "array<f32>",
+        min_size: 4,
+        doc: "Band samples: bands[(v * band_total + b) * MAX_NODES + k].",
+    },
+];
+
+const _: () = {
+    let mut i = 0;
+    while i < BINDINGS.len() {
+        assert!(BINDINGS[i].slot as usize == i, "BINDINGS lists every slot once, in binding order");
+        i += 1;
+    }
+};
+
+/// The shader's prelude, generated from the Rust constants and bindings so
+/// that they cannot drift apart.
 pub fn prelude() -> String {
-    format!(
-        "const MAX_NODES: u32 = {MAX_NODES}u;\nconst CONST_COL: u32 = {}u;\nconst SIGW: u32 = {SIGW}u;\nconst MAX_LIMITS: u32 = {MAX_LIMITS}u;\nconst NEVER: u32 = {NEVER}u;\n",
-        COLS - 1
-    )
+    let mut s = String::from("// Generated by `prelude` in src/engine/gpu/mod.rs: what the shader shares with Rust.\n");
+    for (name, value) in SHADER_CONSTS {
+        let _ = writeln!(s, "const {name}: u32 = {value}u;");
+    }
+    for b in &BINDINGS {
+        let _ = writeln!(s, "// {}", b.doc);
+        let _ = writeln!(s, "@group(0) @binding({}) var<{}> {}: {};", b.slot.index(), b.access.wgsl(), b.name, b.ty);
+    }
+    s
 }
 
 /// The full shader source: prelude, then `shaders/integrate.wgsl`.
@@ -67,27 +277,33 @@ pub struct DispatchUniform {
     pub row_stride: u32,
     pub seg_first: u32,
     pub pad: [u32; 3],
-    pub limit_node: [[u32; 4]; 2],
+    /// The node of limit `j` at `[j / 4][j % 4]`.
+    pub limit_node: [[u32; 4]; LIMIT_VEC4S],
 }
+
+// WGSL's uniform layout: an array member starts on a 16-byte boundary, and
+// the struct (aligned as its array, to 16) is a multiple of 16 bytes long.
+const _: () =
+    assert!(offset_of!(DispatchUniform, limit_node).is_multiple_of(16), "Dispatch.limit_node is 16-byte aligned");
+const _: () = assert!(size_of::<DispatchUniform>().is_multiple_of(16), "Dispatch is a multiple of 16 bytes");
 
 /// Per-variant state and results (WGSL `VState`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct VState {
-    pub y: [f32; 8],
-    pub comp: [f32; 8],
-    pub peak: [f32; 8],
-    pub peak_step: [u32; 8],
-    pub limit: [f32; 8],
-    pub cross_step: [u32; 8],
+    pub y: [f32; MAX_NODES],
+    pub comp: [f32; MAX_NODES],
+    pub peak: [f32; MAX_NODES],
+    pub peak_step: [u32; MAX_NODES],
+    /// Each limit on the rise above the variant's reference (K).
+    pub limit: [f32; MAX_LIMITS],
+    /// Step index of each limit's first crossing, or [`NEVER`].
+    pub cross_step: [u32; MAX_LIMITS],
     pub next_band: u32,
     pub status: u32,
     pub fail_step: u32,
     pub pad: u32,
 }
-
-const _: () = assert!(std::mem::size_of::<DispatchUniform>() == 80);
-const _: () = assert!(std::mem::size_of::<VState>() == 208);
 
 /// Why the GPU could not be used.
 #[derive(Debug, Clone, thiserror::Error)]
@@ -134,6 +350,59 @@ pub struct GpuContext {
     lost: Arc<Mutex<Option<String>>>,
     /// Workgroup size the pipelines were built with.
     wg: u32,
+    /// The buffers and bind groups kept between chunks (one chunk at a
+    /// time uses them: [`Backend::run`] takes `&self`).
+    buffers: Mutex<Buffers>,
+}
+
+/// A buffer kept between chunks, and its size (bytes).
+struct Kept {
+    buf: wgpu::Buffer,
+    size: u64,
+}
+
+/// The buffers a context keeps between chunks, as wgpu's repeated-compute
+/// example does: a chunk that fits them reuses them (its data uploaded with
+/// `Queue::write_buffer`), a larger one replaces those it outgrows, and a
+/// bind group is rebuilt only when a buffer it binds was replaced.
+#[derive(Default)]
+struct Buffers {
+    /// One buffer per binding, by [`Slot`]; the `Coef` slot holds the
+    /// sparse RK4 coefficients.
+    bound: [Option<Kept>; BINDINGS.len()],
+    /// A stretch's step maps, which the affine group binds in the `Coef`
+    /// slot.
+    maps: Option<Kept>,
+    /// Read-back staging for the state and the bands.
+    back_state: Option<Kept>,
+    back_bands: Option<Kept>,
+    /// The RK4 kernel's group (`coef` = the coefficients) and the affine
+    /// kernel's (`coef` = the step maps).
+    rk4_group: Option<wgpu::BindGroup>,
+    affine_group: Option<wgpu::BindGroup>,
+}
+
+impl Buffers {
+    /// The buffer bound at `slot` (allocated before any group is made).
+    fn bound(&self, slot: Slot) -> &wgpu::Buffer {
+        &self.bound[slot as usize].as_ref().expect("the slot's buffer is allocated first").buf
+    }
+}
+
+/// Make `kept` hold a buffer of at least `size` bytes; true when it had to
+/// be (re)allocated.
+fn ensure(dev: &wgpu::Device, kept: &mut Option<Kept>, label: &str, usage: wgpu::BufferUsages, size: u64) -> bool {
+    let size = size.max(wgpu::COPY_BUFFER_ALIGNMENT).next_multiple_of(wgpu::COPY_BUFFER_ALIGNMENT);
+    if kept.as_ref().is_some_and(|k| k.size >= size) {
+        return false;
+    }
+    let buf = dev.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size, usage, mapped_at_creation: false });
+    *kept = Some(Kept { buf, size });
+    true
+}
+
+fn bytes<T: Pod>(v: &[T]) -> &[u8] {
+    bytemuck::cast_slice(v)
 }
 
 impl GpuContext {
@@ -184,37 +453,21 @@ impl GpuContext {
             label: Some("integrate.wgsl"),
             source: wgpu::ShaderSource::Wgsl(shader_source().into()),
         });
-        let storage = |binding: u32, read_only: bool, min: u64| wgpu::BindGroupLayoutEntry {
-            binding,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer {
-                ty: wgpu::BufferBindingType::Storage { read_only },
-                has_dynamic_offset: false,
-                min_binding_size: std::num::NonZeroU64::new(min),
-            },
-            count: None,
-        };
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("integrate"),
-            entries: &[
-                wgpu::BindGroupLayoutEntry {
-                    binding: 0,
-                    visibility: wgpu::ShaderStages::COMPUTE,
-                    ty: wgpu::BindingType::Buffer {
-                        ty: wgpu::BufferBindingType::Uniform,
-                        has_dynamic_offset: false,
-                        min_binding_size: std::num::NonZeroU64::new(std::mem::size_of::<DispatchUniform>() as u64),
-                    },
-                    count: None,
+        let entries: Vec<wgpu::BindGroupLayoutEntry> = BINDINGS
+            .iter()
+            .map(|b| wgpu::BindGroupLayoutEntry {
+                binding: b.slot.index(),
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer {
+                    ty: b.access.binding_type(),
+                    has_dynamic_offset: false,
+                    min_binding_size: std::num::NonZeroU64::new(b.min_size),
                 },
-                storage(1, true, 4),
-                storage(2, true, 4),
-                storage(3, true, 4),
-                storage(4, true, 4),
-                storage(5, false, std::mem::size_of::<VState>() as u64),
-                storage(6, false, 4),
-            ],
-        });
+                count: None,
+            })
+            .collect();
+        let layout = device
+            .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some("integrate"), entries: &entries });
         let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some("integrate"),
             bind_group_layouts: &[Some(&layout)],
@@ -236,7 +489,18 @@ impl GpuContext {
         };
         let pipeline = make("integrate");
         let affine_pipeline = make("affine");
-        GpuContext { device, queue, pipeline, affine_pipeline, layout, info, limits, lost, wg }
+        GpuContext {
+            device,
+            queue,
+            pipeline,
+            affine_pipeline,
+            layout,
+            info,
+            limits,
+            lost,
+            wg,
+            buffers: Mutex::new(Buffers::default()),
+        }
     }
 
     /// The adapter in words.
@@ -252,15 +516,16 @@ impl GpuContext {
     }
 
     /// The largest number of variants one chunk may hold for `band_total`
-    /// band samples, from the storage-binding and buffer limits.
+    /// band samples and `entries` coefficient words per variant, from the
+    /// storage-binding and buffer limits.
     pub fn max_chunk(&self, band_total: usize, entries: usize) -> usize {
         let bind = self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size) as usize;
         let per_band = (band_total * MAX_NODES * 4).max(4);
         let by_bands = bind / per_band;
-        let by_state = bind / std::mem::size_of::<VState>();
+        let by_state = bind / size_of::<VState>();
         let by_coef = bind / (entries.max(1) * 4);
         // A memory budget of 512 MiB of buffers per chunk.
-        let budget = (512usize << 20) / (per_band + std::mem::size_of::<VState>() + entries.max(1) * 4);
+        let budget = (512usize << 20) / (per_band + size_of::<VState>() + entries.max(1) * 4);
         by_bands.min(by_state).min(by_coef).min(budget).clamp(1, 1 << 20)
     }
 
@@ -271,70 +536,118 @@ impl GpuContext {
         }
     }
 
+    /// The kept buffers; after a chunk that panicked holding them, none.
+    fn buffers(&self) -> MutexGuard<'_, Buffers> {
+        self.buffers.lock().unwrap_or_else(|poisoned| {
+            let mut b = poisoned.into_inner();
+            *b = Buffers::default();
+            self.buffers.clear_poison();
+            b
+        })
+    }
+
+    /// A bind group of the kept buffers, with `coef` in the `Coef` slot.
+    fn bind_group(&self, label: &str, b: &Buffers, coef: &wgpu::Buffer) -> wgpu::BindGroup {
+        let entries: Vec<wgpu::BindGroupEntry> = BINDINGS
+            .iter()
+            .map(|x| wgpu::BindGroupEntry {
+                binding: x.slot.index(),
+                resource: if x.slot == Slot::Coef { coef } else { b.bound(x.slot) }.as_entire_binding(),
+            })
+            .collect();
+        self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(label),
+            layout: &self.layout,
+            entries: &entries,
+        })
+    }
+
     /// Integrate one job on the device (the job must fit [`max_chunk`]).
     ///
     /// [`max_chunk`]: GpuContext::max_chunk
     pub fn run_job(&self, job: &ChunkJob) -> Result<Vec<VariantOutput>, String> {
         self.check_lost()?;
-        let nv = job.systems.len();
-        if nv == 0 {
+        if job.systems.is_empty() {
             return Ok(Vec::new());
         }
         if job.limits.len() > MAX_LIMITS {
             return Err(format!("more than {MAX_LIMITS} limits"));
         }
-        let n = job.systems[0].n;
+        // The CPU's share first, before the kept buffers are taken.
         let pack = Pack::new(job);
+        let sigtab = signal_table(job);
+        let mut kept = self.buffers();
+        let out = self.run_packed(&mut kept, job, &pack, &sigtab);
+        if out.is_err() {
+            // Nothing half-made is kept: the next chunk (or the driver's
+            // retry of this one) starts from fresh buffers.
+            *kept = Buffers::default();
+        }
+        out
+    }
+
+    fn run_packed(
+        &self,
+        b: &mut Buffers,
+        job: &ChunkJob,
+        pack: &Pack,
+        sigtab: &[f32],
+    ) -> Result<Vec<VariantOutput>, String> {
+        let nv = job.systems.len();
+        let n = job.nodes();
         let steps = job.grid.steps();
         let band_total = job.band_steps.len();
         let dev = &self.device;
-        let buf_init = |label: &str, bytes: &[u8], usage: wgpu::BufferUsages| {
-            dev.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents: bytes, usage })
-        };
-        let ro = wgpu::BufferUsages::STORAGE;
-        let pattern = buf_init("pattern", bytemuck::cast_slice(&pack.pattern), ro);
-        let coef = buf_init("coef", bytemuck::cast_slice(&pack.coef), ro);
-        let sigtab = buf_init("sigtab", bytemuck::cast_slice(&signal_table(job)), ro);
         let bsteps: Vec<u32> =
             if job.band_steps.is_empty() { vec![u32::MAX] } else { job.band_steps.iter().map(|&s| s as u32).collect() };
-        let band_steps = buf_init("band_steps", bytemuck::cast_slice(&bsteps), ro);
-        let state = buf_init("state", bytemuck::cast_slice(&pack.state), ro | wgpu::BufferUsages::COPY_SRC);
-        let band_bytes = (nv * band_total.max(1) * MAX_NODES * 4) as u64;
-        let bands = dev.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("bands"),
-            size: band_bytes,
-            usage: ro | wgpu::BufferUsages::COPY_SRC,
-            mapped_at_creation: false,
-        });
-        let uniform = dev.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("dispatch"),
-            size: std::mem::size_of::<DispatchUniform>() as u64,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        // One layout, two coefficient buffers: the sparse RK4 coefficients,
-        // or a stretch's step maps for the affine kernel.
-        let bind_with = |coef: &wgpu::Buffer, label: &str| {
-            dev.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some(label),
-                layout: &self.layout,
-                entries: &[
-                    wgpu::BindGroupEntry { binding: 0, resource: uniform.as_entire_binding() },
-                    wgpu::BindGroupEntry { binding: 1, resource: pattern.as_entire_binding() },
-                    wgpu::BindGroupEntry { binding: 2, resource: coef.as_entire_binding() },
-                    wgpu::BindGroupEntry { binding: 3, resource: sigtab.as_entire_binding() },
-                    wgpu::BindGroupEntry { binding: 4, resource: band_steps.as_entire_binding() },
-                    wgpu::BindGroupEntry { binding: 5, resource: state.as_entire_binding() },
-                    wgpu::BindGroupEntry { binding: 6, resource: bands.as_entire_binding() },
-                ],
-            })
-        };
-        let bind = bind_with(&coef, "integrate");
+        let state_bytes = (nv * size_of::<VState>()) as u64;
+        let band_bytes = (nv * band_total * MAX_NODES * size_of::<f32>()) as u64;
+        // This chunk's buffers: kept ones where they fit, the data uploaded.
+        let scope = dev.push_error_scope(wgpu::ErrorFilter::Validation);
+        let mut replaced = [false; BINDINGS.len()];
+        for x in &BINDINGS {
+            let need = match x.slot {
+                Slot::Dispatch => size_of::<DispatchUniform>() as u64,
+                Slot::Pattern => size_of_val(pack.pattern.as_slice()) as u64,
+                Slot::Coef => size_of_val(pack.coef.as_slice()) as u64,
+                Slot::Sigtab => size_of_val(sigtab) as u64,
+                Slot::BandSteps => size_of_val(bsteps.as_slice()) as u64,
+                Slot::State => state_bytes,
+                Slot::Bands => band_bytes,
+            };
+            let i = x.slot as usize;
+            replaced[i] = ensure(dev, &mut b.bound[i], x.name, x.access.usage(), need.max(x.min_size));
+        }
+        let shared_replaced = BINDINGS.iter().any(|x| x.slot != Slot::Coef && replaced[x.slot as usize]);
+        if shared_replaced || replaced[Slot::Coef as usize] {
+            b.rk4_group = None;
+        }
+        if shared_replaced {
+            b.affine_group = None;
+        }
+        for (slot, data) in [
+            (Slot::Pattern, bytes(&pack.pattern)),
+            (Slot::Coef, bytes(&pack.coef)),
+            (Slot::Sigtab, bytes(sigtab)),
+            (Slot::BandSteps, bytes(&bsteps)),
+            (Slot::State, bytes(&pack.state)),
+        ] {
+            if !data.is_empty() {
+                self.queue.write_buffer(b.bound(slot), 0, data);
+            }
+        }
+        if b.rk4_group.is_none() {
+            let g = self.bind_group("integrate", b, b.bound(Slot::Coef));
+            b.rk4_group = Some(g);
+        }
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(format!("GPU validation error preparing the buffers: {e}"));
+        }
         let groups = (nv as u32).div_ceil(self.wg);
         let max_x = self.limits.max_compute_workgroups_per_dimension.max(1);
         let gx = groups.min(max_x);
         let gy = groups.div_ceil(gx);
-        let mut limit_node = [[0u32; 4]; 2];
+        let mut limit_node = [[0u32; 4]; LIMIT_VEC4S];
         for (j, &(k, _)) in job.limits.iter().enumerate() {
             limit_node[j / 4][j % 4] = k as u32;
         }
@@ -356,8 +669,10 @@ impl GpuContext {
         // stopped after 296 steps of about 221 iterations each). Software
         // adapters get fewer steps per dispatch: per step the RK4 kernel
         // runs 4 x (zeroing + entries) deriv iterations and 4 node loops,
-        // the affine kernel an 8 x 8 product; both the bookkeeping loops.
-        let keep = 2 * MAX_NODES + job.limits.len() + 8;
+        // the affine kernel a node-by-node product; both the bookkeeping
+        // loops (peaks, limits, a band sample) and a margin.
+        const MARGIN: usize = 8;
+        let keep = 2 * MAX_NODES + job.limits.len() + MARGIN;
         let rk4_iters = 4 * (MAX_NODES + pack.pattern.len()) + 4 * MAX_NODES + keep;
         let affine_iters = MAX_NODES * MAX_NODES + MAX_NODES + keep;
         let cap = |iters: usize| if is_hardware(&self.info) { usize::MAX } else { (60_000 / iters).max(1) };
@@ -367,17 +682,33 @@ impl GpuContext {
         let mut per_submit = [first_guess.min(cap(rk4_iters)), first_guess.min(cap(affine_iters))];
         let mut step0 = 0usize;
         for seg in &job.grid.segments {
-            let (kind, pipeline, group) = if job.schedule.jacobian_constant_on(seg.sched_seg) {
-                // The stretch's step maps, in f64 on the shifted systems.
+            let affine = job.schedule.jacobian_constant_on(seg.sched_seg);
+            if affine {
+                // The stretch's step maps, in f64 on the shifted systems,
+                // into the kept maps buffer.
                 let maps = step_maps(&pack.shifted, job.schedule, seg);
-                let buf = buf_init("maps", bytemuck::cast_slice(&maps), ro);
-                let g = bind_with(&buf, "affine");
-                (1, &self.affine_pipeline, Some(g))
+                let scope = dev.push_error_scope(wgpu::ErrorFilter::Validation);
+                let usage = BINDINGS[Slot::Coef as usize].access.usage();
+                if ensure(dev, &mut b.maps, "maps", usage, size_of_val(maps.as_slice()) as u64) {
+                    b.affine_group = None;
+                }
+                let maps_buf = &b.maps.as_ref().expect("allocated above").buf;
+                self.queue.write_buffer(maps_buf, 0, bytes(&maps));
+                if b.affine_group.is_none() {
+                    let g = self.bind_group("affine", b, maps_buf);
+                    b.affine_group = Some(g);
+                }
+                if let Some(e) = pollster::block_on(scope.pop()) {
+                    return Err(format!("GPU validation error uploading the step maps: {e}"));
+                }
+            }
+            let (kind, pipeline, group) = if affine {
+                (1, &self.affine_pipeline, b.affine_group.as_ref())
             } else {
-                (0, &self.pipeline, None)
+                (0, &self.pipeline, b.rk4_group.as_ref())
             };
-            let group = group.as_ref().unwrap_or(&bind);
-            let cap_k = cap(if kind == 1 { affine_iters } else { rk4_iters });
+            let group = group.expect("the kernel's bind group is made above");
+            let cap_k = cap(if affine { affine_iters } else { rk4_iters });
             let seg_end = step0 + seg.steps;
             let mut done = step0;
             while done < seg_end {
@@ -385,7 +716,7 @@ impl GpuContext {
                 u.step_begin = done as u32;
                 u.step_end = end as u32;
                 u.seg_first = step0 as u32;
-                self.queue.write_buffer(&uniform, 0, bytemuck::bytes_of(&u));
+                self.queue.write_buffer(b.bound(Slot::Dispatch), 0, bytemuck::bytes_of(&u));
                 let scope = dev.push_error_scope(wgpu::ErrorFilter::Validation);
                 let t = Instant::now();
                 let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("integrate") });
@@ -411,35 +742,62 @@ impl GpuContext {
             }
             step0 = seg_end;
         }
-        let state_out: Vec<VState> = self.read_back(&state, (nv * std::mem::size_of::<VState>()) as u64)?;
-        let bands_out: Vec<f32> = if band_total > 0 { self.read_back(&bands, band_bytes)? } else { Vec::new() };
-        Ok(unpack(job, &pack, &state_out, &bands_out))
+        self.read_back(b, state_bytes, band_bytes, |state, bands| unpack(job, pack, state, bands))
     }
 
-    fn read_back<T: Pod>(&self, src: &wgpu::Buffer, size: u64) -> Result<Vec<T>, String> {
-        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("read-back"),
-            size,
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("copy") });
-        enc.copy_buffer_to_buffer(src, 0, &staging, 0, size);
+    /// Copy the state (and the bands, if `band_bytes` > 0) into the kept
+    /// staging buffers in one submission, map them and hand them to `f`.
+    fn read_back<R>(
+        &self,
+        b: &mut Buffers,
+        state_bytes: u64,
+        band_bytes: u64,
+        f: impl FnOnce(&[VState], &[f32]) -> R,
+    ) -> Result<R, String> {
+        let dev = &self.device;
+        let usage = wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST;
+        let scope = dev.push_error_scope(wgpu::ErrorFilter::Validation);
+        ensure(dev, &mut b.back_state, "read-back state", usage, state_bytes);
+        if band_bytes > 0 {
+            ensure(dev, &mut b.back_bands, "read-back bands", usage, band_bytes);
+        }
+        let back_state = &b.back_state.as_ref().expect("allocated above").buf;
+        let back_bands = b.back_bands.as_ref().map(|k| &k.buf).filter(|_| band_bytes > 0);
+        let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("read-back") });
+        enc.copy_buffer_to_buffer(b.bound(Slot::State), 0, back_state, 0, state_bytes);
+        if let Some(back) = back_bands {
+            enc.copy_buffer_to_buffer(b.bound(Slot::Bands), 0, back, 0, band_bytes);
+        }
         self.queue.submit([enc.finish()]);
-        let slice = staging.slice(..);
         let (tx, rx) = std::sync::mpsc::channel();
-        slice.map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
-        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| format!("GPU poll failed: {e}"))?;
-        rx.recv()
-            .map_err(|_| "the read-back was never answered".to_string())?
-            .map_err(|e| format!("read-back failed: {e}"))?;
+        let state_slice = back_state.slice(..state_bytes);
+        let bands_slice = back_bands.map(|back| back.slice(..band_bytes));
+        for slice in std::iter::once(&state_slice).chain(&bands_slice) {
+            let tx = tx.clone();
+            slice.map_async(wgpu::MapMode::Read, move |r| {
+                let _ = tx.send(r);
+            });
+        }
+        drop(tx);
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(format!("GPU validation error reading back: {e}"));
+        }
+        dev.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| format!("GPU poll failed: {e}"))?;
+        for _ in 0..1 + bands_slice.is_some() as usize {
+            rx.recv()
+                .map_err(|_| "the read-back was never answered".to_string())?
+                .map_err(|e| format!("read-back failed: {e}"))?;
+        }
         let out = {
-            let view = slice.get_mapped_range().map_err(|e| format!("read-back failed: {e}"))?;
-            bytemuck::cast_slice::<u8, T>(&view).to_vec()
+            let failed = |e| format!("read-back failed: {e}");
+            let state = state_slice.get_mapped_range().map_err(failed)?;
+            let bands = bands_slice.as_ref().map(|s| s.get_mapped_range()).transpose().map_err(failed)?;
+            f(bytemuck::cast_slice(&state[..]), bands.as_ref().map_or(&[][..], |v| bytemuck::cast_slice(&v[..])))
         };
-        staging.unmap();
+        back_state.unmap();
+        if let Some(back) = back_bands {
+            back.unmap();
+        }
         self.check_lost()?;
         Ok(out)
     }
@@ -474,7 +832,7 @@ impl Pack {
                 }
             }
         }
-        let pattern = slots.iter().map(|&(s, r, c)| (s | r << 8 | c << 16) as u32).collect();
+        let pattern = slots.iter().map(|&(s, r, c)| (s | r << PATTERN_BITS | c << (2 * PATTERN_BITS)) as u32).collect();
         let mut coef = vec![0f32; slots.len() * nv];
         for (e, &(s, r, c)) in slots.iter().enumerate() {
             for (v, a) in shifted.iter().enumerate() {
@@ -498,33 +856,34 @@ impl Pack {
     }
 }
 
-/// The affine kernel's coefficients of one stretch, entry-major: the 64
-/// entries of `D = M - I`, then `c0`, then `c1` of every variant, from the
-/// RK4 step map of [`crate::integrate::rk4_step_map`] (f64, then cast).
-fn step_maps(
-    systems: &[Affine],
-    schedule: &crate::model::schedule::Schedule,
-    seg: &crate::integrate::Segment,
-) -> Vec<f32> {
+/// The affine kernel's coefficients of one stretch: every variant's RK4
+/// step map ([`rk4_step_map`], f64 on the shifted systems, then cast) in
+/// the layout of [`MAP_D`], [`MAP_C0`] and [`MAP_C1`], word-major.
+fn step_maps(systems: &[Affine], schedule: &Schedule, seg: &Segment) -> Vec<f32> {
     use rayon::prelude::*;
     let nv = systems.len();
-    let per = MAX_NODES * MAX_NODES + 2 * MAX_NODES;
     // The maps in parallel (nine RK4 steps per variant: on a fast GPU this,
     // not the shader, would otherwise bound the rate), then transposed.
-    let maps: Vec<crate::integrate::StepMap> =
-        systems.par_iter().map(|a| crate::integrate::rk4_step_map(a, schedule, seg)).collect();
-    let mut out = vec![0f32; per * nv];
-    for (v, map) in maps.iter().enumerate() {
-        for k in 0..MAX_NODES {
-            for j in 0..MAX_NODES {
-                let d = map.m[k][j] - if j == k { 1.0 } else { 0.0 };
-                out[(k * MAX_NODES + j) * nv + v] = d as f32;
-            }
-            out[(MAX_NODES * MAX_NODES + k) * nv + v] = map.c0[k] as f32;
-            out[(MAX_NODES * MAX_NODES + MAX_NODES + k) * nv + v] = map.c1[k] as f32;
+    let maps: Vec<StepMap> = systems.par_iter().map(|a| rk4_step_map(a, schedule, seg)).collect();
+    let mut out = vec![0f32; MAP_WORDS * nv];
+    out.par_chunks_mut(nv.max(1)).enumerate().for_each(|(w, words)| {
+        for (x, map) in words.iter_mut().zip(&maps) {
+            *x = map_word(map, w) as f32;
         }
-    }
+    });
     out
+}
+
+/// Word `w` of a step map in the affine kernel's layout.
+fn map_word(map: &StepMap, w: usize) -> f64 {
+    if w < MAP_C0 {
+        let (k, j) = ((w - MAP_D) / MAX_NODES, (w - MAP_D) % MAX_NODES);
+        map.m[k][j] - if j == k { 1.0 } else { 0.0 }
+    } else if w < MAP_C1 {
+        map.c0[w - MAP_C0]
+    } else {
+        map.c1[w - MAP_C1]
+    }
 }
 
 /// The stage signals of every step of the grid, with the step in the last
@@ -595,7 +954,8 @@ impl GpuBackend {
     }
 
     fn chunk_limit(&self, band_total: usize) -> usize {
-        let by_limits = self.ctx.max_chunk(band_total, 80);
+        // The step maps are the larger coefficients per variant.
+        let by_limits = self.ctx.max_chunk(band_total, MAP_WORDS);
         self.max_chunk.map_or(by_limits, |m| m.min(by_limits)).max(1)
     }
 }
