@@ -9,26 +9,12 @@ use eha_sweep::engine::{Backend, ChunkJob, VariantOutput};
 use eha_sweep::input::reference::paper_fig6;
 use eha_sweep::integrate::TimeGrid;
 use eha_sweep::model::params::to_kelvin;
-use eha_sweep::model::schedule::{sig, Channels, Schedule, NSIG};
-use eha_sweep::model::{Affine, ModelKind, COLS, MAX_NODES};
-use std::sync::OnceLock;
+use eha_sweep::model::schedule::Schedule;
+use eha_sweep::model::{Affine, ModelKind};
 
 /// The shared GPU backend, or None (skipped) outside CI.
 fn gpu() -> Option<&'static GpuBackend> {
-    static CTX: OnceLock<Option<GpuBackend>> = OnceLock::new();
-    let b = CTX.get_or_init(|| match GpuContext::new(true) {
-        Ok(ctx) => Some(GpuBackend::new(ctx)),
-        Err(e) => {
-            if std::env::var_os("CI").is_some() {
-                panic!("CI is set and the GPU tests found no adapter: {e}");
-            }
-            None
-        }
-    });
-    if b.is_none() {
-        eprintln!("SKIPPED: no wgpu adapter (install Mesa's llvmpipe, or set CI to make this a failure)");
-    }
-    b.as_ref()
+    crate::common::shared_gpu()
 }
 
 fn job<'a>(
@@ -58,56 +44,8 @@ fn max_diff(a: &[VariantOutput], b: &[VariantOutput], n: usize) -> f64 {
     worst
 }
 
-/// An affine system with only constant-signal terms.
-fn custom(n: usize, fill: impl Fn(&mut [[f64; COLS]; MAX_NODES])) -> Affine {
-    let mut coef = [[[0.0; COLS]; MAX_NODES]; NSIG];
-    fill(&mut coef[sig::ONE]);
-    Affine { kind: ModelKind::Eha, n, coef, capacity: [1.0; MAX_NODES] }
-}
-
-#[test]
-fn uncoupled_nodes_decay_exponentially() {
-    let Some(g) = gpu() else { return };
-    // dT_k/dt = -l_k (T_k - T_a): T_k(t) = T_a + (T_0 - T_a) exp(-l_k t).
-    let ta = 300.0;
-    let rates = [0.5, 0.2, 0.1, 0.05, 0.02, 0.01, 0.005, 0.001];
-    let sys = custom(8, |a| {
-        for k in 0..8 {
-            a[k][k] = -rates[k];
-            a[k][MAX_NODES] = rates[k] * ta;
-        }
-    });
-    let sched = Schedule::constant();
-    let grid = TimeGrid::new(&sched, 100.0, 0.05);
-    let out = g.run(&job(&[sys], &[380.0], &sched, &grid, &[], &[])).unwrap();
-    for k in 0..8 {
-        let exact = ta + 80.0 * (-rates[k] * 100.0f64).exp();
-        assert!((out[0].last[k] - exact).abs() < 2e-3, "node {k}: {} vs {exact}", out[0].last[k]);
-    }
-}
-
-#[test]
-fn constant_system_matches_its_matrix_exponential() {
-    let Some(g) = gpu() else { return };
-    // T(t) = T_ss + exp(A t) (T_0 - T_ss) for the reference EHA.
-    let p = paper_fig6();
-    let a = Affine::eha(&p);
-    let m = a.eval(&Channels::NOMINAL.signals());
-    let am = nalgebra::DMatrix::from_fn(8, 8, |i, j| m[i][j]);
-    let ss = eha_sweep::integrate::steady_state(&m, 8).unwrap();
-    let t0 = to_kelvin(p.T_0);
-    let t = 300.0;
-    let e = (am * t).exp();
-    let d0 = nalgebra::DVector::from_fn(8, |i, _| t0 - ss[i]);
-    let exact = e * d0;
-    let sched = Schedule::constant();
-    let grid = TimeGrid::new(&sched, t, 0.2);
-    let out = g.run(&job(&[a], &[t0], &sched, &grid, &[], &[])).unwrap();
-    for k in 0..8 {
-        let want = ss[k] + exact[k];
-        assert!((out[0].last[k] - want).abs() < 0.01, "node {k}: {} vs {want}", out[0].last[k]);
-    }
-}
+// The analytic cases (exponential decay, matrix exponential, crossings,
+// ramps) run on every backend, this one included: see analytic.rs.
 
 #[test]
 fn reference_case_and_conventional_pump_match_the_cpu() {
