@@ -17,7 +17,7 @@ log "machine"
 log "adapters"
 $bin adapters 2>&1 | tee "$out/adapters.txt" | tee -a "$out/summary.txt"
 status=0
-for s in sweeps/paper-fig6.toml sweeps/certification-hot-day.toml sweeps/sensitivity.toml sweeps/bench-peers.toml; do
+for s in sweeps/paper-fig6.toml sweeps/certification-hot-day.toml sweeps/sensitivity.toml sweeps/conventional-pump.toml sweeps/bench-peers.toml; do
     n=2000
     [ "$s" = sweeps/paper-fig6.toml ] && n=64
     log "verify $s --samples $n"
