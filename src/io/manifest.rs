@@ -12,29 +12,6 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
 
-/// The schedule as the manifest records it (keys as in the sweep file).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ScheduleRecord {
-    #[serde(rename = "T_a_offset")]
-    pub t_a_offset: Vec<f64>,
-    pub omega_frac: Vec<f64>,
-    pub p_high_frac: Vec<f64>,
-    pub phi_frac: Vec<f64>,
-    pub time_s: Vec<f64>,
-}
-
-impl ScheduleRecord {
-    pub fn of(s: &Schedule) -> ScheduleRecord {
-        ScheduleRecord {
-            t_a_offset: s.t_a_offset.clone(),
-            omega_frac: s.omega_frac.clone(),
-            p_high_frac: s.p_high_frac.clone(),
-            phi_frac: s.phi_frac.clone(),
-            time_s: s.time_s.clone(),
-        }
-    }
-}
-
 /// Which runs of the design a folder holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ShardRecord {
@@ -89,7 +66,7 @@ pub struct Manifest {
     pub runs: Option<usize>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub samples: Option<u64>,
-    pub schedule: ScheduleRecord,
+    pub schedule: Schedule,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -139,7 +116,7 @@ impl Manifest {
             partial: None,
             runs: None,
             samples: None,
-            schedule: ScheduleRecord::of(&case.schedule),
+            schedule: case.schedule.clone(),
             seed: None,
             shard: None,
             stable_step_s: None,

@@ -43,15 +43,17 @@ pub const SIGNAL_NAMES: [&str; NSIG] = ["1", "w", "w*p", "T_a_offset", "phi*w", 
 /// The channels a schedule may carry, in file order.
 pub const CHANNELS: [&str; 4] = ["omega_frac", "p_high_frac", "phi_frac", "T_a_offset"];
 
-/// A piecewise-linear schedule of the operating point.
-#[derive(Clone, Debug, PartialEq)]
+/// A piecewise-linear schedule of the operating point. Serialised (in
+/// the manifest) under the sweep file's keys, in alphabetical order.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Schedule {
-    /// Knot times (s), strictly increasing, the first at 0.
-    pub time_s: Vec<f64>,
+    #[serde(rename = "T_a_offset")]
+    pub t_a_offset: Vec<f64>,
     pub omega_frac: Vec<f64>,
     pub p_high_frac: Vec<f64>,
     pub phi_frac: Vec<f64>,
-    pub t_a_offset: Vec<f64>,
+    /// Knot times (s), strictly increasing, the first at 0.
+    pub time_s: Vec<f64>,
 }
 
 /// The value of every channel at one time.
