@@ -97,7 +97,7 @@ impl Plan {
                 &file,
                 key,
                 format!(
-                    "draw {i} gives {}; truncate the distribution (truncnormal, or uniform bounds) so that every draw is",
+                    "draw {i} gives {}; truncate the distribution (truncnormal, or uniform bounds) so that every draw is allowed",
                     v
                 ),
             ));
@@ -105,11 +105,8 @@ impl Plan {
         let dt = match case.simulation.dt_s {
             Some(dt) => dt,
             None => {
-                let stable = (0..total)
-                    .into_par_iter()
-                    .map(|i| case.stable_step(&variant_params(&case.params, &spec, &design, i)))
-                    .reduce(|| f64::INFINITY, f64::min);
-                auto_step(stable, case.simulation.output_interval_s.min(case.simulation.t_end_s))
+                let cap = case.simulation.output_interval_s.min(case.simulation.t_end_s);
+                auto_step_over(&case, &spec, &design, total, cap)
             }
         };
         let grid = case.grid_with(dt);
@@ -144,6 +141,34 @@ impl Plan {
     /// Run `i`'s system (kelvin).
     pub fn system(&self, p: &Params) -> Affine {
         Affine::new(self.case.model, p)
+    }
+}
+
+/// The automatic step over every run of the design:
+/// `auto_step(min_i s_i, cap)` for the runs' exact stable steps `s_i`,
+/// without computing every `s_i`. Start from the first run; its step `d`
+/// stands unless some run is unstable at
+/// `2 d` (the least stable step that still gives `d`), which is one
+/// evaluation of the stability polynomial per eigenvalue (none where
+/// Gershgorin's bound clears `2 d`). A run that fails has its own step
+/// computed and lowers `d`; the runs already passed stay stable at the
+/// smaller step. The result is the same step as from every `s_i`.
+fn auto_step_over(case: &Case, spec: &SweepSpec, design: &Design, total: usize, cap: f64) -> f64 {
+    let params = |i: usize| variant_params(&case.params, spec, design, i);
+    let first = 0;
+    let mut stable = case.stable_step(&params(first));
+    let mut dt = auto_step(stable, cap);
+    let mut from = 0;
+    loop {
+        let threshold = 2.0 * dt / (1.0 + 1e-12);
+        match (from..total).into_par_iter().find_first(|&i| !case.is_stable(&params(i), threshold)) {
+            None => return dt,
+            Some(i) => {
+                stable = stable.min(case.stable_step(&params(i)));
+                dt = auto_step(stable, cap);
+                from = i;
+            }
+        }
     }
 }
 

@@ -195,17 +195,34 @@ impl StepMap {
 }
 
 /// The RK4 step of a constant-Jacobian stretch as a [`StepMap`], found by
-/// applying [`rk4_step`] to zero and to the unit vectors (so it is RK4, not
-/// a second copy of it).
+/// applying the reference RK4 step to zero and to the unit vectors (so it
+/// is RK4, not a second copy of it). The steps from `t0` and from `t0 + h`
+/// need the effective matrix at five times, evaluated once each here (the
+/// same matrices [`rk4_step`] would evaluate, so the same bits). Only for
+/// a stretch whose Jacobian is constant (`Schedule::jacobian_constant_on`).
 pub fn rk4_step_map(aff: &Affine, schedule: &Schedule, seg: &Segment) -> StepMap {
-    let step = |y: [f64; MAX_NODES], t: f64| {
+    let (t0, h) = (seg.t0, seg.h);
+    // The Jacobian is the same at every time of the stretch (its signals
+    // do not move), so only the constant column is evaluated again: the
+    // same sums of the same signals as a full evaluation, to the bit.
+    let full = matrix_at(aff, schedule, seg.sched_seg, t0);
+    let at = |t: f64| {
+        let mut a = full;
+        aff.eval_constant_column(&schedule.channels_on(seg.sched_seg, t).signals(), &mut a);
+        a
+    };
+    let (a0, am, a1) = (full, at(t0 + 0.5 * h), at(t0 + h));
+    let step = |y: [f64; MAX_NODES], a: (&Matrix, &Matrix, &Matrix)| {
         let mut y = y;
-        rk4_step(aff, schedule, seg.sched_seg, t, seg.h, &mut y);
+        rk4_step_matrices(a.0, a.1, a.2, aff.n, h, &mut y);
         y
     };
     let zero = [0.0; MAX_NODES];
-    let c0 = step(zero, seg.t0);
-    let c_next = step(zero, seg.t0 + seg.h);
+    let c0 = step(zero, (&a0, &am, &a1));
+    // The step from t0 + h: its times are (t0 + h) + h/2 and (t0 + h) + h,
+    // computed as rk4_step computes them.
+    let t1 = t0 + h;
+    let c_next = step(zero, (&a1, &at(t1 + 0.5 * h), &at(t1 + h)));
     let mut c1 = [0.0; MAX_NODES];
     for k in 0..MAX_NODES {
         c1[k] = c_next[k] - c0[k];
@@ -214,7 +231,7 @@ pub fn rk4_step_map(aff: &Affine, schedule: &Schedule, seg: &Segment) -> StepMap
     for j in 0..aff.n {
         let mut e = zero;
         e[j] = 1.0;
-        let col = step(e, seg.t0);
+        let col = step(e, (&a0, &am, &a1));
         for k in 0..MAX_NODES {
             m[k][j] = col[k] - c0[k];
         }
@@ -334,6 +351,12 @@ pub fn stable_step_for(lambda: Complex<f64>) -> f64 {
 
 /// Eigenvalues of the `n x n` part of an effective matrix.
 pub fn eigenvalues(a: &Matrix, n: usize) -> Vec<Complex<f64>> {
+    // The full size on the stack (no allocation in the Schur
+    // decomposition); another size through a dynamic matrix.
+    if n == MAX_NODES {
+        let m = nalgebra::SMatrix::<f64, MAX_NODES, MAX_NODES>::from_fn(|i, j| a[i][j]);
+        return m.complex_eigenvalues().iter().copied().collect();
+    }
     let m = DMatrix::from_fn(n, n, |i, j| a[i][j]);
     m.complex_eigenvalues().iter().copied().collect()
 }
@@ -360,23 +383,150 @@ fn probe_matrices(aff: &Affine, schedule: &Schedule, t_end: f64) -> Vec<Matrix> 
     out
 }
 
-/// The largest stable RK4 step over the whole schedule up to `t_end`.
-pub fn stable_step(aff: &Affine, schedule: &Schedule, t_end: f64) -> f64 {
-    probe_matrices(aff, schedule, t_end).iter().map(|a| stable_step_matrix(a, aff.n)).fold(f64::INFINITY, f64::min)
-}
+/// The radius of a disk `|z + c| <= c` inside RK4's stability region: the
+/// largest such disk has `c = 1.39264...` (it touches the region's real
+/// limit, -2.785); this is rounded down. A test checks the disk's boundary.
+pub const RK4_DISK: f64 = 1.39;
 
-/// Whether `dt` is a stable RK4 step over the schedule: `Ok`, or the
-/// largest stable step. Cheaper than [`stable_step`] when it holds: one
-/// evaluation of `R` per eigenvalue (the stable steps along each
-/// eigenvalue's ray form one interval from 0 for these dissipative systems).
-pub fn check_step(aff: &Affine, schedule: &Schedule, t_end: f64, dt: f64) -> Result<(), f64> {
-    for a in probe_matrices(aff, schedule, t_end) {
-        let ev = eigenvalues(&a, aff.n);
-        if ev.iter().any(|&l| l.re < 0.0 && rk4_amplification_sq(l * dt) > 1.0 + 1e-12) {
-            return Err(stable_step(aff, schedule, t_end));
+/// A lower bound of the largest stable RK4 step of an effective matrix,
+/// from Gershgorin's discs and no eigenvalue.
+///
+/// Every eigenvalue of `A` lies in a disc centred on a diagonal entry
+/// `a_kk` with radius `r_k = sum_j |a_kj| x_j / x_k`, for any positive
+/// scaling `x` (Gershgorin's theorem on `X^-1 A X`); a disc of `h A`
+/// inside `|z + c| <= c` is inside RK4's stability region. The scaling is
+/// the one that makes every row strictly dominant where that is possible:
+/// `x` solves `M x = 1` for the comparison matrix `M` (`|a_kk|` on the
+/// diagonal, `-|a_kj|` off it), which gives `r_k = |a_kk| - 1/x_k` and the
+/// bound `2 c / (2 |a_kk| - 1/x_k)`. Rows and columns that are all zero are
+/// neutral modes and are left out. Where `M x = 1` has no positive
+/// solution (the matrix is not an H-matrix) or a diagonal entry is not
+/// negative, the bound proves nothing and is 0. Never above
+/// [`stable_step_matrix`].
+pub fn gershgorin_step(a: &Matrix, n: usize) -> f64 {
+    // The nodes whose row is not all zero (an all-zero row is a node with
+    // no dynamics: eigenvalue 0, and it drops out of the others' spectrum).
+    let live: Vec<usize> = (0..n).filter(|&k| (0..n).any(|j| a[k][j] != 0.0)).collect();
+    let m = live.len();
+    if m == 0 {
+        return f64::INFINITY;
+    }
+    let mut mat = [[0.0; MAX_NODES + 1]; MAX_NODES];
+    for (r, &k) in live.iter().enumerate() {
+        let d = -a[k][k];
+        if !(d > 0.0 && d.is_finite()) {
+            return 0.0;
+        }
+        for (c, &j) in live.iter().enumerate() {
+            mat[r][c] = if r == c { d } else { -a[k][j].abs() };
+        }
+        mat[r][m] = 1.0;
+    }
+    // Gaussian elimination with partial pivoting on [M | 1].
+    for col in 0..m {
+        let piv = (col..m).max_by(|&x, &y| mat[x][col].abs().total_cmp(&mat[y][col].abs())).unwrap_or(col);
+        mat.swap(col, piv);
+        let p = mat[col][col];
+        if p.abs() < 1e-300 {
+            return 0.0;
+        }
+        for r in col + 1..m {
+            let f = mat[r][col] / p;
+            for c in col..=m {
+                mat[r][c] -= f * mat[col][c];
+            }
         }
     }
-    Ok(())
+    let mut x = [0.0; MAX_NODES];
+    for r in (0..m).rev() {
+        let mut v = mat[r][m];
+        for c in r + 1..m {
+            v -= mat[r][c] * x[c];
+        }
+        x[r] = v / mat[r][r];
+    }
+    let mut h = f64::INFINITY;
+    for (r, &k) in live.iter().enumerate() {
+        let xr = x[r];
+        if !(xr > 0.0 && xr.is_finite()) {
+            return 0.0;
+        }
+        let d = -a[k][k];
+        // The radius from the scaled row itself (not from the identity
+        // r = d - 1/x, so that round-off in the solve cannot shrink it).
+        let radius: f64 =
+            live.iter().enumerate().filter(|&(c, _)| c != r).map(|(c, &j)| a[k][j].abs() * x[c]).sum::<f64>() / xr;
+        if radius > d {
+            return 0.0;
+        }
+        h = h.min(2.0 * RK4_DISK / (d + radius));
+    }
+    // A safety factor for the round-off of the bound itself.
+    h * (1.0 - 1e-9)
+}
+
+/// The probe matrices with their Gershgorin bounds, smallest bound first.
+fn probes_by_bound(aff: &Affine, schedule: &Schedule, t_end: f64) -> Vec<(f64, Matrix)> {
+    let mut out: Vec<(f64, Matrix)> =
+        probe_matrices(aff, schedule, t_end).into_iter().map(|a| (gershgorin_step(&a, aff.n), a)).collect();
+    out.sort_by(|x, y| x.0.total_cmp(&y.0));
+    out
+}
+
+/// The largest stable RK4 step over the whole schedule up to `t_end`, if
+/// it is below `floor`; otherwise some value at or above `floor`. The
+/// eigenvalues of a probe matrix are computed only where its Gershgorin
+/// bound does not already clear the smallest step found (or `floor`), so a
+/// value below `floor` is exact, not an estimate.
+pub fn stable_step_below(aff: &Affine, schedule: &Schedule, t_end: f64, floor: f64) -> f64 {
+    let mut best = f64::INFINITY;
+    for (g, a) in probes_by_bound(aff, schedule, t_end) {
+        if g >= best.min(floor) {
+            break;
+        }
+        best = best.min(stable_step_matrix(&a, aff.n));
+    }
+    best
+}
+
+/// The cheapest lower bound of [`stable_step`]: the smallest Gershgorin
+/// bound over the probe matrices.
+pub fn stable_step_lower_bound(aff: &Affine, schedule: &Schedule, t_end: f64) -> f64 {
+    probes_by_bound(aff, schedule, t_end).first().map_or(f64::INFINITY, |p| p.0)
+}
+
+/// The largest stable RK4 step over the whole schedule up to `t_end`
+/// (exact: the eigenvalues of every probe matrix whose Gershgorin bound
+/// does not clear it).
+pub fn stable_step(aff: &Affine, schedule: &Schedule, t_end: f64) -> f64 {
+    stable_step_below(aff, schedule, t_end, f64::INFINITY)
+}
+
+/// Whether `dt` is a stable RK4 step over the whole schedule: a probe
+/// matrix whose Gershgorin bound is at least `dt` is stable without an
+/// eigenvalue; the others get one evaluation of `R` per eigenvalue (the
+/// stable steps along each eigenvalue's ray form one interval from 0 for
+/// these dissipative systems).
+pub fn is_stable_step(aff: &Affine, schedule: &Schedule, t_end: f64, dt: f64) -> bool {
+    for (g, a) in probes_by_bound(aff, schedule, t_end) {
+        if g >= dt {
+            return true; // and so are the rest, whose bounds are larger
+        }
+        let ev = eigenvalues(&a, aff.n);
+        if ev.iter().any(|&l| l.re < 0.0 && rk4_amplification_sq(l * dt) > 1.0 + 1e-12) {
+            return false;
+        }
+    }
+    true
+}
+
+/// [`is_stable_step`], or the largest stable step where `dt` is not.
+pub fn check_step(aff: &Affine, schedule: &Schedule, t_end: f64, dt: f64) -> Result<(), f64> {
+    if is_stable_step(aff, schedule, t_end, dt) {
+        Ok(())
+    } else {
+        Err(stable_step(aff, schedule, t_end))
+    }
 }
 
 /// The automatic step: half the stability bound (so the fast oil modes are

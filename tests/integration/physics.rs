@@ -268,3 +268,70 @@ fn every_node_passes_on_the_oil_it_receives() {
         }
     }
 }
+
+/// A schedule of 2 to 5 knots over 600 s, every channel moving.
+fn arb_schedule() -> impl Strategy<Value = Schedule> {
+    (2usize..6).prop_flat_map(|n| {
+        (
+            proptest::collection::vec(0.0f64..1.2, n),
+            proptest::collection::vec(0.2f64..1.2, n),
+            proptest::collection::vec(0.5f64..1.0, n),
+            proptest::collection::vec(-20.0f64..20.0, n),
+        )
+            .prop_map(move |(w, p, f, ta)| Schedule {
+                time_s: (0..n).map(|i| 600.0 * i as f64 / (n - 1) as f64).collect(),
+                omega_frac: w,
+                p_high_frac: p,
+                phi_frac: f,
+                t_a_offset: ta,
+            })
+    })
+}
+
+/// The exact decision: every eigenvalue of every probe matrix inside
+/// RK4's stability region at step `h`.
+fn exactly_stable(a: &Affine, s: &Schedule, h: f64) -> bool {
+    s.probe_points(600.0).iter().all(|ch| {
+        let m = a.eval(&ch.signals());
+        eha_sweep::integrate::eigenvalues(&m, a.n)
+            .iter()
+            .all(|&l| l.re >= 0.0 || eha_sweep::integrate::rk4_amplification_sq(l * h) <= 1.0 + 1e-12)
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(96))]
+    /// Gershgorin's bound is never looser than the exact one, and the
+    /// check that uses it decides exactly as the eigenvalues do.
+    #[test]
+    fn the_cheap_stability_bound_is_never_looser_than_the_exact_one(
+        p in arb_params(), s in arb_schedule(), frac in 0.05f64..3.0, conventional in any::<bool>()
+    ) {
+        prop_assume!(p.validate().is_ok());
+        let kind = if conventional { ModelKind::Conventional } else { ModelKind::Eha };
+        let a = Affine::new(kind, &p);
+        for ch in s.probe_points(600.0) {
+            let m = a.eval(&ch.signals());
+            let g = eha_sweep::integrate::gershgorin_step(&m, a.n);
+            let exact = eha_sweep::integrate::stable_step_matrix(&m, a.n);
+            prop_assert!(g <= exact, "Gershgorin {g} above the exact {exact} at {ch:?}");
+        }
+        let exact = stable_step(&a, &s, 600.0);
+        prop_assert!(eha_sweep::integrate::stable_step_lower_bound(&a, &s, 600.0) <= exact);
+        // Around the bound, where the decision is close.
+        let h = frac * exact.min(10.0);
+        prop_assert_eq!(eha_sweep::integrate::is_stable_step(&a, &s, 600.0, h), exactly_stable(&a, &s, h), "h = {}", h);
+        prop_assert_eq!(eha_sweep::integrate::check_step(&a, &s, 600.0, h).is_ok(), exactly_stable(&a, &s, h));
+    }
+}
+
+#[test]
+fn the_disk_of_the_cheap_bound_lies_in_the_stability_region() {
+    // |R| is analytic, so its largest modulus on the disk is on the circle.
+    let c = eha_sweep::integrate::RK4_DISK;
+    for i in 0..100_000 {
+        let th = std::f64::consts::TAU * i as f64 / 100_000.0;
+        let z = nalgebra::Complex::new(-c + c * th.cos(), c * th.sin());
+        assert!(eha_sweep::integrate::rk4_amplification_sq(z) <= 1.0, "|R|^2 > 1 at {z}");
+    }
+}
