@@ -40,7 +40,8 @@ fn kernels(c: &mut Criterion) {
     g.throughput(Throughput::Elements(steps * 8));
     g.bench_function("cpu_block_8_variants", |b| {
         let clock = eha_sweep::engine::StepClock::new(&job);
-        b.iter(|| eha_sweep::engine::cpu::run_block(&job, &[0, 1, 2, 3, 4, 5, 6, 7], &clock))
+        let ramps = eha_sweep::engine::cpu::Ramps::new(&job);
+        b.iter(|| eha_sweep::engine::cpu::run_block(&job, &[0, 1, 2, 3, 4, 5, 6, 7], &clock, &ramps))
     });
     g.throughput(Throughput::Elements(steps));
     g.bench_function("cpu_reference_1_variant", |b| {

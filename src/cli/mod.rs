@@ -123,6 +123,10 @@ pub enum Command {
         /// Integrator (overrides `simulation.integrator`): rk4 or exact.
         #[arg(long)]
         integrator: Option<String>,
+        /// Time what `run` does, not only the integration: the plan and its
+        /// checks, the variants and their rows, and the statistics (no files).
+        #[arg(long)]
+        pipeline: bool,
     },
     /// List the adapters wgpu sees.
     Adapters,
@@ -167,11 +171,11 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Simulate { case, out, force } => cmd_simulate(&case, out, force),
         Command::Calibrate { case, tol } => cmd_calibrate(&case, tol),
         Command::Verify { sweep, samples, tolerance } => cmd_verify(&sweep, samples, tolerance),
-        Command::Bench { sweep, backend, variants, dt, t_end, threads, baseline, integrator } => {
+        Command::Bench { sweep, backend, variants, dt, t_end, threads, baseline, integrator, pipeline } => {
             set_threads(threads)?;
             let path = sweep.unwrap_or_else(|| PathBuf::from("sweeps/bench-peers.toml"));
             let ov = Overrides { samples: variants, seed: None, t_end_s: t_end, dt_s: dt, integrator };
-            cmd_bench(&path, backend, &ov, baseline)
+            cmd_bench(&path, backend, &ov, baseline, pipeline)
         }
         Command::Adapters => {
             let list = crate::engine::gpu::list_adapters();
@@ -309,7 +313,9 @@ fn cmd_run(
     if target.exists() && !opts.force {
         return Err(OutputError::Exists(target).into());
     }
+    let planning = std::time::Instant::now();
     let plan = Plan::new(case, spec, shard)?;
+    let plan_s = planning.elapsed().as_secs_f64();
     let backend = select_backend(backend, &plan, quiet)?;
     if !quiet {
         eprintln!(
@@ -339,10 +345,11 @@ fn cmd_run(
         eprintln!("note: {f}");
     }
     eprintln!(
-        "{} runs in {:.2} s ({:.3e} variant-steps/s); wrote {}",
+        "{} runs in {:.2} s ({:.3e} variant-steps/s; plan and checks {plan_s:.2} s, statistics and files {:.2} s); wrote {}",
         rep.runs,
         rep.wall_s,
         rep.variant_steps_per_s,
+        rep.tail_s,
         rep.out.display()
     );
     let share = rep.failed as f64 / rep.runs.max(1) as f64;
@@ -409,7 +416,20 @@ fn time_backend(plan: &Plan, backend: &dyn Backend) -> Result<(f64, usize)> {
     Ok((out.wall_s, failed))
 }
 
-fn cmd_bench(path: &Path, choice: BackendChoice, ov: &Overrides, baseline: u64) -> Result<()> {
+/// The whole pipeline of `run` but the files, timed: load and check the
+/// sweep, plan it (the automatic step over every draw), integrate, and
+/// compute every statistic.
+fn time_pipeline(path: &Path, ov: &Overrides, backend: &dyn Backend) -> Result<(f64, usize)> {
+    let start = std::time::Instant::now();
+    let (case, spec) = jobs::load_sweep(path, ov)?;
+    let plan = Plan::new(case, spec, Shard::WHOLE)?;
+    let out = crate::engine::driver::run_plan(&plan, backend, |_| Ok(()), |_| {})?;
+    let stats = crate::stats::sweep::compute(&plan, &out.rows);
+    std::hint::black_box(&stats);
+    Ok((start.elapsed().as_secs_f64(), stats.failed))
+}
+
+fn cmd_bench(path: &Path, choice: BackendChoice, ov: &Overrides, baseline: u64, pipeline: bool) -> Result<()> {
     // The overrides go into the file before it is checked, so a --dt or
     // --t-end passes the same checks (stability, step and sample caps).
     let (case, spec) = jobs::load_sweep(path, ov)?;
@@ -429,7 +449,11 @@ fn cmd_bench(path: &Path, choice: BackendChoice, ov: &Overrides, baseline: u64) 
     warm_spec.samples = spec.samples.min(64);
     let warm = Plan::new(case.clone(), warm_spec, Shard::WHOLE)?;
     time_backend(&warm, backend.as_ref())?;
-    let (wall, failed) = time_backend(&plan, backend.as_ref())?;
+    let (wall, failed) =
+        if pipeline { time_pipeline(path, ov, backend.as_ref())? } else { time_backend(&plan, backend.as_ref())? };
+    if pipeline {
+        println!("pipeline: load, plan and checks, {} variants, rows and statistics (no files)", plan.total_runs());
+    }
     let vsps = steps as f64 * plan.total_runs() as f64 / wall;
     if baseline > 0 {
         let mut bspec = spec.clone();

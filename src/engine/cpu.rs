@@ -16,15 +16,18 @@
 //! the CPU has them, chosen at run time). Stretches where the flow or
 //! pressure ramps use the reference RK4 step per variant.
 
+use super::ramp::{rk4_lanes, AffineLanes, StageSignals};
 use super::{Backend, BackendError, ChunkJob, StepClock, VariantOutput, NEVER};
-use crate::integrate::{exact_map, rk4_step, rk4_step_map, StepMap};
+use crate::integrate::{exact_map, rk4_step_map, StepMap};
+use crate::model::Affine;
 use crate::model::MAX_NODES;
 use rayon::prelude::*;
 
 /// Variants per block.
 pub const LANES: usize = 8;
 
-type Lanes = [f64; LANES];
+/// One value per lane.
+pub type Lanes = [f64; LANES];
 
 /// A block's state and bookkeeping, structure of arrays.
 #[derive(Clone)]
@@ -243,14 +246,97 @@ impl Backend for CpuBackend {
     fn run(&self, job: &ChunkJob) -> Result<Vec<VariantOutput>, BackendError> {
         let idx: Vec<usize> = (0..job.systems.len()).collect();
         let clock = StepClock::new(job);
-        let blocks: Vec<Vec<VariantOutput>> = idx.par_chunks(LANES).map(|vars| run_block(job, vars, &clock)).collect();
+        let ramps = Ramps::new(job);
+        let blocks: Vec<Vec<VariantOutput>> =
+            idx.par_chunks(LANES).map(|vars| run_block(job, vars, &clock, &ramps)).collect();
         Ok(blocks.into_iter().flatten().collect())
+    }
+}
+
+/// One RK4 step of the block on a ramp and its tracking: the portable form,
+/// compiled again below for AVX-512 and AVX2 (separate multiplies and adds,
+/// so every instruction set gives the same bits).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn ramp_step(b: &mut Block, rhs: &mut AffineLanes, i: usize, t: f64, h: f64, n: usize, idx: f64, any_limit: bool) {
+    rk4_lanes(rhs, i, t, h, n, &mut b.y);
+    track_lanes(&b.y, &mut b.peak, &mut b.peak_step, &mut b.cross, &b.limit, idx, any_limit);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn ramp_step_avx512(
+    b: &mut Block,
+    rhs: &mut AffineLanes,
+    i: usize,
+    t: f64,
+    h: f64,
+    n: usize,
+    idx: f64,
+    any: bool,
+) {
+    ramp_step(b, rhs, i, t, h, n, idx, any)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn ramp_step_avx2(
+    b: &mut Block,
+    rhs: &mut AffineLanes,
+    i: usize,
+    t: f64,
+    h: f64,
+    n: usize,
+    idx: f64,
+    any: bool,
+) {
+    ramp_step(b, rhs, i, t, h, n, idx, any)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn dispatch_ramp_step(b: &mut Block, rhs: &mut AffineLanes, i: usize, t: f64, h: f64, n: usize, idx: f64, any: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if !FORCE_PORTABLE.load(std::sync::atomic::Ordering::Relaxed) {
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports AVX-512F (checked just above).
+            return unsafe { ramp_step_avx512(b, rhs, i, t, h, n, idx, any) };
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { ramp_step_avx2(b, rhs, i, t, h, n, idx, any) };
+        }
+    }
+    ramp_step(b, rhs, i, t, h, n, idx, any)
+}
+
+/// The stage signals of every ramp of a job's grid, computed once for all
+/// its blocks.
+pub struct Ramps(Vec<Option<StageSignals>>);
+
+impl Ramps {
+    pub fn new(job: &ChunkJob) -> Ramps {
+        Ramps(
+            job.grid
+                .segments
+                .iter()
+                .map(|seg| {
+                    (!seg.exact && !job.schedule.jacobian_constant_on(seg.sched_seg))
+                        .then(|| StageSignals::new(job.schedule, seg))
+                })
+                .collect(),
+        )
+    }
+
+    fn of(&self, segment: usize) -> Option<&StageSignals> {
+        self.0.get(segment).and_then(|s| s.as_ref())
     }
 }
 
 /// Integrate up to [`LANES`] variants of `job` (indices `vars`), returning
 /// their outputs in order.
-pub fn run_block(job: &ChunkJob, vars: &[usize], clock: &StepClock) -> Vec<VariantOutput> {
+pub fn run_block(job: &ChunkJob, vars: &[usize], clock: &StepClock, ramps: &Ramps) -> Vec<VariantOutput> {
     let nv = vars.len();
     debug_assert!((1..=LANES).contains(&nv));
     // Pad the block with its last variant; the padding is discarded.
@@ -299,7 +385,7 @@ pub fn run_block(job: &ChunkJob, vars: &[usize], clock: &StepClock) -> Vec<Varia
         *next_band += 1;
     };
     let mut step_index: u64 = 0;
-    for seg in &job.grid.segments {
+    for (si, seg) in job.grid.segments.iter().enumerate() {
         let seg_first = step_index;
         let seg_end = step_index + seg.steps as u64;
         if seg.exact || job.schedule.jacobian_constant_on(seg.sched_seg) {
@@ -346,20 +432,15 @@ pub fn run_block(job: &ChunkJob, vars: &[usize], clock: &StepClock) -> Vec<Varia
                 }
             }
         } else {
+            // The schedule ramps the flow or the pressure: the general
+            // vectorised RK4 kernel, the same arithmetic as the reference.
+            let systems: [&Affine; LANES] = std::array::from_fn(|l| &job.systems[lane_var[l]]);
+            let signals = ramps.of(si).expect("stage signals of every ramp");
+            let mut rhs = AffineLanes::new(&systems, signals);
             for i in 0..seg.steps {
                 let t = seg.t0 + seg.h * i as f64;
-                for (l, &v) in lane_var.iter().enumerate() {
-                    let mut y = [0.0; MAX_NODES];
-                    for k in 0..MAX_NODES {
-                        y[k] = b.y[k][l];
-                    }
-                    rk4_step(&job.systems[v], job.schedule, seg.sched_seg, t, seg.h, &mut y);
-                    for k in 0..MAX_NODES {
-                        b.y[k][l] = y[k];
-                    }
-                }
                 step_index += 1;
-                track_lanes(&b.y, &mut b.peak, &mut b.peak_step, &mut b.cross, &b.limit, step_index as f64, any_limit);
+                dispatch_ramp_step(&mut b, &mut rhs, i, t, seg.h, n, step_index as f64, any_limit);
                 if next_band < bt && job.band_steps[next_band] as u64 + 1 == step_index {
                     record(&b, &mut next_band, &mut bad_at, step_index);
                 }

@@ -17,6 +17,7 @@ pub mod cpu;
 pub mod driver;
 pub mod gpu;
 pub mod plan;
+pub mod ramp;
 pub mod reference;
 pub mod row;
 pub mod simulate;

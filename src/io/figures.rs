@@ -17,7 +17,6 @@ fn limit_of(plan: &Plan, k: usize) -> Option<f64> {
 /// succeeded) and `tornado` (when a parameter is uncertain).
 pub fn figures(plan: &Plan, rows: &[Row], s: &Stats, bands: &Bands) -> Result<Vec<Figure>, String> {
     let nodes = plan.model().nodes();
-    let mut out = Vec::new();
     let minutes: Vec<f64> = plan.band_times.iter().map(|t| t / 60.0).collect();
     let panels: Vec<Panel> = nodes
         .iter()
@@ -40,8 +39,7 @@ pub fn figures(plan: &Plan, rows: &[Row], s: &Stats, bands: &Bands) -> Result<Ve
             }
         })
         .collect();
-    let items: Vec<Item> = panels.iter().map(Item::Lines).collect();
-    out.push(plot::render("bands", &items, 4, 480, 340)?);
+    let band_items: Vec<Item> = panels.iter().map(Item::Lines).collect();
 
     let ok: Vec<&Row> = rows.iter().filter(|r| r.failure.is_none()).collect();
     let hists: Vec<Bars> = nodes
@@ -69,14 +67,11 @@ pub fn figures(plan: &Plan, rows: &[Row], s: &Stats, bands: &Bands) -> Result<Ve
             }
         })
         .collect();
-    if !ok.is_empty() {
-        let items: Vec<Item> = hists.iter().map(Item::Bars).collect();
-        out.push(plot::render("peaks_histogram", &items, 4, 420, 300)?);
-    }
+    let hist_items: Vec<Item> = hists.iter().map(Item::Bars).collect();
 
     // Tornado: the node of the first limit (or the pump outlet).
     let k = plan.spec.limits.first().map(|l| l.index).unwrap_or(plan.model().outlet());
-    if !plan.spec.uncertain.is_empty() {
+    let tornado = (!plan.spec.uncertain.is_empty()).then(|| {
         let (what, values): (&str, Vec<f64>) = match &s.sobol {
             Some(so) => ("Sobol total index", so[k].total.clone()),
             None => ("Spearman rank correlation", s.rank.iter().map(|r| r[k].0).collect()),
@@ -84,9 +79,22 @@ pub fn figures(plan: &Plan, rows: &[Row], s: &Stats, bands: &Bands) -> Result<Ve
         let mut bars: Vec<(String, f64)> =
             plan.spec.uncertain.iter().map(|u| u.key.clone()).zip(values).filter(|(_, v)| v.is_finite()).collect();
         bars.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()).then(a.0.cmp(&b.0)));
-        let t = plot::Tornado { title: format!("{what} of peak {} temperature", nodes[k]), x_label: what.into(), bars };
-        out.push(plot::render_tornado("tornado", &t, 760, 90 + 34 * plan.spec.uncertain.len() as u32)?);
-    }
+        plot::Tornado { title: format!("{what} of peak {} temperature", nodes[k]), x_label: what.into(), bars }
+    });
+    // The three drawings are independent: render them at once.
+    let tornado_h = 90 + 34 * plan.spec.uncertain.len() as u32;
+    let (bands_fig, (hist_fig, tornado_fig)) = rayon::join(
+        || plot::render("bands", &band_items, 4, 480, 340),
+        || {
+            rayon::join(
+                || (!ok.is_empty()).then(|| plot::render("peaks_histogram", &hist_items, 4, 420, 300)).transpose(),
+                || tornado.as_ref().map(|t| plot::render_tornado("tornado", t, 760, tornado_h)).transpose(),
+            )
+        },
+    );
+    let mut out = vec![bands_fig?];
+    out.extend(hist_fig?);
+    out.extend(tornado_fig?);
     Ok(out)
 }
 

@@ -104,6 +104,9 @@ pub struct RunReport {
     pub wall_s: f64,
     pub variant_steps_per_s: f64,
     pub fallback_chunks: Vec<String>,
+    /// Seconds spent on the statistics, figures, report and manifest after
+    /// the variants were integrated.
+    pub tail_s: f64,
 }
 
 /// The manifest of a run (or a merge) of `plan`.
@@ -315,6 +318,7 @@ pub fn run_sweep(
     m.failed_variants = Some(failed);
     m.fallback_chunks = Some(outcome.fallback_chunks.clone());
     m.partial = Some(!whole);
+    let tail = Instant::now();
     let stats = if whole {
         Some(write_complete(&dir, plan, &outcome.rows, &outcome.bands, &info)?)
     } else {
@@ -333,6 +337,7 @@ pub fn run_sweep(
         wall_s: outcome.wall_s,
         variant_steps_per_s: vsps,
         fallback_chunks: outcome.fallback_chunks,
+        tail_s: tail.elapsed().as_secs_f64(),
     })
 }
 
@@ -458,6 +463,7 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
         wall_s: wall,
         variant_steps_per_s: vsps,
         fallback_chunks: fallback,
+        tail_s: 0.0,
     };
     Ok((report, plan.spec.limits.clone()))
 }

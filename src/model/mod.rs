@@ -360,6 +360,23 @@ impl Affine {
         out
     }
 
+    /// Overwrite the constant column of `out` with its value at signals
+    /// `s`, summed as [`Affine::eval`] sums it (where only the constant
+    /// term moves, as on a stretch with a constant Jacobian).
+    pub fn eval_constant_column(&self, s: &Signals, out: &mut Matrix) {
+        for k in 0..MAX_NODES {
+            out[k][MAX_NODES] = 0.0;
+        }
+        for (si, &sv) in s.iter().enumerate() {
+            if sv == 0.0 {
+                continue;
+            }
+            for k in 0..self.n {
+                out[k][MAX_NODES] += sv * self.coef[si][k][MAX_NODES];
+            }
+        }
+    }
+
     /// `dT/dt` at state `t` (kelvin) and signals `s`.
     pub fn rhs(&self, s: &Signals, t: &[f64]) -> [f64; MAX_NODES] {
         apply(&self.eval(s), self.n, t)

@@ -104,3 +104,47 @@ fn exact_integrator_agrees_with_fine_rk4() {
         }
     }
 }
+
+/// A schedule on which every channel moves all the time: every step goes
+/// through the vectorised ramp kernel, which does the reference's
+/// arithmetic, so the results are the same to the bit.
+#[test]
+fn the_ramp_kernel_is_the_reference_to_the_bit() {
+    use eha_sweep::integrate::TimeGrid;
+    use eha_sweep::model::schedule::Schedule;
+    let p = plan("tests/fixtures/small-sweep.toml", 13);
+    let sched = Schedule {
+        time_s: vec![0.0, 200.0, 420.0, 600.0],
+        omega_frac: vec![0.2, 1.0, 0.4, 0.9],
+        p_high_frac: vec![0.3, 1.0, 0.5, 0.8],
+        phi_frac: vec![1.0, 0.9, 1.0, 0.95],
+        t_a_offset: vec![0.0, -15.0, 10.0, 5.0],
+    };
+    assert!((0..3).all(|s| !sched.jacobian_constant_on(s)));
+    let grid = TimeGrid::new(&sched, 600.0, 0.2);
+    let samples = grid.sample_steps(30.0);
+    let n = p.total_runs();
+    let systems: Vec<Affine> = (0..n).map(|i| Affine::eha(&p.params(i))).collect();
+    let conv: Vec<Affine> = (0..n).map(|i| Affine::conventional(&p.params(i))).collect();
+    let t0: Vec<f64> = (0..n).map(|i| eha_sweep::model::params::to_kelvin(p.params(i).T_0)).collect();
+    for (sys, limits) in [(&systems, vec![(1usize, 330.0), (7, 320.0)]), (&conv, vec![(3usize, 300.0)])] {
+        let job =
+            ChunkJob { systems: sys, t0: &t0, schedule: &sched, grid: &grid, band_steps: &samples, limits: &limits };
+        let fast = CpuBackend.run(&job).unwrap();
+        let reference = ReferenceBackend.run(&job).unwrap();
+        assert_eq!(fast, reference, "the ramp kernel differs from the reference RK4");
+    }
+    // And the hot-day mission (ramps between constant stretches) to 1e-9 K
+    // on every instruction set: see the tests above.
+}
+
+#[test]
+fn every_instruction_set_gives_the_same_bits_on_a_mission() {
+    use std::sync::atomic::Ordering;
+    let p = plan("sweeps/certification-hot-day.toml", 9);
+    let native = outputs(&p, &CpuBackend);
+    eha_sweep::engine::cpu::FORCE_PORTABLE.store(true, Ordering::Relaxed);
+    let portable = outputs(&p, &CpuBackend);
+    eha_sweep::engine::cpu::FORCE_PORTABLE.store(false, Ordering::Relaxed);
+    assert_eq!(native, portable, "simd level {}", eha_sweep::engine::cpu::simd_level());
+}

@@ -1,0 +1,221 @@
+//! The general vectorised RK4 kernel of the CPU backend: a block of
+//! [`LANES`] variants advances together through classic RK4, structure of
+//! arrays, on stretches where the Jacobian moves in time (flow and pressure
+//! ramps). The schedule's signals are the same for every variant, so each
+//! stage's right-hand side is evaluated for the whole block from
+//! per-variant coefficients.
+//!
+//! The right-hand side is a trait, [`LaneRhs`]: today the affine model of
+//! [`crate::model`] (its sparse coefficients times the stage signals), and
+//! a right-hand side that is not affine (temperature-dependent oil) plugs
+//! in the same way. The affine one does exactly the arithmetic of the
+//! reference step ([`crate::integrate::rk4_step`]: the same products and
+//! sums in the same order, no fused operations), so the two agree to the
+//! last bit on every instruction set.
+
+use super::cpu::{Lanes, LANES};
+use crate::integrate::Segment;
+use crate::model::schedule::{Schedule, Signals, NSIG};
+use crate::model::{Affine, MAX_NODES};
+
+/// The schedule's signals at the three stage times of every step of one
+/// stretch: the same for every variant, so computed once per job.
+pub struct StageSignals {
+    at: Vec<[Signals; 3]>,
+    /// Whether each signal takes more than one value on the stretch.
+    moving: [bool; NSIG],
+}
+
+impl StageSignals {
+    /// The stage signals of stretch `seg`, at the times the reference step
+    /// uses (`t`, `t + h/2`, `t + h` with `t = t0 + i h`).
+    pub fn new(schedule: &Schedule, seg: &Segment) -> StageSignals {
+        let at: Vec<[Signals; 3]> = (0..seg.steps)
+            .map(|i| {
+                let t = seg.t0 + seg.h * i as f64;
+                [t, t + 0.5 * seg.h, t + seg.h].map(|ts| schedule.channels_on(seg.sched_seg, ts).signals())
+            })
+            .collect();
+        let first = at.first().map_or([0.0; NSIG], |s| s[0]);
+        let moving = std::array::from_fn(|k| at.iter().flatten().any(|s| s[k].to_bits() != first[k].to_bits()));
+        StageSignals { at, moving }
+    }
+}
+
+/// A right-hand side `dy/dt = f(t, y)` evaluated for a block of lanes.
+pub trait LaneRhs {
+    /// Prepare step `i` of the stretch (from `t` to `t + h`).
+    fn begin_step(&mut self, i: usize, t: f64, h: f64);
+    /// `dy` at stage `stage` (0: `t`, 1: `t + h/2`, 2: `t + h`) for the
+    /// first `n` nodes of every lane.
+    fn eval(&self, stage: usize, n: usize, y: &[Lanes; MAX_NODES], dy: &mut [Lanes; MAX_NODES]);
+}
+
+/// One classic RK4 step `i` of every lane, in the reference's order of
+/// operations: `k1 = f(y)`, `k2 = f(y + h/2 k1)`, `k3 = f(y + h/2 k2)`,
+/// `k4 = f(y + h k3)`, `y += h/6 (k1 + 2 k2 + 2 k3 + k4)`.
+#[inline(always)]
+pub fn rk4_lanes(rhs: &mut impl LaneRhs, i: usize, t: f64, h: f64, n: usize, y: &mut [Lanes; MAX_NODES]) {
+    rhs.begin_step(i, t, h);
+    let mut k1 = [[0.0; LANES]; MAX_NODES];
+    let mut k2 = k1;
+    let mut k3 = k1;
+    let mut k4 = k1;
+    let mut tmp = *y;
+    rhs.eval(0, n, y, &mut k1);
+    for k in 0..n {
+        for l in 0..LANES {
+            tmp[k][l] = y[k][l] + 0.5 * h * k1[k][l];
+        }
+    }
+    rhs.eval(1, n, &tmp, &mut k2);
+    for k in 0..n {
+        for l in 0..LANES {
+            tmp[k][l] = y[k][l] + 0.5 * h * k2[k][l];
+        }
+    }
+    rhs.eval(1, n, &tmp, &mut k3);
+    for k in 0..n {
+        for l in 0..LANES {
+            tmp[k][l] = y[k][l] + h * k3[k][l];
+        }
+    }
+    rhs.eval(2, n, &tmp, &mut k4);
+    for k in 0..n {
+        for l in 0..LANES {
+            y[k][l] += h / 6.0 * (k1[k][l] + 2.0 * k2[k][l] + 2.0 * k3[k][l] + k4[k][l]);
+        }
+    }
+}
+
+/// One row of the pattern: the entry of its constant term, if any, and
+/// its (column, entry) pairs, columns increasing.
+type LaneRow = (Option<usize>, Vec<(usize, usize)>);
+
+/// The affine model's right-hand side for a block: the matrix entries
+/// that are non-zero in some lane (row by row, columns increasing, the
+/// constant term first in its row), each with its terms in the
+/// reference's signal order, times the stage signals.
+///
+/// It is `Affine::eval` and `apply` to the bit: a sum that starts at `+0`
+/// is not changed by adding a zero (IEEE round to nearest), so the zero
+/// entries the reference adds, and the terms of a zero signal it skips,
+/// can be left out or kept alike; products of finite coefficients and a
+/// zero signal are zeros.
+pub struct AffineLanes<'a> {
+    signals: &'a StageSignals,
+    /// Each entry's range of terms.
+    entries: Vec<std::ops::Range<usize>>,
+    /// (signal, its coefficient in every lane), by entry, signals increasing.
+    terms: Vec<(usize, Lanes)>,
+    /// Per row: the index of its constant term's entry, if any, and its
+    /// (column, entry) pairs, columns increasing.
+    rows: Vec<LaneRow>,
+    /// The entries with a term of a moving signal: the others keep their
+    /// value over the whole stretch and are evaluated once.
+    moving: Vec<usize>,
+    /// The entries' values at the three stages of the current step.
+    stage: [Vec<Lanes>; 3],
+}
+
+impl<'a> AffineLanes<'a> {
+    /// (matrix entries, terms) of the pattern, for diagnostics.
+    pub fn size(&self) -> (usize, usize) {
+        (self.entries.len(), self.terms.len())
+    }
+
+    /// The right-hand side of `systems` (one per lane, one model) on a
+    /// stretch whose stage signals are `signals`.
+    pub fn new(systems: &[&Affine; LANES], signals: &'a StageSignals) -> AffineLanes<'a> {
+        let n = systems[0].n;
+        let mut entries = Vec::new();
+        let mut terms = Vec::new();
+        let mut rows = Vec::with_capacity(n);
+        for k in 0..n {
+            let mut constant = None;
+            let mut cols = Vec::new();
+            for j in std::iter::once(MAX_NODES).chain(0..n) {
+                let start = terms.len();
+                for s in 0..NSIG {
+                    if systems.iter().any(|a| a.coef[s][k][j] != 0.0) {
+                        terms.push((s, std::array::from_fn(|l| systems[l].coef[s][k][j])));
+                    }
+                }
+                if terms.len() > start {
+                    if j == MAX_NODES {
+                        constant = Some(entries.len());
+                    } else {
+                        cols.push((j, entries.len()));
+                    }
+                    entries.push(start..terms.len());
+                }
+            }
+            rows.push((constant, cols));
+        }
+        let moving: Vec<usize> =
+            (0..entries.len()).filter(|&e| terms[entries[e].clone()].iter().any(|(s, _)| signals.moving[*s])).collect();
+        let mut stage: [Vec<Lanes>; 3] = std::array::from_fn(|_| vec![[0.0; LANES]; entries.len()]);
+        if let Some(first) = signals.at.first() {
+            for st in stage.iter_mut() {
+                lane_matrix(&entries, &terms, &first[0], st, 0..entries.len());
+            }
+        }
+        AffineLanes { signals, entries, terms, rows, moving, stage }
+    }
+}
+
+const _: () = assert!(NSIG <= 8, "the signals are padded to 8 for an index without a bounds check");
+
+/// Every entry's `0 + sig_s1 c_1 + sig_s2 c_2 + ...` in increasing signal
+/// order (a zero signal adds zeros: the same bits as skipping it), for the
+/// entries `which`.
+#[inline(always)]
+fn lane_matrix(
+    entries: &[std::ops::Range<usize>],
+    terms: &[(usize, Lanes)],
+    sig: &Signals,
+    out: &mut [Lanes],
+    which: impl IntoIterator<Item = usize>,
+) {
+    let mut padded = [0.0; 8];
+    padded[..NSIG].copy_from_slice(sig);
+    for e in which {
+        let mut acc = [0.0; LANES];
+        for (s, c) in &terms[entries[e].clone()] {
+            let sv = padded[*s & 7];
+            for l in 0..LANES {
+                acc[l] += sv * c[l];
+            }
+        }
+        out[e] = acc;
+    }
+}
+
+impl LaneRhs for AffineLanes<'_> {
+    #[inline(always)]
+    fn begin_step(&mut self, i: usize, _t: f64, _h: f64) {
+        let sig = &self.signals.at[i];
+        for (st, s) in self.stage.iter_mut().zip(sig) {
+            lane_matrix(&self.entries, &self.terms, s, st, self.moving.iter().copied());
+        }
+    }
+
+    #[inline(always)]
+    fn eval(&self, stage: usize, n: usize, y: &[Lanes; MAX_NODES], dy: &mut [Lanes; MAX_NODES]) {
+        let vals = &self.stage[stage];
+        for (k, (constant, cols)) in self.rows.iter().enumerate().take(n) {
+            // `apply`: the constant term, then the columns in order.
+            let mut acc = match constant {
+                Some(e) => vals[*e],
+                None => [0.0; LANES],
+            };
+            for &(j, e) in cols {
+                let (v, yj) = (&vals[e], &y[j.min(MAX_NODES - 1)]);
+                for l in 0..LANES {
+                    acc[l] += v[l] * yj[l];
+                }
+            }
+            dy[k] = acc;
+        }
+    }
+}
