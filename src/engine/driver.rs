@@ -33,8 +33,8 @@ pub struct Outcome {
 pub fn run_plan(
     plan: &Plan,
     backend: &dyn Backend,
-    mut sink: impl FnMut(&[Row]) -> std::io::Result<()>,
-    progress: impl Fn(u64),
+    mut sink: impl FnMut(&[Row]) -> std::io::Result<()> + Send,
+    progress: impl Fn(u64) + Sync,
 ) -> Result<Outcome, anyhow::Error> {
     run_plan_from(plan, backend, Some(&CpuBackend), None, None, |rows, _, _| sink(rows), progress)
 }
@@ -49,31 +49,36 @@ pub struct Resume {
 /// fails twice (None: the run fails), a resume point, a chunk size (None:
 /// the backend's), and a sink that also sees the bands and the fallback
 /// notes after each chunk (for checkpoints).
+///
+/// Three things overlap: while the backend integrates chunk `i`, the CPU
+/// assembles and checks chunk `i + 1` and turns chunk `i - 1`'s outputs
+/// into rows and bands and hands them to the sink (in index order, so the
+/// files do not depend on the overlap).
 pub fn run_plan_from(
     plan: &Plan,
     backend: &dyn Backend,
     fallback: Option<&dyn Backend>,
     resume: Option<Resume>,
     chunk: Option<usize>,
-    mut sink: impl FnMut(&[Row], &Bands, &[String]) -> std::io::Result<()>,
-    progress: impl Fn(u64),
+    mut sink: impl FnMut(&[Row], &Bands, &[String]) -> std::io::Result<()> + Send,
+    progress: impl Fn(u64) + Sync,
 ) -> Result<Outcome, anyhow::Error> {
     let start = std::time::Instant::now();
     backend
         .supports(&plan.grid, plan.limits_k.len())
         .map_err(|why| anyhow::anyhow!("the {} backend cannot run this sweep: {why}", backend.name()))?;
     let n = plan.model().node_count();
-    let (mut rows_all, mut bands) = match resume {
+    let (rows_all, bands) = match resume {
         Some(r) => (r.rows, r.bands),
         None => (Vec::with_capacity(plan.range.len()), Bands::new(plan.band_times.len(), n)),
     };
-    let mut fallback_chunks = Vec::new();
+    let mut done = Done { rows: rows_all, bands, fallback_chunks: Vec::new() };
     let chunk = chunk.unwrap_or_else(|| backend.chunk_size(plan.band_steps.len())).max(1);
-    let mut lo = plan.range.start + rows_all.len();
-    progress(rows_all.len() as u64);
-    // The next chunk is assembled and checked on the CPU while the backend
-    // integrates the current one (a GPU then waits less for its input).
+    let mut lo = plan.range.start + done.rows.len();
+    progress(done.rows.len() as u64);
     let mut next = (lo < plan.range.end).then(|| prepare(plan, lo, (lo + chunk).min(plan.range.end)));
+    // A chunk integrated and not yet turned into rows: (its input, outputs, first run).
+    let mut pending: Option<(Prepared, Vec<VariantOutput>, usize)> = None;
     while let Some(prep) = next.take() {
         let hi = (lo + chunk).min(plan.range.end);
         let job = ChunkJob {
@@ -84,42 +89,78 @@ pub fn run_plan_from(
             band_steps: &plan.band_steps,
             limits: &plan.limits_k,
         };
-        let (result, following) = rayon::join(
+        let (result, (following, posted)) = rayon::join(
             || run_with_fallback(backend, fallback, &job, lo, hi),
-            || (hi < plan.range.end).then(|| prepare(plan, hi, (hi + chunk).min(plan.range.end))),
+            || {
+                let following = (hi < plan.range.end).then(|| prepare(plan, hi, (hi + chunk).min(plan.range.end)));
+                let posted = pending.take().map(|(p, o, at)| done.post(plan, n, p, o, at, &mut sink, &progress));
+                (following, posted)
+            },
         );
-        next = following;
+        posted.transpose()?;
         let (outputs, note) = result?;
-        fallback_chunks.extend(note);
+        done.fallback_chunks.extend(note);
+        pending = Some((prep, outputs, lo));
+        next = following;
+        lo = hi;
+    }
+    if let Some((p, o, at)) = pending.take() {
+        done.post(plan, n, p, o, at, &mut sink, &progress)?;
+    }
+    let Done { rows, bands, fallback_chunks } = done;
+    Ok(Outcome { rows, bands, fallback_chunks, wall_s: start.elapsed().as_secs_f64() })
+}
+
+/// What the finished chunks made: their rows, the bands and the notes of
+/// chunks that fell back.
+struct Done {
+    rows: Vec<Row>,
+    bands: Bands,
+    fallback_chunks: Vec<String>,
+}
+
+impl Done {
+    /// Turn one integrated chunk (runs from `lo`) into rows and bands, and
+    /// hand its rows to the sink.
+    #[allow(clippy::too_many_arguments)]
+    fn post(
+        &mut self,
+        plan: &Plan,
+        n: usize,
+        prep: Prepared,
+        outputs: Vec<VariantOutput>,
+        lo: usize,
+        sink: &mut impl FnMut(&[Row], &Bands, &[String]) -> std::io::Result<()>,
+        progress: &impl Fn(u64),
+    ) -> std::io::Result<()> {
         let mut out_iter = outputs.into_iter();
-        let mut chunk_rows = Vec::with_capacity(hi - lo);
+        let mut chunk_rows = Vec::with_capacity(prep.params.len());
         for (v, (p, failure)) in prep.params.iter().zip(prep.failures).enumerate() {
-            let i = lo + v;
+            let i = (lo + v) as u64;
             let sampled: Vec<f64> = plan.spec.uncertain.iter().map(|u| p.get(&u.key).unwrap()).collect();
             let row = match failure {
-                Some(f) => Row::failed(i as u64, sampled, plan.limits_k.len(), f),
+                Some(f) => Row::failed(i, sampled, plan.limits_k.len(), f),
                 None => {
                     let o = out_iter.next().expect("one output per run variant");
                     let finite = o.peak[..n].iter().chain(&o.last[..n]).all(|v| v.is_finite());
                     if o.failure.is_none() && !finite {
                         let f = Failure::NonFinite { by_s: plan.grid.t_end };
-                        Row::failed(i as u64, sampled, plan.limits_k.len(), f)
+                        Row::failed(i, sampled, plan.limits_k.len(), f)
                     } else {
                         if o.failure.is_none() {
-                            bands.add(&o.bands);
+                            self.bands.add(&o.bands);
                         }
-                        Row::from_output(i as u64, sampled, n, &o)
+                        Row::from_output(i, sampled, n, &o)
                     }
                 }
             };
             chunk_rows.push(row);
         }
-        rows_all.extend_from_slice(&chunk_rows);
-        sink(&chunk_rows, &bands, &fallback_chunks)?;
-        progress((hi - lo) as u64);
-        lo = hi;
+        self.rows.extend_from_slice(&chunk_rows);
+        sink(&chunk_rows, &self.bands, &self.fallback_chunks)?;
+        progress(chunk_rows.len() as u64);
+        Ok(())
     }
-    Ok(Outcome { rows: rows_all, bands, fallback_chunks, wall_s: start.elapsed().as_secs_f64() })
 }
 
 /// One chunk assembled for a backend: every variant's parameters and

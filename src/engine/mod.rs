@@ -31,7 +31,7 @@ pub use crate::input::sweep::MAX_LIMITS;
 
 /// Variants per chunk by default: enough to fill every core, small enough
 /// to keep the band samples of a chunk in memory.
-pub const CHUNK: usize = 4096;
+pub const CHUNK: usize = 1024;
 
 /// The step index of a crossing that has not happened.
 pub const NEVER: u32 = u32::MAX;

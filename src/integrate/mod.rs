@@ -404,18 +404,28 @@ pub const RK4_DISK: f64 = 1.39;
 /// negative, the bound proves nothing and is 0. Never above
 /// [`stable_step_matrix`].
 pub fn gershgorin_step(a: &Matrix, n: usize) -> f64 {
-    // The nodes whose row is not all zero (an all-zero row is a node with
-    // no dynamics: eigenvalue 0, and it drops out of the others' spectrum).
-    let live: Vec<usize> = (0..n).filter(|&k| (0..n).any(|j| a[k][j] != 0.0)).collect();
+    gershgorin(a, n).0
+}
+
+/// The nodes whose row is not all zero (an all-zero row is a node with no
+/// dynamics: eigenvalue 0, and it drops out of the others' spectrum).
+fn live_nodes(a: &Matrix, n: usize) -> Vec<usize> {
+    (0..n).filter(|&k| (0..n).any(|j| a[k][j] != 0.0)).collect()
+}
+
+/// [`gershgorin_step`] and the scaling it used (`x[k]` for node `k`, 0 for
+/// the nodes left out), if there is one.
+fn gershgorin(a: &Matrix, n: usize) -> (f64, Option<[f64; MAX_NODES]>) {
+    let live = live_nodes(a, n);
     let m = live.len();
     if m == 0 {
-        return f64::INFINITY;
+        return (f64::INFINITY, None);
     }
     let mut mat = [[0.0; MAX_NODES + 1]; MAX_NODES];
     for (r, &k) in live.iter().enumerate() {
         let d = -a[k][k];
         if !(d > 0.0 && d.is_finite()) {
-            return 0.0;
+            return (0.0, None);
         }
         for (c, &j) in live.iter().enumerate() {
             mat[r][c] = if r == c { d } else { -a[k][j].abs() };
@@ -428,7 +438,7 @@ pub fn gershgorin_step(a: &Matrix, n: usize) -> f64 {
         mat.swap(col, piv);
         let p = mat[col][col];
         if p.abs() < 1e-300 {
-            return 0.0;
+            return (0.0, None);
         }
         for r in col + 1..m {
             let f = mat[r][col] / p;
@@ -445,30 +455,81 @@ pub fn gershgorin_step(a: &Matrix, n: usize) -> f64 {
         }
         x[r] = v / mat[r][r];
     }
-    let mut h = f64::INFINITY;
+    let mut scale = [0.0; MAX_NODES];
     for (r, &k) in live.iter().enumerate() {
-        let xr = x[r];
-        if !(xr > 0.0 && xr.is_finite()) {
-            return 0.0;
+        if !(x[r] > 0.0 && x[r].is_finite()) {
+            return (0.0, None);
         }
+        scale[k] = x[r];
+    }
+    let mut h = f64::INFINITY;
+    for &k in &live {
         let d = -a[k][k];
         // The radius from the scaled row itself (not from the identity
         // r = d - 1/x, so that round-off in the solve cannot shrink it).
-        let radius: f64 =
-            live.iter().enumerate().filter(|&(c, _)| c != r).map(|(c, &j)| a[k][j].abs() * x[c]).sum::<f64>() / xr;
+        let radius: f64 = live.iter().filter(|&&j| j != k).map(|&j| a[k][j].abs() * scale[j]).sum::<f64>() / scale[k];
         if radius > d {
-            return 0.0;
+            return (0.0, Some(scale));
         }
         h = h.min(2.0 * RK4_DISK / (d + radius));
     }
     // A safety factor for the round-off of the bound itself.
-    h * (1.0 - 1e-9)
+    (h * (1.0 - 1e-9), Some(scale))
 }
 
+/// Whether RK4's step map `R(h A)` is provably a contraction in the norm
+/// scaled by `x`: `max_k sum_j |R_kj| x_j / x_k <= 1` bounds its spectral
+/// radius by 1, so every eigenvalue of `h A` is inside the stability
+/// region, which is what the eigenvalue test checks. Three products of
+/// 8 x 8 matrices instead of an eigenvalue problem; where it does not
+/// prove it, the eigenvalues decide.
+fn step_map_contracts(a: &Matrix, n: usize, h: f64, x: &[f64; MAX_NODES]) -> bool {
+    let live = live_nodes(a, n);
+    let m = live.len();
+    // Z = h A on the live nodes, R = I + Z (I + Z/2 (I + Z/3 (I + Z/4))).
+    let mut z = [[0.0; MAX_NODES]; MAX_NODES];
+    for (r, &k) in live.iter().enumerate() {
+        for (c, &j) in live.iter().enumerate() {
+            z[r][c] = h * a[k][j];
+        }
+    }
+    let mut p = [[0.0; MAX_NODES]; MAX_NODES];
+    for r in 0..m {
+        p[r][r] = 1.0;
+    }
+    for div in [4.0, 3.0, 2.0, 1.0] {
+        // p <- I + (Z / div) p
+        let mut q = [[0.0; MAX_NODES]; MAX_NODES];
+        for r in 0..m {
+            for c in 0..m {
+                let mut acc = 0.0;
+                for t in 0..m {
+                    acc += z[r][t] * p[t][c];
+                }
+                q[r][c] = acc / div + if r == c { 1.0 } else { 0.0 };
+            }
+        }
+        p = q;
+    }
+    live.iter().enumerate().all(|(r, &k)| {
+        let row: f64 = live.iter().enumerate().map(|(c, &j)| p[r][c].abs() * x[j]).sum();
+        // A margin for the round-off of the products.
+        row <= x[k] * (1.0 - 1e-12)
+    })
+}
+
+/// A probe matrix with its Gershgorin bound and the scaling of the bound.
+type Probe = (f64, Matrix, Option<[f64; MAX_NODES]>);
+
 /// The probe matrices with their Gershgorin bounds, smallest bound first.
-fn probes_by_bound(aff: &Affine, schedule: &Schedule, t_end: f64) -> Vec<(f64, Matrix)> {
-    let mut out: Vec<(f64, Matrix)> =
-        probe_matrices(aff, schedule, t_end).into_iter().map(|a| (gershgorin_step(&a, aff.n), a)).collect();
+fn probes_by_bound(aff: &Affine, schedule: &Schedule, t_end: f64) -> Vec<Probe> {
+    let mut out: Vec<Probe> = probe_matrices(aff, schedule, t_end)
+        .into_iter()
+        .map(|a| {
+            let (g, x) = gershgorin(&a, aff.n);
+            (g, a, x)
+        })
+        .collect();
     out.sort_by(|x, y| x.0.total_cmp(&y.0));
     out
 }
@@ -480,7 +541,7 @@ fn probes_by_bound(aff: &Affine, schedule: &Schedule, t_end: f64) -> Vec<(f64, M
 /// value below `floor` is exact, not an estimate.
 pub fn stable_step_below(aff: &Affine, schedule: &Schedule, t_end: f64, floor: f64) -> f64 {
     let mut best = f64::INFINITY;
-    for (g, a) in probes_by_bound(aff, schedule, t_end) {
+    for (g, a, _) in probes_by_bound(aff, schedule, t_end) {
         if g >= best.min(floor) {
             break;
         }
@@ -503,14 +564,18 @@ pub fn stable_step(aff: &Affine, schedule: &Schedule, t_end: f64) -> f64 {
 }
 
 /// Whether `dt` is a stable RK4 step over the whole schedule: a probe
-/// matrix whose Gershgorin bound is at least `dt` is stable without an
-/// eigenvalue; the others get one evaluation of `R` per eigenvalue (the
+/// matrix whose Gershgorin bound is at least `dt`, or whose step map is a
+/// contraction in the scaled norm, is stable without an eigenvalue; the
+/// others get one evaluation of `R` per eigenvalue (the
 /// stable steps along each eigenvalue's ray form one interval from 0 for
 /// these dissipative systems).
 pub fn is_stable_step(aff: &Affine, schedule: &Schedule, t_end: f64, dt: f64) -> bool {
-    for (g, a) in probes_by_bound(aff, schedule, t_end) {
+    for (g, a, x) in probes_by_bound(aff, schedule, t_end) {
         if g >= dt {
             return true; // and so are the rest, whose bounds are larger
+        }
+        if x.is_some_and(|x| step_map_contracts(&a, aff.n, dt, &x)) {
+            continue;
         }
         let ev = eigenvalues(&a, aff.n);
         if ev.iter().any(|&l| l.re < 0.0 && rk4_amplification_sq(l * dt) > 1.0 + 1e-12) {

@@ -52,14 +52,20 @@ pub fn spearman(x: &[f64], y: &[f64]) -> f64 {
 /// rank correlation matrix of (x_1..x_d, y): `PRCC_j = -P_jy/sqrt(P_jj P_yy)`
 /// (Marino et al. 2008, J. Theor. Biol. 254).
 pub fn prcc(inputs: &[Vec<f64>], y: &[f64]) -> Vec<f64> {
-    let d = inputs.len();
-    let mut cols: Vec<Vec<f64>> = inputs.iter().map(|x| ranks(x)).collect();
-    cols.push(ranks(y));
+    let ranked: Vec<Vec<f64>> = inputs.iter().map(|x| ranks(x)).collect();
+    prcc_ranked(&ranked, &ranks(y))
+}
+
+/// [`prcc`] of inputs and output given as their ranks.
+pub fn prcc_ranked(input_ranks: &[Vec<f64>], y_ranks: &[f64]) -> Vec<f64> {
+    let d = input_ranks.len();
+    let mut cols: Vec<&[f64]> = input_ranks.iter().map(|x| x.as_slice()).collect();
+    cols.push(y_ranks);
     let m = d + 1;
     let mut c = nalgebra::DMatrix::<f64>::identity(m, m);
     for i in 0..m {
         for j in 0..i {
-            let r = pearson(&cols[i], &cols[j]);
+            let r = pearson(cols[i], cols[j]);
             c[(i, j)] = r;
             c[(j, i)] = r;
         }

@@ -6,8 +6,9 @@
 use crate::engine::plan::Plan;
 use crate::engine::row::Row;
 use crate::sampling::Method;
-use crate::stats::sensitivity::{prcc, sobol_indices, spearman, SobolIndices};
+use crate::stats::sensitivity::{pearson, prcc_ranked, ranks, sobol_indices, SobolIndices};
 use crate::stats::{self, PERCENTILES};
+use rayon::prelude::*;
 
 /// Bootstrap resamples for the Sobol intervals.
 pub const BOOTSTRAP: usize = 200;
@@ -90,7 +91,7 @@ pub fn compute(plan: &Plan, rows: &[Row]) -> Stats {
     let nodes = plan
         .model()
         .nodes()
-        .iter()
+        .par_iter()
         .enumerate()
         .map(|(k, node)| {
             let x: Vec<f64> = ok.iter().map(|r| r.peak_c[k]).collect();
@@ -141,30 +142,24 @@ pub fn compute(plan: &Plan, rows: &[Row]) -> Stats {
         })
         .collect();
     let d = plan.spec.uncertain.len();
-    let inputs: Vec<Vec<f64>> = (0..d).map(|j| ok.iter().map(|r| r.sampled[j]).collect()).collect();
-    let rank = (0..d)
-        .map(|j| {
-            (0..n_nodes)
-                .map(|k| {
-                    let y: Vec<f64> = ok.iter().map(|r| r.peak_c[k]).collect();
-                    if y.len() < d + 3 {
-                        return (f64::NAN, f64::NAN);
-                    }
-                    (spearman(&inputs[j], &y), f64::NAN)
-                })
-                .collect::<Vec<_>>()
-        })
-        .collect::<Vec<_>>();
-    // PRCC needs all inputs at once: one pass per node.
-    let mut rank = rank;
-    if ok.len() >= d + 3 && d > 0 {
-        for k in 0..n_nodes {
-            let y: Vec<f64> = ok.iter().map(|r| r.peak_c[k]).collect();
-            for (j, v) in prcc(&inputs, &y).into_iter().enumerate() {
-                rank[j][k].1 = v;
+    // Ranks once per input and per node (Spearman and PRCC are correlations
+    // of ranks), in parallel; the same numbers as ranking per pair.
+    let input_ranks: Vec<Vec<f64>> =
+        (0..d).into_par_iter().map(|j| ranks(&ok.iter().map(|r| r.sampled[j]).collect::<Vec<_>>())).collect();
+    let enough = ok.len() >= d + 3;
+    let per_node: Vec<Vec<(f64, f64)>> = (0..n_nodes)
+        .into_par_iter()
+        .map(|k| {
+            if !enough {
+                return vec![(f64::NAN, f64::NAN); d];
             }
-        }
-    }
+            let y = ranks(&ok.iter().map(|r| r.peak_c[k]).collect::<Vec<_>>());
+            let partial = if d > 0 { prcc_ranked(&input_ranks, &y) } else { Vec::new() };
+            (0..d).map(|j| (pearson(&input_ranks[j], &y), partial[j])).collect()
+        })
+        .collect();
+    // Per parameter, per node.
+    let rank: Vec<Vec<(f64, f64)>> = (0..d).map(|j| (0..n_nodes).map(|k| per_node[k][j]).collect()).collect();
     let (sobol, sobol_dropped) = if plan.spec.method == Method::Saltelli { saltelli(plan, rows) } else { (None, 0) };
     Stats {
         confidence: conf,
