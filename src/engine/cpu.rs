@@ -191,12 +191,6 @@ unsafe fn affine_steps_avx512(b: &mut Block, maps: &Maps, span: &Span) {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn affine_steps_avx2(b: &mut Block, maps: &Maps, span: &Span) {
-    affine_steps(b, maps, span)
-}
-
 /// Force the portable kernel (tests compare it bit for bit with AVX-512).
 pub static FORCE_PORTABLE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
@@ -214,19 +208,34 @@ pub fn simd_level() -> &'static str {
     "baseline"
 }
 
-fn dispatch_affine_steps(b: &mut Block, maps: &Maps, span: &Span) {
-    #[cfg(target_arch = "x86_64")]
-    if !FORCE_PORTABLE.load(std::sync::atomic::Ordering::Relaxed) {
-        if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU supports AVX-512F and FMA (checked just above).
-            return unsafe { affine_steps_avx512(b, maps, span) };
+/// The kernel for this CPU: the AVX-512 one, else the portable one compiled
+/// for AVX2, else the portable one (all give the same bits).
+macro_rules! dispatch {
+    ($avx512:expr, $avx2:expr, $portable:expr) => {{
+        #[cfg(target_arch = "x86_64")]
+        if !FORCE_PORTABLE.load(std::sync::atomic::Ordering::Relaxed) {
+            if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma") {
+                // SAFETY: the CPU supports AVX-512F and FMA (checked just above).
+                return unsafe { $avx512 };
+            }
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+                return unsafe { $avx2 };
+            }
         }
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU supports AVX2 and FMA (checked just above).
-            return unsafe { affine_steps_avx2(b, maps, span) };
-        }
-    }
+        $portable
+    }};
+}
+
+/// The portable kernel compiled for AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn affine_steps_avx2(b: &mut Block, maps: &Maps, span: &Span) {
     affine_steps(b, maps, span)
+}
+
+fn dispatch_affine_steps(b: &mut Block, maps: &Maps, span: &Span) {
+    dispatch!(affine_steps_avx512(b, maps, span), affine_steps_avx2(b, maps, span), affine_steps(b, maps, span))
 }
 
 /// The rayon CPU backend: blocks of [`LANES`] variants through the
@@ -253,62 +262,40 @@ impl Backend for CpuBackend {
     }
 }
 
+/// Step `i` of a ramp stretch, from `t` by `h`, on `n` nodes; `idx` is
+/// its global step index.
+struct RampStep {
+    i: usize,
+    t: f64,
+    h: f64,
+    n: usize,
+    idx: f64,
+    any_limit: bool,
+}
+
 /// One RK4 step of the block on a ramp and its tracking: the portable form,
 /// compiled again below for AVX-512 and AVX2 (separate multiplies and adds,
 /// so every instruction set gives the same bits).
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn ramp_step(b: &mut Block, rhs: &mut AffineLanes, i: usize, t: f64, h: f64, n: usize, idx: f64, any_limit: bool) {
-    rk4_lanes(rhs, i, t, h, n, &mut b.y);
-    track_lanes(&b.y, &mut b.peak, &mut b.peak_step, &mut b.cross, &b.limit, idx, any_limit);
+fn ramp_step(b: &mut Block, rhs: &mut AffineLanes, s: &RampStep) {
+    rk4_lanes(rhs, s.i, s.t, s.h, s.n, &mut b.y);
+    track_lanes(&b.y, &mut b.peak, &mut b.peak_step, &mut b.cross, &b.limit, s.idx, s.any_limit);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn ramp_step_avx512(
-    b: &mut Block,
-    rhs: &mut AffineLanes,
-    i: usize,
-    t: f64,
-    h: f64,
-    n: usize,
-    idx: f64,
-    any: bool,
-) {
-    ramp_step(b, rhs, i, t, h, n, idx, any)
+unsafe fn ramp_step_avx512(b: &mut Block, rhs: &mut AffineLanes, s: &RampStep) {
+    ramp_step(b, rhs, s)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn ramp_step_avx2(
-    b: &mut Block,
-    rhs: &mut AffineLanes,
-    i: usize,
-    t: f64,
-    h: f64,
-    n: usize,
-    idx: f64,
-    any: bool,
-) {
-    ramp_step(b, rhs, i, t, h, n, idx, any)
+unsafe fn ramp_step_avx2(b: &mut Block, rhs: &mut AffineLanes, s: &RampStep) {
+    ramp_step(b, rhs, s)
 }
 
-#[allow(clippy::too_many_arguments)]
-fn dispatch_ramp_step(b: &mut Block, rhs: &mut AffineLanes, i: usize, t: f64, h: f64, n: usize, idx: f64, any: bool) {
-    #[cfg(target_arch = "x86_64")]
-    if !FORCE_PORTABLE.load(std::sync::atomic::Ordering::Relaxed) {
-        if std::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU supports AVX-512F (checked just above).
-            return unsafe { ramp_step_avx512(b, rhs, i, t, h, n, idx, any) };
-        }
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe { ramp_step_avx2(b, rhs, i, t, h, n, idx, any) };
-        }
-    }
-    ramp_step(b, rhs, i, t, h, n, idx, any)
+fn dispatch_ramp_step(b: &mut Block, rhs: &mut AffineLanes, s: &RampStep) {
+    dispatch!(ramp_step_avx512(b, rhs, s), ramp_step_avx2(b, rhs, s), ramp_step(b, rhs, s))
 }
 
 /// The stage signals of every ramp of a job's grid, computed once for all
@@ -440,7 +427,8 @@ pub fn run_block(job: &ChunkJob, vars: &[usize], clock: &StepClock, ramps: &Ramp
             for i in 0..seg.steps {
                 let t = seg.t0 + seg.h * i as f64;
                 step_index += 1;
-                dispatch_ramp_step(&mut b, &mut rhs, i, t, seg.h, n, step_index as f64, any_limit);
+                let step = RampStep { i, t, h: seg.h, n, idx: step_index as f64, any_limit };
+                dispatch_ramp_step(&mut b, &mut rhs, &step);
                 if next_band < bt && job.band_steps[next_band] as u64 + 1 == step_index {
                     record(&b, &mut next_band, &mut bad_at, step_index);
                 }
