@@ -41,7 +41,7 @@ pub fn figures(plan: &Plan, rows: &[Row], s: &Stats, bands: &Bands) -> Result<Ve
         .collect();
     let band_items: Vec<Item> = panels.iter().map(Item::Lines).collect();
 
-    let ok: Vec<&Row> = rows.iter().filter(|r| r.failure.is_none()).collect();
+    let ok = crate::stats::sweep::pooled_rows(plan, rows);
     let hists: Vec<Bars> = nodes
         .iter()
         .enumerate()

@@ -57,6 +57,9 @@ td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}}th{{background:#e
         let _ = writeln!(h, "<tr><td>{}</td><td>{}</td></tr>", u.key, html_escape(&u.dist.to_toml()));
     }
     h.push_str("</table>\n");
+    if let Some(note) = crate::stats::sweep::pooled_note(plan) {
+        let _ = writeln!(h, "<p>{}</p>", html_escape(&note));
+    }
     for (title, name) in [
         ("Exceedance of the certification limits", "exceedance.csv"),
         ("Peak temperatures (C)", "summary.csv"),

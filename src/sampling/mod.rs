@@ -7,11 +7,13 @@
 //! Sobol points (Burley 2020, `sobol_burley`), indexed by `i`. So any thread
 //! count and any shard split give the same variants.
 //!
-//! Rank correlation is imposed with a Gaussian copula: normal scores
-//! `z = Phi^-1(u)` are mixed by the Cholesky factor of the normal
-//! correlation matrix `R_ij = 2 sin(pi rho_s / 6)` (the Pearson correlation
-//! of a bivariate normal whose Spearman correlation is `rho_s`), then
-//! mapped back with `Phi` and the marginal inverse CDFs.
+//! Rank correlation is imposed on Latin hypercubes by reordering their
+//! strata (Iman and Conover 1982, `iman_conover`), so every marginal keeps
+//! one point per stratum; on the other designs with a Gaussian copula:
+//! normal scores `z = Phi^-1(u)` are mixed by the Cholesky factor of the
+//! normal correlation matrix `R_ij = 2 sin(pi rho_s / 6)` (the Pearson
+//! correlation of a bivariate normal whose Spearman correlation is
+//! `rho_s`), then mapped back with `Phi` and the marginal inverse CDFs.
 
 use statrs::distribution::{ContinuousCDF, Normal};
 
@@ -207,22 +209,28 @@ impl Design {
     /// A design; `rank_corr` is a full d x d Spearman matrix or None. The
     /// matrix must be positive definite (checked by the sweep parser).
     pub fn new(method: Method, dims: usize, base: usize, seed: u64, rank_corr: Option<&[Vec<f64>]>) -> Design {
-        let lhs_perm = if method == Method::Lhs {
-            (0..dims)
-                .map(|j| {
-                    // Fisher-Yates with counter-based draws: deterministic in (seed, j, N).
-                    let mut p: Vec<u32> = (0..base as u32).collect();
-                    for i in (1..base).rev() {
-                        let r = (counter_uniform(seed, 1000 + j as u64, i as u64) * (i + 1) as f64) as usize;
-                        p.swap(i, r.min(i));
-                    }
-                    p
-                })
-                .collect()
-        } else {
-            Vec::new()
+        let shuffle = |stream: u64| {
+            // Fisher-Yates with counter-based draws: deterministic in (seed, stream, N).
+            let mut p: Vec<u32> = (0..base as u32).collect();
+            for i in (1..base).rev() {
+                let r = (counter_uniform(seed, stream, i as u64) * (i + 1) as f64) as usize;
+                p.swap(i, r.min(i));
+            }
+            p
         };
-        let chol = rank_corr.map(|r| cholesky(&normal_correlation(r)).expect("checked positive definite"));
+        let mut lhs_perm: Vec<Vec<u32>> =
+            if method == Method::Lhs { (0..dims).map(|j| shuffle(1000 + j as u64)).collect() } else { Vec::new() };
+        let mut chol = rank_corr.map(|r| cholesky(&normal_correlation(r)).expect("checked positive definite"));
+        if method == Method::Lhs {
+            if let Some(target) = &chol {
+                // A copula would move the points out of their strata: the
+                // rank correlation is induced by reordering instead.
+                if let Some(p) = iman_conover(base, dims, target, &|j| shuffle(3000 + j as u64)) {
+                    lhs_perm = p;
+                }
+                chol = None;
+            }
+        }
         Design { method, dims, base, seed, lhs_perm, chol }
     }
 
@@ -286,6 +294,62 @@ impl Design {
             }
         }
     }
+}
+
+/// Iman and Conover (1982): the order of each Latin-hypercube column that
+/// gives the columns the rank correlation whose normal-score correlation
+/// has the lower Cholesky factor `target`, every column keeping one point
+/// per stratum. Van der Waerden scores `Phi^-1(i / (N + 1))` in an
+/// independent random order per column (`order(j)`) are mixed to the
+/// target correlation (`T = S F^-T P^T`, with `F` the Cholesky factor of
+/// their own sample correlation, so it is matched exactly), and each
+/// column's strata are assigned in the ranks of its mixed scores. `None`
+/// when the scores' sample correlation is singular (fewer runs than
+/// inputs), where no reordering can impose a correlation.
+fn iman_conover(n: usize, d: usize, target: &[Vec<f64>], order: &dyn Fn(usize) -> Vec<u32>) -> Option<Vec<Vec<u32>>> {
+    let norm = std_normal();
+    let scores: Vec<f64> = (1..=n).map(|i| norm.inverse_cdf(i as f64 / (n + 1) as f64)).collect();
+    let s: Vec<Vec<f64>> = (0..d).map(|j| order(j).iter().map(|&r| scores[r as usize]).collect()).collect();
+    // Their sample correlation (the scores have mean zero and one variance).
+    let var: f64 = scores.iter().map(|v| v * v).sum();
+    let mut e = vec![vec![0.0; d]; d];
+    for a in 0..d {
+        for b in 0..=a {
+            let c = s[a].iter().zip(&s[b]).map(|(x, y)| x * y).sum::<f64>() / var;
+            e[a][b] = c;
+            e[b][a] = c;
+        }
+    }
+    let f = cholesky(&e)?;
+    // M = P F^-1 (lower triangular), applied to each run's score vector.
+    let mut finv = vec![vec![0.0; d]; d];
+    for c in 0..d {
+        for r in 0..d {
+            let mut v = if r == c { 1.0 } else { 0.0 };
+            for k in 0..r {
+                v -= f[r][k] * finv[k][c];
+            }
+            finv[r][c] = v / f[r][r];
+        }
+    }
+    let mut m = vec![vec![0.0; d]; d];
+    for r in 0..d {
+        for c in 0..d {
+            m[r][c] = (0..d).map(|k| target[r][k] * finv[k][c]).sum();
+        }
+    }
+    (0..d)
+        .map(|j| {
+            let t: Vec<f64> = (0..n).map(|i| (0..d).map(|c| m[j][c] * s[c][i]).sum()).collect();
+            let mut idx: Vec<u32> = (0..n as u32).collect();
+            idx.sort_by(|&a, &b| t[a as usize].total_cmp(&t[b as usize]).then(a.cmp(&b)));
+            let mut stratum = vec![0u32; n];
+            for (rank, &i) in idx.iter().enumerate() {
+                stratum[i as usize] = rank as u32;
+            }
+            Some(stratum)
+        })
+        .collect()
 }
 
 /// Pearson correlation of normal scores giving Spearman correlation
@@ -389,6 +453,32 @@ mod tests {
         let tn = Dist::TruncNormal { mean: 0.0, std: 1.0, min: -1.0, max: 1.0 };
         assert!(tn.quantile(1e-9) >= -1.0 && tn.quantile(1.0 - 1e-9) <= 1.0);
         assert!(tn.quantile(0.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn correlated_lhs_keeps_every_stratum_and_the_rank_correlation() {
+        let n = 10_000;
+        let r = vec![vec![1.0, 0.5, -0.3], vec![0.5, 1.0, 0.0], vec![-0.3, 0.0, 1.0]];
+        let d = Design::new(Method::Lhs, 3, n, 2026, Some(&r));
+        let pts: Vec<Vec<f64>> = (0..n).map(|i| d.point(i)).collect();
+        for j in 0..3 {
+            let mut seen = vec![false; n];
+            for p in &pts {
+                let s = (p[j] * n as f64) as usize;
+                assert!(!seen[s], "stratum {s} of dimension {j} hit twice");
+                seen[s] = true;
+            }
+        }
+        let col = |j: usize| pts.iter().map(|p| p[j]).collect::<Vec<_>>();
+        for (a, b) in [(0, 1), (0, 2), (1, 2)] {
+            let rho = crate::stats::sensitivity::spearman(&col(a), &col(b));
+            assert!((rho - r[a][b]).abs() < 0.02, "({a}, {b}): spearman {rho}, declared {}", r[a][b]);
+        }
+        // Too few runs to hold a correlation: still a Latin hypercube.
+        let small = Design::new(Method::Lhs, 3, 2, 1, Some(&r));
+        let mut s0: Vec<usize> = (0..2).map(|i| (small.point(i)[0] * 2.0) as usize).collect();
+        s0.sort();
+        assert_eq!(s0, [0, 1]);
     }
 
     #[test]

@@ -83,10 +83,33 @@ pub struct Stats {
     pub sobol_dropped: usize,
 }
 
+/// The rows the statistics of the peaks pool: every run that did not
+/// fail, except, in a Saltelli design, the `AB_j` runs, which share all
+/// but one coordinate with their `A` run and so are not independent
+/// draws; there the `A` and `B` runs (2N) are pooled, and the `AB_j` runs
+/// enter only the Sobol indices.
+pub fn pooled_rows<'a>(plan: &Plan, rows: &'a [Row]) -> Vec<&'a Row> {
+    let block = plan.spec.uncertain.len() + 2;
+    let saltelli = plan.spec.method == Method::Saltelli;
+    rows.iter().filter(|r| r.failure.is_none() && (!saltelli || (r.index as usize) % block < 2)).collect()
+}
+
+/// What the pooled statistics are computed from, for the files and the
+/// report: `None` where every successful run is pooled.
+pub fn pooled_note(plan: &Plan) -> Option<String> {
+    (plan.spec.method == Method::Saltelli).then(|| {
+        format!(
+            "Saltelli design: the statistics of the peaks (summary, exceedance, rank correlations, histograms) pool the {} independent runs of the A and B matrices; the {} AB runs, which share all but one coordinate with their A run, enter only the Sobol indices (the bands use every run).",
+            2 * plan.spec.samples,
+            plan.spec.samples * plan.spec.uncertain.len() as u64
+        )
+    })
+}
+
 /// Compute every statistic from the rows (failed rows excluded).
 pub fn compute(plan: &Plan, rows: &[Row]) -> Stats {
     let conf = plan.spec.confidence;
-    let ok: Vec<&Row> = rows.iter().filter(|r| r.failure.is_none()).collect();
+    let ok = pooled_rows(plan, rows);
     let n_nodes = plan.model().node_count();
     let nodes = plan
         .model()
@@ -165,8 +188,8 @@ pub fn compute(plan: &Plan, rows: &[Row]) -> Stats {
         confidence: conf,
         coverage: plan.spec.coverage,
         parameters: plan.spec.uncertain.iter().map(|u| u.key.clone()).collect(),
-        ok: ok.len(),
-        failed: rows.len() - ok.len(),
+        ok: rows.iter().filter(|r| r.failure.is_none()).count(),
+        failed: rows.iter().filter(|r| r.failure.is_some()).count(),
         nodes,
         exceedance,
         rank,
