@@ -313,6 +313,9 @@ fn cmd_run(
     if target.exists() && !opts.force {
         return Err(OutputError::Exists(target).into());
     }
+    if opts.force && !crate::io::folder::is_replaceable(&target) {
+        return Err(OutputError::NotResults(target).into());
+    }
     let planning = std::time::Instant::now();
     let plan = Plan::new(case, spec, shard)?;
     let plan_s = planning.elapsed().as_secs_f64();

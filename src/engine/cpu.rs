@@ -14,7 +14,7 @@
 //! equation is written here. Variants then advance in blocks of [`LANES`], structure of arrays,
 //! with loops the compiler vectorises across variants (AVX-512 or AVX2 where
 //! the CPU has them, chosen at run time). Stretches where the flow or
-//! pressure ramps use the reference RK4 step per variant.
+//! pressure ramps go through the vectorised RK4 of [`crate::engine::ramp`].
 
 use super::ramp::{rk4_lanes, AffineLanes, StageSignals};
 use super::{Backend, BackendError, ChunkJob, StepClock, VariantOutput, NEVER};
@@ -300,10 +300,10 @@ fn dispatch_ramp_step(b: &mut Block, rhs: &mut AffineLanes, s: &RampStep) {
 
 /// The stage signals of every ramp of a job's grid, computed once for all
 /// its blocks.
-pub struct Ramps(Vec<Option<StageSignals>>);
+pub struct Ramps<'a>(Vec<Option<StageSignals<'a>>>);
 
-impl Ramps {
-    pub fn new(job: &ChunkJob) -> Ramps {
+impl<'a> Ramps<'a> {
+    pub fn new(job: &ChunkJob<'a>) -> Ramps<'a> {
         Ramps(
             job.grid
                 .segments
@@ -316,7 +316,7 @@ impl Ramps {
         )
     }
 
-    fn of(&self, segment: usize) -> Option<&StageSignals> {
+    fn of(&self, segment: usize) -> Option<&StageSignals<'a>> {
         self.0.get(segment).and_then(|s| s.as_ref())
     }
 }

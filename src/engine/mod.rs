@@ -181,7 +181,7 @@ pub trait Backend: Send + Sync {
 }
 
 /// A scalar peak-and-crossing tracker for the paths that step one variant
-/// at a time (the reference backend and the CPU kernel's ramps).
+/// at a time (the reference backend).
 #[derive(Clone, Debug)]
 pub struct Tracker {
     pub peak: [f64; MAX_NODES],

@@ -9,7 +9,7 @@ use crate::input::InputError;
 use crate::integrate::{auto_step, TimeGrid};
 use crate::model::params::{to_kelvin, Params};
 use crate::model::{Affine, ModelKind};
-use crate::sampling::Design;
+use crate::sampling::{Design, Method};
 use rayon::prelude::*;
 use std::ops::Range;
 
@@ -71,9 +71,7 @@ impl Plan {
     /// against the parameter ranges up front; with an automatic step, the
     /// step is the same for every shard (the bound over all variants).
     pub fn new(case: Case, spec: SweepSpec, shard: Shard) -> Result<Plan, InputError> {
-        let design =
-            Design::new(spec.method, spec.uncertain.len(), spec.samples as usize, spec.seed, spec.rank_corr.as_deref());
-        let total = design.runs();
+        let total = spec.runs() as usize;
         if shard.n as usize > total {
             return Err(InputError::flag(
                 "--shard",
@@ -82,7 +80,10 @@ impl Plan {
         }
         let range = shard.range(total);
         let file = case.file.clone();
-        check_memory(&file, &spec, range.len())?;
+        check_memory(&file, &spec, range.len(), total)?;
+        let design =
+            Design::new(spec.method, spec.uncertain.len(), spec.samples as usize, spec.seed, spec.rank_corr.as_deref());
+        debug_assert_eq!(design.runs(), total);
         // Every draw in range, in parallel; the first bad one by index.
         let bad = (0..total).into_par_iter().find_first(|&i| {
             let p = variant_params(&case.params, &spec, &design, i);
@@ -185,17 +186,30 @@ fn available_memory() -> Option<u64> {
     Some(kb * 1024)
 }
 
-/// Refuse a shard whose rows would not fit in memory, saying how much it
-/// would need (the rows stay in memory for the statistics).
-fn check_memory(file: &str, spec: &SweepSpec, runs: usize) -> Result<(), InputError> {
-    let need = runs as u64 * row_bytes(spec) as u64 + (256 << 20);
+/// Bytes the design of `total` runs takes while it is built: a Latin
+/// hypercube keeps one stratum index per run and input (every shard builds
+/// the whole hypercube), and inducing a rank correlation needs scores,
+/// their order and the new strata besides.
+pub fn design_bytes(spec: &SweepSpec, total: usize) -> u64 {
+    let d = spec.uncertain.len() as u64;
+    match spec.method {
+        Method::Lhs if spec.rank_corr.is_some() => total as u64 * d * 20,
+        Method::Lhs => total as u64 * d * 4,
+        _ => 0,
+    }
+}
+
+/// Refuse a shard whose rows (and design) would not fit in memory, saying
+/// how much it would need (the rows stay in memory for the statistics).
+fn check_memory(file: &str, spec: &SweepSpec, runs: usize, total: usize) -> Result<(), InputError> {
+    let need = runs as u64 * row_bytes(spec) as u64 + design_bytes(spec, total) + (256 << 20);
     if let Some(avail) = available_memory() {
         if need > avail {
             return Err(InputError::new(
                 file,
                 "sweep.samples (or --samples)",
                 format!(
-                    "{runs} runs need about {:.1} GiB for their rows, more than the {:.1} GiB available; split the sweep with --shard K/N",
+                    "{runs} runs need about {:.1} GiB for their rows (and the design of all {total} runs), more than the {:.1} GiB available; split the sweep with --shard K/N",
                     need as f64 / (1u64 << 30) as f64,
                     avail as f64 / (1u64 << 30) as f64
                 ),

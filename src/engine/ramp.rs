@@ -19,26 +19,49 @@ use crate::model::schedule::{Schedule, Signals, NSIG};
 use crate::model::{Affine, MAX_NODES};
 
 /// The schedule's signals at the three stage times of every step of one
-/// stretch: the same for every variant, so computed once per job.
-pub struct StageSignals {
-    at: Vec<[Signals; 3]>,
-    /// Whether each signal takes more than one value on the stretch.
+/// stretch: the same for every variant, so computed once per job, unless
+/// the stretch is so long that the table would not be small
+/// ([`StageSignals::MAX_TABLE`] steps); then each block computes them as it
+/// goes (the same values).
+pub struct StageSignals<'a> {
+    schedule: &'a Schedule,
+    seg: Segment,
+    table: Option<Vec<[Signals; 3]>>,
+    /// Whether each signal takes more than one value on the stretch (all,
+    /// where there is no table).
     moving: [bool; NSIG],
 }
 
-impl StageSignals {
+impl<'a> StageSignals<'a> {
+    /// Most steps of a stretch whose stage signals are tabulated (168
+    /// bytes a step).
+    pub const MAX_TABLE: usize = 1 << 20;
+
     /// The stage signals of stretch `seg`, at the times the reference step
     /// uses (`t`, `t + h/2`, `t + h` with `t = t0 + i h`).
-    pub fn new(schedule: &Schedule, seg: &Segment) -> StageSignals {
-        let at: Vec<[Signals; 3]> = (0..seg.steps)
-            .map(|i| {
-                let t = seg.t0 + seg.h * i as f64;
-                [t, t + 0.5 * seg.h, t + seg.h].map(|ts| schedule.channels_on(seg.sched_seg, ts).signals())
-            })
-            .collect();
-        let first = at.first().map_or([0.0; NSIG], |s| s[0]);
-        let moving = std::array::from_fn(|k| at.iter().flatten().any(|s| s[k].to_bits() != first[k].to_bits()));
-        StageSignals { at, moving }
+    pub fn new(schedule: &'a Schedule, seg: &Segment) -> StageSignals<'a> {
+        let mut out = StageSignals { schedule, seg: *seg, table: None, moving: [true; NSIG] };
+        if seg.steps <= Self::MAX_TABLE {
+            let table: Vec<[Signals; 3]> = (0..seg.steps).map(|i| out.compute(i)).collect();
+            let first = table.first().map_or([0.0; NSIG], |s| s[0]);
+            out.moving = std::array::from_fn(|k| table.iter().flatten().any(|s| s[k].to_bits() != first[k].to_bits()));
+            out.table = Some(table);
+        }
+        out
+    }
+
+    fn compute(&self, i: usize) -> [Signals; 3] {
+        let (seg, t) = (&self.seg, self.seg.t0 + self.seg.h * i as f64);
+        [t, t + 0.5 * seg.h, t + seg.h].map(|ts| self.schedule.channels_on(seg.sched_seg, ts).signals())
+    }
+
+    /// The stage signals of step `i`.
+    #[inline(always)]
+    fn at(&self, i: usize) -> [Signals; 3] {
+        match &self.table {
+            Some(t) => t[i],
+            None => self.compute(i),
+        }
     }
 }
 
@@ -103,7 +126,7 @@ type LaneRow = (Option<usize>, Vec<(usize, usize)>);
 /// can be left out or kept alike; products of finite coefficients and a
 /// zero signal are zeros.
 pub struct AffineLanes<'a> {
-    signals: &'a StageSignals,
+    signals: &'a StageSignals<'a>,
     /// Each entry's range of terms.
     entries: Vec<std::ops::Range<usize>>,
     /// (signal, its coefficient in every lane), by entry, signals increasing.
@@ -126,7 +149,7 @@ impl<'a> AffineLanes<'a> {
 
     /// The right-hand side of `systems` (one per lane, one model) on a
     /// stretch whose stage signals are `signals`.
-    pub fn new(systems: &[&Affine; LANES], signals: &'a StageSignals) -> AffineLanes<'a> {
+    pub fn new(systems: &[&Affine; LANES], signals: &'a StageSignals<'a>) -> AffineLanes<'a> {
         let n = systems[0].n;
         let mut entries = Vec::new();
         let mut terms = Vec::new();
@@ -155,7 +178,8 @@ impl<'a> AffineLanes<'a> {
         let moving: Vec<usize> =
             (0..entries.len()).filter(|&e| terms[entries[e].clone()].iter().any(|(s, _)| signals.moving[*s])).collect();
         let mut stage: [Vec<Lanes>; 3] = std::array::from_fn(|_| vec![[0.0; LANES]; entries.len()]);
-        if let Some(first) = signals.at.first() {
+        if signals.seg.steps > 0 {
+            let first = signals.at(0);
             for st in stage.iter_mut() {
                 lane_matrix(&entries, &terms, &first[0], st, 0..entries.len());
             }
@@ -194,8 +218,8 @@ fn lane_matrix(
 impl LaneRhs for AffineLanes<'_> {
     #[inline(always)]
     fn begin_step(&mut self, i: usize, _t: f64, _h: f64) {
-        let sig = &self.signals.at[i];
-        for (st, s) in self.stage.iter_mut().zip(sig) {
+        let sig = self.signals.at(i);
+        for (st, s) in self.stage.iter_mut().zip(&sig) {
             lane_matrix(&self.entries, &self.terms, s, st, self.moving.iter().copied());
         }
     }

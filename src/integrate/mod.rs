@@ -597,15 +597,27 @@ pub fn check_step(aff: &Affine, schedule: &Schedule, t_end: f64, dt: f64) -> Res
 /// The automatic step: half the stability bound (so the fast oil modes are
 /// also resolved, not only kept bounded), rounded down to 1, 2 or 5 times a
 /// power of ten, and no longer than `cap`.
+///
+/// ```
+/// use eha_sweep::integrate::auto_step;
+/// assert_eq!(auto_step(0.4645, 10.0), 0.2);
+/// assert_eq!(auto_step(2.0, 10.0), 1.0);
+/// assert_eq!(auto_step(2.0 * (1.0 - 5e-13), 10.0), 1.0);
+/// assert_eq!(auto_step(100.0, 10.0), 10.0);
+/// ```
 pub fn auto_step(stable: f64, cap: f64) -> f64 {
     let target = (0.5 * stable).min(cap);
     if !target.is_finite() {
         return cap;
     }
-    let decade = 10f64.powf(target.log10().floor());
+    // The same relative tolerance for the decade as for its multiples, so
+    // that a target a hair below a power of ten gives that power (and the
+    // threshold test of `engine::plan::auto_step_over` agrees with this).
+    let tolerant = target * (1.0 + 1e-12);
+    let decade = 10f64.powf(tolerant.log10().floor());
     let mut best = decade;
     for m in [1.0, 2.0, 2.5, 5.0] {
-        if m * decade <= target * (1.0 + 1e-12) {
+        if m * decade <= tolerant {
             best = m * decade;
         }
     }

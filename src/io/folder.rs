@@ -12,6 +12,16 @@
 use std::fs::File;
 use std::path::{Path, PathBuf};
 
+/// Whether `--force` may replace `target`: it does not exist, or it is an
+/// empty folder or a results folder (one with a `manifest.json`). The
+/// working directory or any other folder with files in it is not.
+pub fn is_replaceable(target: &Path) -> bool {
+    if !target.is_dir() {
+        return true;
+    }
+    target.join("manifest.json").is_file() || std::fs::read_dir(target).is_ok_and(|mut d| d.next().is_none())
+}
+
 /// A results folder being written.
 pub struct OutputDir {
     target: PathBuf,
@@ -90,6 +100,11 @@ impl OutputDir {
         }
         if target.exists() && !force {
             return Err(OutputError::Exists(target.to_path_buf()));
+        }
+        // `--force` replaces a results folder, and nothing else: a folder
+        // without a manifest (the working directory, a home) is refused.
+        if force && !is_replaceable(target) {
+            return Err(OutputError::NotResults(target.to_path_buf()));
         }
         let name = target.file_name().and_then(|s| s.to_str()).unwrap_or("results").to_string();
         let parent = match target.parent() {
@@ -198,6 +213,8 @@ pub enum OutputError {
     Busy(PathBuf),
     #[error("{0}: is a file, not a folder; give --out a folder path")]
     NotAFolder(PathBuf),
+    #[error("{0}: exists, has files and is not an eha-sweep results folder (no manifest.json); --force replaces only results folders: give --out a new folder")]
+    NotResults(PathBuf),
     #[error("{0}: nothing to resume (no checkpoint); run without --resume")]
     NothingToResume(PathBuf),
     #[error("{0}: cannot write: {1}")]

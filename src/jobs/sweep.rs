@@ -424,7 +424,9 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
     let mut rows = Vec::with_capacity(plan.total_runs());
     let mut bands: Option<Bands> = None;
     for (d, _, _) in &shards {
-        let r = read_variants(&d.join("variants.csv"), plan.model(), &plan.spec).map_err(anyhow::Error::msg)?;
+        let path = d.join("variants.csv");
+        let r = read_variants(&path, plan.model(), &plan.spec)
+            .map_err(|e| InputError::new(&path.display().to_string(), "", format!("not this sweep's shard: {e}")))?;
         rows.extend(r);
         let mut f = std::fs::File::open(d.join("bands.bin")).with_context(|| format!("{}/bands.bin", d.display()))?;
         let b = Bands::read_from(&mut f).map_err(|e| anyhow::anyhow!("{}/bands.bin: {e}", d.display()))?;
@@ -434,7 +436,11 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
         }
     }
     if rows.iter().enumerate().any(|(i, r)| r.index != i as u64) || rows.len() != plan.total_runs() {
-        bail!("the shards' variants do not tile 0..{}: a shard folder is incomplete", plan.total_runs());
+        bail!(InputError::new(
+            "merge",
+            "shard",
+            format!("the shards' variants do not tile 0..{}: a shard folder is incomplete", plan.total_runs())
+        ));
     }
     let bands = bands.expect("at least one shard");
     dir.write("variants.csv", variants_csv(plan.model(), &plan.spec, &rows))?;

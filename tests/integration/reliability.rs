@@ -313,10 +313,35 @@ fn a_folder_being_written_is_refused_to_a_second_writer() {
     assert!(matches!(OutputDir::create(&target, false), Err(OutputError::Busy(_))));
     assert!(matches!(OutputDir::resumable(&target, true, false), Err(OutputError::Busy(_))));
     first.write("a.txt", "x").unwrap();
+    first.write("manifest.json", "{}").unwrap();
     first.commit().unwrap();
     // Released at commit: the folder now exists and needs --force.
     assert!(matches!(OutputDir::create(&target, false), Err(OutputError::Exists(_))));
     let again = OutputDir::create(&target, true).unwrap();
     drop(again);
     assert!(target.join("a.txt").exists(), "an uncommitted writer must not touch the folder");
+}
+
+/// `--force` replaces a results folder and nothing else: the working
+/// directory, or any folder with files but no manifest, is refused and
+/// left alone.
+#[test]
+fn force_never_replaces_a_folder_that_is_not_results() {
+    let dir = scratch();
+    std::fs::write(dir.path().join("keep.txt"), "mine").unwrap();
+    std::fs::create_dir(dir.path().join("notes")).unwrap();
+    std::fs::write(dir.path().join("notes/a.txt"), "mine too").unwrap();
+    let sweep = fixture("small-sweep.toml");
+    for out in [".", "notes"] {
+        let o = run_in(dir.path(), &["run", &sweep, "--out", out, "--force", "-q", "--samples", "4"]);
+        assert_eq!(o.status.code(), Some(2), "{out}: {}", stderr(&o));
+        assert!(stderr(&o).contains("is not an eha-sweep results folder"), "{out}: {}", stderr(&o));
+    }
+    assert_eq!(std::fs::read_to_string(dir.path().join("keep.txt")).unwrap(), "mine");
+    assert_eq!(std::fs::read_to_string(dir.path().join("notes/a.txt")).unwrap(), "mine too");
+    // A results folder is replaced, as before.
+    let o = run_in(dir.path(), &["run", &sweep, "--out", "r", "-q", "--samples", "4"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = run_in(dir.path(), &["run", &sweep, "--out", "r", "--force", "-q", "--samples", "5"]);
+    assert!(o.status.success(), "{}", stderr(&o));
 }
