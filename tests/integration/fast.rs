@@ -62,15 +62,21 @@ fn mission_with_ramps_matches_the_reference() {
     assert_close(&fast, &reference, 1e-9);
 }
 
-#[test]
-fn every_instruction_set_gives_the_same_bits() {
+/// The CPU backend on this CPU's instruction set and on the portable path
+/// give the same bits for `samples` variants of `file`.
+fn same_bits_on_every_instruction_set(file: &str, samples: u64) {
     use std::sync::atomic::Ordering;
-    let p = plan("tests/fixtures/small-sweep.toml", 16);
+    let p = plan(file, samples);
     let native = outputs(&p, &CpuBackend);
     eha_sweep::engine::cpu::FORCE_PORTABLE.store(true, Ordering::Relaxed);
     let portable = outputs(&p, &CpuBackend);
     eha_sweep::engine::cpu::FORCE_PORTABLE.store(false, Ordering::Relaxed);
-    assert_eq!(native, portable, "simd level {}", eha_sweep::engine::cpu::simd_level());
+    assert_eq!(native, portable, "{file}: simd level {}", eha_sweep::engine::cpu::simd_level());
+}
+
+#[test]
+fn every_instruction_set_gives_the_same_bits() {
+    same_bits_on_every_instruction_set("tests/fixtures/small-sweep.toml", 16);
 }
 
 #[test]
@@ -140,11 +146,6 @@ fn the_ramp_kernel_is_the_reference_to_the_bit() {
 
 #[test]
 fn every_instruction_set_gives_the_same_bits_on_a_mission() {
-    use std::sync::atomic::Ordering;
-    let p = plan("sweeps/certification-hot-day.toml", 9);
-    let native = outputs(&p, &CpuBackend);
-    eha_sweep::engine::cpu::FORCE_PORTABLE.store(true, Ordering::Relaxed);
-    let portable = outputs(&p, &CpuBackend);
-    eha_sweep::engine::cpu::FORCE_PORTABLE.store(false, Ordering::Relaxed);
-    assert_eq!(native, portable, "simd level {}", eha_sweep::engine::cpu::simd_level());
+    // The constant stretches and the ramps (both kernels).
+    same_bits_on_every_instruction_set("sweeps/certification-hot-day.toml", 9);
 }
