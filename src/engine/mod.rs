@@ -134,6 +134,12 @@ impl<'a> StepClock<'a> {
         }
     }
 
+    /// The step index of the first step that ends at or after time `t`
+    /// (the last step if none does).
+    pub fn step_at(&self, t: f64) -> u64 {
+        self.times.iter().position(|&s| s >= t).map_or(self.times.len(), |i| i + 1) as u64
+    }
+
     /// The time of a first crossing, `None` for [`NEVER`].
     pub fn crossing(&self, step: u32) -> Option<f64> {
         (step != NEVER).then(|| self.at(step as u64))
@@ -180,35 +186,24 @@ pub trait Backend: Send + Sync {
     }
 }
 
-/// A scalar peak-and-crossing tracker for the paths that step one variant
-/// at a time (the reference backend).
+/// First crossings of a job's limits, for the path that steps one variant
+/// at a time (the reference backend; its peaks are the integrator's own
+/// `Extremes`).
 #[derive(Clone, Debug)]
-pub struct Tracker {
-    pub peak: [f64; MAX_NODES],
-    /// Step index of each peak.
-    pub peak_step: [u64; MAX_NODES],
+pub struct Crossings {
     /// Step index of each limit's first crossing, or [`NEVER`].
-    pub cross: Vec<u32>,
+    pub step: Vec<u32>,
 }
 
-impl Tracker {
+impl Crossings {
     /// Start from the initial state.
-    pub fn start(n: usize, y0: &[f64; MAX_NODES], limits: &[(usize, f64)]) -> Tracker {
-        let mut peak = [0.0; MAX_NODES];
-        peak[..n].copy_from_slice(&y0[..n]);
-        let cross = limits.iter().map(|&(k, lim)| if y0[k] > lim { 0 } else { NEVER }).collect();
-        Tracker { peak, peak_step: [0; MAX_NODES], cross }
+    pub fn start(y0: &[f64; MAX_NODES], limits: &[(usize, f64)]) -> Crossings {
+        Crossings { step: limits.iter().map(|&(k, lim)| if y0[k] > lim { 0 } else { NEVER }).collect() }
     }
 
     /// Observe the state at the end of step index `step`.
-    pub fn observe(&mut self, n: usize, step: u64, y: &[f64; MAX_NODES], limits: &[(usize, f64)]) {
-        for k in 0..n {
-            if y[k] > self.peak[k] {
-                self.peak[k] = y[k];
-                self.peak_step[k] = step;
-            }
-        }
-        for (c, &(k, lim)) in self.cross.iter_mut().zip(limits) {
+    pub fn observe(&mut self, step: u64, y: &[f64; MAX_NODES], limits: &[(usize, f64)]) {
+        for (c, &(k, lim)) in self.step.iter_mut().zip(limits) {
             if *c == NEVER && y[k] > lim {
                 *c = step as u32;
             }

@@ -142,11 +142,6 @@ pub struct AffineLanes<'a> {
 }
 
 impl<'a> AffineLanes<'a> {
-    /// (matrix entries, terms) of the pattern, for diagnostics.
-    pub fn size(&self) -> (usize, usize) {
-        (self.entries.len(), self.terms.len())
-    }
-
     /// The right-hand side of `systems` (one per lane, one model) on a
     /// stretch whose stage signals are `signals`.
     pub fn new(systems: &[&Affine; LANES], signals: &'a StageSignals<'a>) -> AffineLanes<'a> {

@@ -2,7 +2,7 @@
 //! [`crate::integrate::integrate`], the same code `simulate` runs. It is the
 //! baseline of `bench` and the check of the fast kernels.
 
-use super::{Backend, BackendError, ChunkJob, StepClock, Tracker, VariantOutput};
+use super::{Backend, BackendError, ChunkJob, Crossings, StepClock, VariantOutput};
 use crate::integrate::integrate;
 use crate::model::MAX_NODES;
 use rayon::prelude::*;
@@ -19,33 +19,24 @@ pub fn run_one(job: &ChunkJob, clock: &StepClock, v: usize) -> VariantOutput {
     let mut bands = Vec::with_capacity((1 + job.band_steps.len()) * n);
     bands.extend(y0[..n].iter().map(|&x| x as f32));
     let mut next = 0;
-    let mut track = Tracker::start(n, &y0, job.limits);
+    let mut cross = Crossings::start(&y0, job.limits);
     let res = integrate(aff, job.schedule, job.grid, y0, |i, _, y| {
-        track.observe(n, i as u64 + 1, y, job.limits);
+        cross.observe(i as u64 + 1, y, job.limits);
         if next < job.band_steps.len() && job.band_steps[next] == i {
             bands.extend(y[..n].iter().map(|&x| x as f32));
             next += 1;
         }
     });
     match res {
-        Ok(e) => {
-            let mut t_peak = [0.0; MAX_NODES];
-            for k in 0..n {
-                t_peak[k] = clock.at(track.peak_step[k]);
-            }
-            VariantOutput {
-                peak: track.peak,
-                t_peak,
-                last: e.last,
-                cross: track.cross.iter().map(|&c| clock.crossing(c)).collect(),
-                bands,
-                failure: None,
-            }
-        }
-        Err(t) => {
-            let step = job.grid.step_times().iter().position(|&s| s >= t).map_or(job.grid.steps(), |i| i + 1);
-            VariantOutput::failed(job.limits.len(), clock.failure_time(step as u64))
-        }
+        Ok(e) => VariantOutput {
+            peak: e.peak,
+            t_peak: e.t_peak,
+            last: e.last,
+            cross: cross.step.iter().map(|&c| clock.crossing(c)).collect(),
+            bands,
+            failure: None,
+        },
+        Err(t) => VariantOutput::failed(job.limits.len(), clock.failure_time(clock.step_at(t))),
     }
 }
 

@@ -12,7 +12,7 @@
 //! sweep file is a valid case.
 
 use crate::input::{parse_toml, InputError, Section};
-use crate::integrate::{auto_step, is_stable_step, stable_step_below, stable_step_lower_bound, TimeGrid};
+use crate::integrate::{auto_step, is_stable_step, stable_step, stable_step_below, TimeGrid};
 use crate::model::params::{ParamViolation, Params, Range, SPECS};
 use crate::model::schedule::{Channels, Schedule, CHANNELS};
 use crate::model::{Affine, ModelKind};
@@ -211,19 +211,13 @@ impl Case {
 
     /// The largest stable RK4 step of the models this case runs for `p`.
     pub fn stable_step(&self, p: &Params) -> f64 {
-        self.stable_step_below(p, f64::INFINITY)
-    }
-
-    /// [`Case::stable_step`] if it is below `floor`, else some value at or
-    /// above `floor` ([`crate::integrate::stable_step_below`]).
-    pub fn stable_step_below(&self, p: &Params, floor: f64) -> f64 {
         let t_end = self.simulation.t_end_s;
-        let mut s = stable_step_below(&Affine::new(self.model, p), &self.schedule, t_end, floor);
-        if self.also_conventional() {
-            let c = Affine::new(ModelKind::Conventional, p);
-            s = s.min(stable_step_below(&c, &self.schedule, t_end, floor.min(s)));
+        let s = stable_step(&Affine::new(self.model, p), &self.schedule, t_end);
+        if !self.also_conventional() {
+            return s;
         }
-        s
+        // The conventional pump's step matters only where it is below the EHA's.
+        s.min(stable_step_below(&Affine::new(ModelKind::Conventional, p), &self.schedule, t_end, s))
     }
 
     /// Whether `h` is a stable RK4 step of the models this case runs for
@@ -233,16 +227,6 @@ impl Case {
         is_stable_step(&Affine::new(self.model, p), &self.schedule, t_end, h)
             && (!self.also_conventional()
                 || is_stable_step(&Affine::new(ModelKind::Conventional, p), &self.schedule, t_end, h))
-    }
-
-    /// A lower bound of [`Case::stable_step`] that needs no eigenvalue.
-    pub fn stable_step_lower_bound(&self, p: &Params) -> f64 {
-        let t_end = self.simulation.t_end_s;
-        let mut g = stable_step_lower_bound(&Affine::new(self.model, p), &self.schedule, t_end);
-        if self.also_conventional() {
-            g = g.min(stable_step_lower_bound(&Affine::new(ModelKind::Conventional, p), &self.schedule, t_end));
-        }
-        g
     }
 
     /// Whether `simulate` runs the conventional pump beside the EHA
