@@ -67,6 +67,13 @@ pub enum Failure {
     NonFinite { by_s: f64 },
     /// The user's step is above this variant's stability bound.
     UnstableStep { dt_s: f64, stable_s: f64 },
+    /// The oil law's leakage reached the pump's geometric flow
+    /// (`Q_d <= 0`) at time `at_s`.
+    Runaway { at_s: f64 },
+    /// The step is above the stability bound of the Jacobian at the state
+    /// the variant reached by time `at_s` (the oil law's Jacobian moves
+    /// with the temperatures).
+    UnstableState { dt_s: f64, stable_s: f64, at_s: f64 },
     /// Any other reason, as text (a failed row read back from a file).
     Other(String),
 }
@@ -78,6 +85,13 @@ impl fmt::Display for Failure {
             Failure::UnstableStep { dt_s, stable_s } => {
                 write!(f, "unstable step: dt {dt_s} s > largest stable step {stable_s:.4} s")
             }
+            Failure::Runaway { at_s } => {
+                write!(f, "runaway: the leakage reached the pump flow (Q_d <= 0) at t = {at_s} s")
+            }
+            Failure::UnstableState { dt_s, stable_s, at_s } => write!(
+                f,
+                "unstable step at the state of t = {at_s} s: dt {dt_s} s > largest stable step {stable_s:.4} s there"
+            ),
             Failure::Other(s) => f.write_str(s),
         }
     }

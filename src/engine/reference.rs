@@ -3,7 +3,7 @@
 //! baseline of `bench` and the check of the fast kernels.
 
 use super::{Backend, BackendError, ChunkJob, Crossings, StepClock, VariantOutput};
-use crate::integrate::integrate;
+use crate::integrate::{integrate, Halt};
 use crate::model::MAX_NODES;
 use rayon::prelude::*;
 
@@ -36,7 +36,10 @@ pub fn run_one(job: &ChunkJob, clock: &StepClock, v: usize) -> VariantOutput {
             bands,
             failure: None,
         },
-        Err(t) => VariantOutput::failed(job.limits.len(), clock.failure_time(clock.step_at(t))),
+        Err(Halt::NonFinite(t)) => VariantOutput::failed(job.limits.len(), clock.failure_time(clock.step_at(t))),
+        Err(Halt::Runaway(t)) => {
+            VariantOutput::failed(job.limits.len(), super::Failure::Runaway { at_s: clock.at(clock.step_at(t)) })
+        }
     }
 }
 

@@ -3,7 +3,7 @@
 //! rise times that the reproduction of the paper compares.
 
 use crate::input::case::Case;
-use crate::integrate::{integrate, steady_state, Extremes, TimeGrid};
+use crate::integrate::{integrate, steady_state, Extremes, Halt, TimeGrid};
 use crate::model::params::{to_celsius, to_kelvin};
 use crate::model::{Affine, ModelKind, MAX_NODES};
 
@@ -75,7 +75,13 @@ pub fn run_model(case: &Case, kind: ModelKind, grid: &TimeGrid) -> Result<Trace,
             next_sample += 1;
         }
     });
-    let extremes = result.map_err(|t| format!("the {kind:?} state became non-finite at t = {t} s"))?;
+    let extremes = result.map_err(|h| match h {
+        Halt::NonFinite(t) => format!("the {kind:?} state became non-finite at t = {t} s"),
+        Halt::Runaway(t) => format!(
+            "the {kind:?} model ran away at t = {t} s: the leakage reached the pump's geometric flow (Q_d <= 0) \
+             as the outlet oil thinned"
+        ),
+    })?;
     Ok(Trace {
         kind,
         time_s,

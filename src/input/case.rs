@@ -13,7 +13,7 @@
 
 use crate::input::{parse_toml, InputError, Section};
 use crate::integrate::{auto_step, is_stable_step, stable_step, stable_step_below, TimeGrid};
-use crate::model::params::{ParamViolation, Params, Range, SPECS};
+use crate::model::params::{is_optional, ParamViolation, Params, Range, SPECS};
 use crate::model::schedule::{Channels, Schedule, CHANNELS};
 use crate::model::{Affine, ModelKind};
 use std::path::{Path, PathBuf};
@@ -338,7 +338,7 @@ fn parse_params(sec: &Section) -> Result<Params, InputError> {
     for s in SPECS {
         let v = match sec.f64_opt(s.key)? {
             Some(v) => v,
-            None if s.key == "p_case" => continue,
+            None if is_optional(s.key) => continue,
             None => return Err(sec.err(s.key, format!("missing; {} in {} is required", s.meaning, s.unit))),
         };
         if !s.range.contains(v) {
@@ -348,6 +348,9 @@ fn parse_params(sec: &Section) -> Result<Params, InputError> {
     }
     if p.p_case.is_nan() {
         p.p_case = p.p_low;
+    }
+    if p.has_oil_law() && p.n_film.is_nan() {
+        p.n_film = 0.0;
     }
     p.validate().map_err(|v| sec.err(v.key, format!("{}: must be {}", v.value, v.allowed)))?;
     Ok(p)

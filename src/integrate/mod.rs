@@ -143,13 +143,46 @@ fn matrix_at(aff: &Affine, schedule: &Schedule, seg: usize, t: f64) -> Matrix {
     aff.eval(&schedule.channels_on(seg, t).signals())
 }
 
-/// One classic RK4 step of `dT/dt = A(t) T + b(t)` from `t` to `t + h`.
+/// One classic RK4 step of `dT/dt = A(t) T + b(t)` from `t` to `t + h`
+/// (of `dT/dt = f(t, T)` where the oil follows a viscosity law).
 pub fn rk4_step(aff: &Affine, schedule: &Schedule, seg: usize, t: f64, h: f64, y: &mut [f64; MAX_NODES]) {
     let n = aff.n;
+    if !aff.is_affine() {
+        let [s0, sm, s1] = [t, t + 0.5 * h, t + h].map(|ts| schedule.channels_on(seg, ts).signals());
+        return rk4_step_rhs(n, h, y, |st, x| aff.rhs([&s0, &sm, &s1][st], x));
+    }
     let a0 = matrix_at(aff, schedule, seg, t);
     let am = matrix_at(aff, schedule, seg, t + 0.5 * h);
     let a1 = matrix_at(aff, schedule, seg, t + h);
     rk4_step_matrices(&a0, &am, &a1, n, h, y);
+}
+
+/// One classic RK4 step of a right-hand side given at the stages (0: the
+/// start, 1: the middle, 2: the end), in the order of operations of
+/// [`rk4_step_matrices`] (and of the CPU kernel's `rk4_lanes`).
+pub fn rk4_step_rhs(
+    n: usize,
+    h: f64,
+    y: &mut [f64; MAX_NODES],
+    f: impl Fn(usize, &[f64; MAX_NODES]) -> [f64; MAX_NODES],
+) {
+    let k1 = f(0, y);
+    let mut tmp = [0.0; MAX_NODES];
+    for k in 0..n {
+        tmp[k] = y[k] + 0.5 * h * k1[k];
+    }
+    let k2 = f(1, &tmp);
+    for k in 0..n {
+        tmp[k] = y[k] + 0.5 * h * k2[k];
+    }
+    let k3 = f(1, &tmp);
+    for k in 0..n {
+        tmp[k] = y[k] + h * k3[k];
+    }
+    let k4 = f(2, &tmp);
+    for k in 0..n {
+        y[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k]);
+    }
 }
 
 /// One RK4 step given the effective matrices at the start, middle and end.
@@ -270,20 +303,29 @@ pub fn exact_map(aff: &Affine, schedule: &Schedule, seg: &Segment) -> StepMap {
     out
 }
 
+/// Why an integration stopped before the horizon.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Halt {
+    /// The state stopped being finite at the end of the step at this time (s).
+    NonFinite(f64),
+    /// The leakage reached the pump's geometric flow (`Q_d <= 0`, the oil
+    /// law's runaway) at the end of the step at this time (s).
+    Runaway(f64),
+}
+
 /// Integrate from `y0` over the grid, calling `observe(step_index, t, y)`
-/// after every step. Returns the extremes, or the time the state stopped
-/// being finite.
+/// after every step. Returns the extremes, or why and when it stopped.
 pub fn integrate<F: FnMut(usize, f64, &[f64; MAX_NODES])>(
     aff: &Affine,
     schedule: &Schedule,
     grid: &TimeGrid,
     y0: [f64; MAX_NODES],
     mut observe: F,
-) -> Result<Extremes, f64> {
+) -> Result<Extremes, Halt> {
     let n = aff.n;
     let mut y = y0;
     let mut ext = Extremes::start(&y0);
-    let constant = schedule.is_constant();
+    let constant = schedule.is_constant() && aff.is_affine();
     let a_const = if constant { Some(aff.eval(&schedule.channels(0.0).signals())) } else { None };
     let mut index = 0;
     for seg in &grid.segments {
@@ -298,7 +340,10 @@ pub fn integrate<F: FnMut(usize, f64, &[f64; MAX_NODES])>(
             // The same formula as `TimeGrid::step_times` (and the GPU's).
             let t1 = seg.t0 + seg.h * (i + 1) as f64;
             if !y[..n].iter().all(|v| v.is_finite()) {
-                return Err(t1);
+                return Err(Halt::NonFinite(t1));
+            }
+            if aff.oil.as_ref().is_some_and(|o| o.runaway(&y)) {
+                return Err(Halt::Runaway(t1));
             }
             ext.observe(n, t1, &y);
             observe(index, t1, &y);
@@ -370,6 +415,11 @@ pub fn stable_step_matrix(a: &Matrix, n: usize) -> f64 {
 /// `t_end` where a stability bound is evaluated. Only the flow, pressure
 /// and ramp channels enter the matrix (the others shift the constant term),
 /// so points that share them give one matrix.
+///
+/// Where the oil follows a viscosity law the Jacobian depends on the state
+/// too: at each such point it is taken at the uniform states of
+/// [`oil_probe_temperatures`] (the bound of a plan; a run re-checks the
+/// states it visits, [`check_state_step`]).
 fn probe_matrices(aff: &Affine, schedule: &Schedule, t_end: f64) -> Vec<Matrix> {
     let mut seen: Vec<[u64; 3]> = Vec::new();
     let mut out = Vec::new();
@@ -377,10 +427,56 @@ fn probe_matrices(aff: &Affine, schedule: &Schedule, t_end: f64) -> Vec<Matrix> 
         let key = [ch.omega_frac.to_bits(), ch.p_high_frac.to_bits(), ch.dp_frac_dt.to_bits()];
         if !seen.contains(&key) {
             seen.push(key);
-            out.push(aff.eval(&ch.signals()));
+            match &aff.oil {
+                None => out.push(aff.eval(&ch.signals())),
+                Some(oil) => {
+                    let s = ch.signals();
+                    for t in oil_probe_temperatures(oil) {
+                        out.push(aff.jacobian(&s, &[t; MAX_NODES]));
+                    }
+                }
+            }
         }
     }
     out
+}
+
+/// Span of the uniform probe states above the initial temperature (K).
+pub const OIL_PROBE_SPAN_K: f64 = 200.0;
+
+/// The uniform temperatures (K) at which a plan bounds the step of a
+/// system whose oil follows a law: from the initial temperature up by
+/// 20 K steps to [`OIL_PROBE_SPAN_K`] above it, and no hotter than the
+/// runaway temperature (where the variant fails anyway).
+pub fn oil_probe_temperatures(oil: &crate::model::oil::OilTerms) -> Vec<f64> {
+    let top = (oil.t0_k + OIL_PROBE_SPAN_K).min(oil.runaway_k - 1e-3);
+    let mut out = vec![oil.t0_k];
+    let mut t = oil.t0_k + 20.0;
+    while t < top {
+        out.push(t);
+        t += 20.0;
+    }
+    if top > oil.t0_k {
+        out.push(top);
+    }
+    out
+}
+
+/// For a system whose oil follows a law: whether `h` is a stable RK4 step
+/// of its Jacobian at state `y` and signals `s` (Gershgorin's bound first,
+/// the eigenvalues only where it does not clear `h`); `Err` is the largest
+/// stable step there.
+pub fn check_state_step(aff: &Affine, s: &crate::model::schedule::Signals, y: &[f64], h: f64) -> Result<(), f64> {
+    let j = aff.jacobian(s, y);
+    let (g, x) = gershgorin(&j, aff.n);
+    if g >= h || x.is_some_and(|x| step_map_contracts(&j, aff.n, h, &x)) {
+        return Ok(());
+    }
+    let ev = eigenvalues(&j, aff.n);
+    if ev.iter().any(|&l| l.re < 0.0 && rk4_amplification_sq(l * h) > 1.0 + 1e-12) {
+        return Err(stable_step_matrix(&j, aff.n));
+    }
+    Ok(())
 }
 
 /// The radius of a disk `|z + c| <= c` inside RK4's stability region: the

@@ -86,9 +86,14 @@ pub struct Manifest {
     pub wall_time_s: f64,
 }
 
-/// Every resolved parameter under its MODEL.md name, in file units.
+/// Every resolved parameter under its MODEL.md name, in file units (the
+/// oil law's only where the case has one).
 pub fn parameters(p: &Params) -> BTreeMap<String, f64> {
-    SPECS.iter().map(|s| (s.key.to_string(), p.get(s.key).expect("a key of the table"))).collect()
+    SPECS
+        .iter()
+        .map(|s| (s.key.to_string(), p.get(s.key).expect("a key of the table")))
+        .filter(|(_, v)| !v.is_nan())
+        .collect()
 }
 
 impl Manifest {

@@ -12,9 +12,11 @@
 //! the steady-state solve and the GPU shader all consume [`Affine`] and know
 //! no physics.
 
+pub mod oil;
 pub mod params;
 pub mod schedule;
 
+use crate::model::oil::{OilGroup, OilTerms, Scale, Viscosity};
 use crate::model::params::{to_kelvin, Params};
 use crate::model::schedule::{sig, Channels, Signals, NSIG};
 
@@ -133,6 +135,10 @@ pub struct Affine {
     pub coef: [[[f64; COLS]; MAX_NODES]; NSIG],
     /// Heat capacity of each node (J/K).
     pub capacity: [f64; MAX_NODES],
+    /// The terms that follow the oil's viscosity, where the case names a
+    /// viscosity law ([`crate::model::oil`]); `coef` is then the part at
+    /// constant properties.
+    pub oil: Option<Box<OilTerms>>,
 }
 
 /// An effective system `dT/dt = a[.., ..n] T + a[.., MAX_NODES]` at one time.
@@ -168,7 +174,12 @@ pub struct Flow {
     pub from: Option<usize>,
     pub to: Option<usize>,
     pub q: f64,
+    /// The group of terms it belongs to (0: constant; see [`oil`]): the
+    /// flows of a group balance on their own, whatever its factor.
+    pub group: usize,
 }
+
+type Coefs = [[[f64; COLS]; MAX_NODES]; NSIG];
 
 /// Accumulates the node equations in watts, then divides by the capacities;
 /// records every flow it is given, so that mass balance can be checked on
@@ -176,7 +187,15 @@ pub struct Flow {
 struct Assembler<'a> {
     p: &'a Params,
     n: usize,
-    w: [[[f64; COLS]; MAX_NODES]; NSIG],
+    /// Whether the oil follows a viscosity law (else every term is in
+    /// group 0, in the order of the constant-property model).
+    law: bool,
+    /// The terms of each group (0: constant properties), in watts.
+    w: Vec<Coefs>,
+    /// Each group's node and scale, from group 1.
+    groups: Vec<(usize, Scale)>,
+    /// The group terms are written to.
+    g: usize,
     /// Heat capacity of each node (J/K).
     capacity: [f64; MAX_NODES],
     flows: Vec<Flow>,
@@ -192,7 +211,73 @@ struct PumpNodes {
 
 impl Assembler<'_> {
     fn new(p: &Params, n: usize) -> Assembler<'_> {
-        Assembler { p, n, w: [[[0.0; COLS]; MAX_NODES]; NSIG], capacity: [0.0; MAX_NODES], flows: Vec::new() }
+        Assembler {
+            p,
+            n,
+            law: p.has_oil_law(),
+            w: vec![[[[0.0; COLS]; MAX_NODES]; NSIG]],
+            groups: Vec::new(),
+            g: 0,
+            capacity: [0.0; MAX_NODES],
+            flows: Vec::new(),
+        }
+    }
+
+    /// Write the next terms to the group scaled by `scale` of node
+    /// `node`'s ratio (group 0 where the oil is constant, or a film group
+    /// whose exponent is 0).
+    fn scaled(&mut self, node: usize, scale: Scale) {
+        if !self.law || (scale == Scale::Film && self.p.n_film == 0.0) {
+            self.g = 0;
+            return;
+        }
+        self.g = match self.groups.iter().position(|&x| x == (node, scale)) {
+            Some(i) => i + 1,
+            None => {
+                self.groups.push((node, scale));
+                self.w.push([[[0.0; COLS]; MAX_NODES]; NSIG]);
+                self.groups.len()
+            }
+        };
+    }
+
+    /// Write the next terms to group 0 (constant properties).
+    fn constant(&mut self) {
+        self.g = 0;
+    }
+
+    /// The delivered flow `Q_d = Q - r(T_p) (Q_el + Q_il)` from `j` into
+    /// `k`: one flow where the oil is constant, else the geometric flow and
+    /// the leakage's share, scaled by the outlet's ratio.
+    fn delivered(&mut self, f: &Flows, outlet: usize, j: usize, k: usize, dp_wp: f64, dp_w: f64) {
+        if !self.law {
+            return self.flow(j, k, f.q_d, dp_wp, dp_w);
+        }
+        self.flow(j, k, f.q, dp_wp, dp_w);
+        self.scaled(outlet, Scale::Leakage);
+        self.flow(j, k, -(f.q_el + f.q_il), dp_wp, dp_w);
+        self.constant();
+    }
+
+    /// The share `1 - f_visc` of a mechanical-loss term in group 0 and the
+    /// share `f_visc` scaled by `1/r(T_l)` (one term where the oil is
+    /// constant).
+    fn loss(&mut self, leakage: usize, k: usize, qx: f64) {
+        if !self.law {
+            return self.q_dp(k, qx, sig::WP, sig::W);
+        }
+        let fv = self.p.f_visc;
+        self.q_dp(k, qx * (1.0 - fv), sig::WP, sig::W);
+        self.scaled(leakage, Scale::Viscous);
+        self.q_dp(k, qx * fv, sig::WP, sig::W);
+        self.constant();
+    }
+
+    /// Conduction through an oil-side film, scaled by `r(T_oil)^n_film`.
+    fn film(&mut self, oil: usize, wall: usize, g: f64) {
+        self.scaled(oil, Scale::Film);
+        self.conduct(oil, wall, g);
+        self.constant();
     }
 
     /// Node `k` is an oil volume `v` (m^3).
@@ -206,11 +291,11 @@ impl Assembler<'_> {
     }
 
     fn a(&mut self, s: usize, row: usize, col: usize, v: f64) {
-        self.w[s][row][col] += v;
+        self.w[self.g][s][row][col] += v;
     }
 
     fn b(&mut self, s: usize, row: usize, v: f64) {
-        self.w[s][row][MAX_NODES] += v;
+        self.w[self.g][s][row][MAX_NODES] += v;
     }
 
     /// The flow term of seed Eq. 2 for a flow `Q_x = qx*w(t)` from node `j`
@@ -226,7 +311,7 @@ impl Assembler<'_> {
     /// The same flow leaves `k` at `T_k` (its outflow is implied; where it
     /// goes is recorded by the next node's inflow, or by [`Self::drain`]).
     fn flow(&mut self, j: usize, k: usize, qx: f64, dp_wp: f64, dp_w: f64) {
-        self.flows.push(Flow { from: Some(j), to: Some(k), q: qx });
+        self.flows.push(Flow { from: Some(j), to: Some(k), q: qx, group: self.g });
         let p = self.p;
         let g = p.rho * qx * p.c_p; // W/K per unit w
         self.a(sig::W, k, j, g);
@@ -242,7 +327,7 @@ impl Assembler<'_> {
     /// Supply from a reservoir at a fixed temperature (the conventional
     /// pump's tank): `rho*Q_x*c_p*(T_src - T_k)`, no pressure drop.
     fn supply(&mut self, k: usize, qx: f64, t_src_k: f64) {
-        self.flows.push(Flow { from: None, to: Some(k), q: qx });
+        self.flows.push(Flow { from: None, to: Some(k), q: qx, group: self.g });
         let g = self.p.rho * qx * self.p.c_p;
         self.a(sig::W, k, k, -g);
         self.b(sig::W, k, g * t_src_k);
@@ -252,7 +337,7 @@ impl Assembler<'_> {
     /// it). Its heat is already in `k`'s inflow terms; it is recorded for
     /// the mass balance only.
     fn drain(&mut self, k: usize, qx: f64) {
-        self.flows.push(Flow { from: Some(k), to: None, q: qx });
+        self.flows.push(Flow { from: Some(k), to: None, q: qx, group: self.g });
     }
 
     /// Conduction `G*(T_b - T_a)` into `a` and its opposite into `b`.
@@ -301,30 +386,50 @@ impl Assembler<'_> {
                                          // share of the mechanical loss.
         self.flow(at.inlet, at.outlet, f.q, -1.0, pl);
         self.q_dp(at.outlet, f.q, sig::WP, sig::W);
-        self.q_dp(at.outlet, f.q * loss * (1.0 - p.f_dry), sig::WP, sig::W);
+        self.loss(at.leakage, at.outlet, f.q * loss * (1.0 - p.f_dry));
         self.compression(at.outlet, p.V_p, 1.0);
 
         // Leakage (case drain): external leakage throttled p_high -> p_case,
         // cooled by the pump shell.
+        self.scaled(at.outlet, Scale::Leakage);
         self.flow(at.outlet, at.leakage, f.q_el, 1.0, -pc);
-        self.conduct(at.leakage, at.shell, p.k_fwp * p.A_fwp);
+        self.constant();
+        self.film(at.leakage, at.shell, p.k_fwp * p.A_fwp);
 
         // Pump shell: dry-friction share of the loss, loss to air.
-        self.q_dp(at.shell, f.q * loss * p.f_dry, sig::WP, sig::W);
+        self.loss(at.leakage, at.shell, f.q * loss * p.f_dry);
         self.ambient(at.shell, p.k_wpa * p.A_wpa);
     }
 
     fn finish(self, kind: ModelKind) -> (Affine, Vec<Flow>) {
         let capacity = self.capacity;
-        let mut coef = self.w;
-        for s in coef.iter_mut() {
-            for (k, row) in s.iter_mut().enumerate().take(self.n) {
-                for c in row.iter_mut() {
-                    *c /= capacity[k];
+        let mut parts = self.w;
+        for coef in parts.iter_mut() {
+            for s in coef.iter_mut() {
+                for (k, row) in s.iter_mut().enumerate().take(self.n) {
+                    for c in row.iter_mut() {
+                        *c /= capacity[k];
+                    }
                 }
             }
         }
-        (Affine { kind, n: self.n, coef, capacity }, self.flows)
+        let system = |coef| Affine { kind, n: self.n, coef, capacity, oil: None };
+        let mut parts = parts.into_iter();
+        let mut aff = system(parts.next().expect("group 0"));
+        if let Some(law) = Viscosity::of(self.p) {
+            let groups = self
+                .groups
+                .iter()
+                .zip(parts)
+                .map(|(&(node, scale), coef)| OilGroup { node, scale, sys: system(coef) })
+                .collect();
+            let outlet = kind.outlet();
+            // r(T) (1 - eta_v) = 1 where nu(T) = nu_ref (1 - eta_v).
+            let runaway_k = law.temperature_of(law.nu_ref * (1.0 - self.p.eta_v));
+            let t0_k = to_kelvin(self.p.T_0);
+            aff.oil = Some(Box::new(OilTerms { law, n_film: self.p.n_film, groups, runaway_k, outlet, t0_k }));
+        }
+        (aff, self.flows)
     }
 }
 
@@ -379,7 +484,25 @@ impl Affine {
 
     /// `dT/dt` at state `t` (kelvin) and signals `s`.
     pub fn rhs(&self, s: &Signals, t: &[f64]) -> [f64; MAX_NODES] {
-        apply(&self.eval(s), self.n, t)
+        match &self.oil {
+            None => apply(&self.eval(s), self.n, t),
+            Some(oil) => oil::rhs(self, oil, s, t),
+        }
+    }
+
+    /// The Jacobian `d(dT/dt)/dT` at state `t` and signals `s` (its
+    /// constant column zero where the oil follows a law): the effective
+    /// matrix itself where the oil is constant.
+    pub fn jacobian(&self, s: &Signals, t: &[f64]) -> Matrix {
+        match &self.oil {
+            None => self.eval(s),
+            Some(oil) => oil::jacobian(self, oil, s, t),
+        }
+    }
+
+    /// Whether the system is affine in the temperatures (constant oil).
+    pub fn is_affine(&self) -> bool {
+        self.oil.is_none()
     }
 
     /// The same system for the rise `u = T - t_ref` above a reference
@@ -391,6 +514,11 @@ impl Affine {
             for k in 0..self.n {
                 let row_sum: f64 = self.coef[s][k][..self.n].iter().sum();
                 out.coef[s][k][MAX_NODES] += row_sum * t_ref;
+            }
+        }
+        if let Some(oil) = &mut out.oil {
+            for g in oil.groups.iter_mut() {
+                g.sys = g.sys.shifted(t_ref);
             }
         }
         out
@@ -424,24 +552,35 @@ fn build_eha(p: &Params) -> (Affine, Vec<Flow>) {
     // Pump inlet: return from the cylinder (at p_low, its pressure drop is
     // counted in the cylinder), internal leakage from the outlet, boost
     // flow from the accumulator (both at p_low).
-    m.flow(CYL, INLET, f.q_d, 0.0, 0.0);
+    m.delivered(&f, OUTLET, CYL, INLET, 0.0, 0.0);
+    m.scaled(OUTLET, Scale::Leakage);
     m.flow(OUTLET, INLET, f.q_il, 1.0, -pl);
     m.flow(ACC, INLET, f.q_el, 0.0, 0.0);
+    m.constant();
     m.compression(INLET, p.V_i, 0.0); // p_low is not scheduled
 
     m.pump(&f, &PumpNodes { inlet: INLET, outlet: OUTLET, leakage: LEAKAGE, shell: PUMP_SHELL });
 
     // Accumulator: case drain p_case -> p_low, its shell.
+    m.scaled(OUTLET, Scale::Leakage);
     m.flow(LEAKAGE, ACC, f.q_el, 0.0, pc - pl);
-    m.conduct(ACC, ACC_SHELL, p.k_fwa * p.A_fwa);
+    m.constant();
+    m.film(ACC, ACC_SHELL, p.k_fwa * p.A_fwa);
     m.ambient(ACC_SHELL, p.k_waa * p.A_waa);
 
     // Cylinder: delivered flow p_high -> p_low, a share phi of its
     // hydraulic power Q_d*dp leaves as work on the load.
-    m.flow(OUTLET, CYL, f.q_d, 1.0, -pl);
-    m.q_dp(CYL, -p.phi * f.q_d, sig::FWP, sig::FW);
+    m.delivered(&f, OUTLET, OUTLET, CYL, 1.0, -pl);
+    if m.law {
+        m.q_dp(CYL, -p.phi * f.q, sig::FWP, sig::FW);
+        m.scaled(OUTLET, Scale::Leakage);
+        m.q_dp(CYL, p.phi * (f.q_el + f.q_il), sig::FWP, sig::FW);
+        m.constant();
+    } else {
+        m.q_dp(CYL, -p.phi * f.q_d, sig::FWP, sig::FW);
+    }
     m.compression(CYL, p.V_c, 0.5); // (dp_high + dp_low)/(2 dt)
-    m.conduct(CYL, CYL_SHELL, p.k_fwc * p.A_fwc);
+    m.film(CYL, CYL_SHELL, p.k_fwc * p.A_fwc);
     m.ambient(CYL_SHELL, p.k_wca * p.A_wca);
     m.finish(ModelKind::Eha)
 }
@@ -455,12 +594,29 @@ fn build_conventional(p: &Params) -> (Affine, Vec<Flow>) {
     let mut m = Assembler::new(p, CONVENTIONAL_NODES.len());
 
     // Pump inlet: internal leakage from the outlet, the rest from the tank.
+    m.scaled(OUTLET, Scale::Leakage);
     m.flow(OUTLET, INLET, f.q_il, 1.0, -p.p_low);
-    m.supply(INLET, f.q - f.q_il, to_kelvin(p.T_in));
+    m.constant();
+    if m.law {
+        m.supply(INLET, f.q, to_kelvin(p.T_in));
+        m.scaled(OUTLET, Scale::Leakage);
+        m.supply(INLET, -f.q_il, to_kelvin(p.T_in));
+        m.constant();
+    } else {
+        m.supply(INLET, f.q - f.q_il, to_kelvin(p.T_in));
+    }
 
     m.pump(&f, &PumpNodes { inlet: INLET, outlet: OUTLET, leakage: LEAKAGE, shell: SHELL });
-    m.drain(OUTLET, f.q_d); // delivered to the circuit
-    m.drain(LEAKAGE, f.q_el); // case drain to the tank
+    if m.law {
+        m.drain(OUTLET, f.q);
+        m.scaled(OUTLET, Scale::Leakage);
+        m.drain(OUTLET, -(f.q_el + f.q_il));
+        m.drain(LEAKAGE, f.q_el); // case drain to the tank
+        m.constant();
+    } else {
+        m.drain(OUTLET, f.q_d); // delivered to the circuit
+        m.drain(LEAKAGE, f.q_el); // case drain to the tank
+    }
     m.finish(ModelKind::Conventional)
 }
 

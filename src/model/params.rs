@@ -152,6 +152,29 @@ params! {
     T_a: "C", Celsius, "ambient temperature";
     T_in: "C", Celsius, "tank temperature (conventional pump)";
     T_0: "C", Celsius, "initial temperature of every node";
+    T_ref: "C", Celsius, "temperature at which eta_v and eta_hm hold (oil law)";
+    T_nu1: "C", Celsius, "temperature of the first viscosity point (oil law)";
+    nu_1: "mm^2/s", Positive, "kinematic viscosity at T_nu1 (oil law)";
+    T_nu2: "C", Celsius, "temperature of the second viscosity point (oil law)";
+    nu_2: "mm^2/s", Positive, "kinematic viscosity at T_nu2 (oil law)";
+    f_visc: "1", Unit, "viscous share of the mechanical loss (oil law)";
+    n_film: "1", NonNegative, "exponent of the viscosity ratio on oil-side film coefficients (oil law)";
+}
+
+/// The parameters of the temperature-dependent oil law (MODEL.md,
+/// "Temperature-dependent oil"). They may be left out: without the
+/// viscosity points the oil's properties are constant and the model is the
+/// paper's, bit for bit. With them, `T_ref` and `f_visc` are required and
+/// `n_film` defaults to 0.
+pub const OIL_LAW_KEYS: [&str; 7] = ["T_ref", "T_nu1", "nu_1", "T_nu2", "nu_2", "f_visc", "n_film"];
+
+/// The viscosity points, whose presence turns the law on.
+pub const VISCOSITY_KEYS: [&str; 4] = ["T_nu1", "nu_1", "T_nu2", "nu_2"];
+
+/// Whether parameter `key` may be absent from a case (`p_case` defaults to
+/// `p_low`; the oil law's keys are absent when the oil is constant).
+pub fn is_optional(key: &str) -> bool {
+    key == "p_case" || OIL_LAW_KEYS.contains(&key)
 }
 
 /// Offset between degrees Celsius and kelvin.
@@ -195,6 +218,9 @@ impl Params {
     pub fn validate(&self) -> Result<(), ParamViolation> {
         for s in SPECS {
             let v = self.get(s.key).unwrap_or(f64::NAN);
+            if v.is_nan() && OIL_LAW_KEYS.contains(&s.key) && !self.has_oil_law() {
+                continue; // constant oil: the law's keys are absent
+            }
             if !s.range.contains(v) {
                 return Err(ParamViolation { key: s.key, value: v, allowed: s.range.describe().to_string() });
             }
@@ -213,11 +239,57 @@ impl Params {
                 allowed: format!("at least p_low = {} Pa and below p_high = {} Pa", self.p_low, self.p_high),
             });
         }
+        if self.has_oil_law() {
+            self.validate_oil_law()?;
+        }
         if self.alpha_p * 1000.0 >= 1.0 {
             return Err(ParamViolation {
                 key: "alpha_p",
                 value: self.alpha_p,
                 allowed: "below 1e-3 1/K (the throttling factor 1 - alpha_p*T must stay positive)".to_string(),
+            });
+        }
+        Ok(())
+    }
+}
+
+impl Params {
+    /// Whether the case names a viscosity law (its viscosity points).
+    pub fn has_oil_law(&self) -> bool {
+        VISCOSITY_KEYS.iter().any(|k| !self.get(k).unwrap_or(f64::NAN).is_nan())
+    }
+
+    /// The oil law's own rules: all four viscosity points, `T_ref` and
+    /// `f_visc` given; the points at two temperatures, the oil thinner at
+    /// the hotter one.
+    fn validate_oil_law(&self) -> Result<(), ParamViolation> {
+        for k in VISCOSITY_KEYS.iter().chain(&["T_ref", "f_visc", "n_film"]) {
+            let v = self.get(k).unwrap_or(f64::NAN);
+            if v.is_nan() {
+                return Err(ParamViolation {
+                    key: spec(k).expect("an oil-law key").key,
+                    value: v,
+                    allowed: format!(
+                        "given: the viscosity law needs {} (a fluid preset fills the viscosity points)",
+                        OIL_LAW_KEYS[..6].join(", ")
+                    ),
+                });
+            }
+        }
+        if self.T_nu2 == self.T_nu1 {
+            return Err(ParamViolation {
+                key: "T_nu2",
+                value: self.T_nu2,
+                allowed: format!("a temperature other than T_nu1 = {} C", self.T_nu1),
+            });
+        }
+        let (cold, hot) = if self.T_nu1 < self.T_nu2 { (self.nu_1, self.nu_2) } else { (self.nu_2, self.nu_1) };
+        if hot >= cold {
+            let key = if self.T_nu1 < self.T_nu2 { "nu_2" } else { "nu_1" };
+            return Err(ParamViolation {
+                key,
+                value: hot,
+                allowed: format!("below the viscosity at the colder point ({cold} mm^2/s): oil thins as it heats"),
             });
         }
         Ok(())
@@ -242,6 +314,8 @@ mod tests {
             let v = match s.key {
                 "p_high" => 21e6,
                 "p_low" | "p_case" => 1e5,
+                "nu_1" => 80.0,
+                "nu_2" => 9.0,
                 "alpha_p" => 6e-4,
                 _ => value(i, s),
             };

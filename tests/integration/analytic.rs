@@ -45,7 +45,7 @@ fn custom(n: usize, fill: impl Fn(&mut [[f64; COLS]; MAX_NODES], &mut [[f64; COL
     let mut coef = [[[0.0; COLS]; MAX_NODES]; NSIG];
     let (one, rest) = coef.split_at_mut(sig::ONE + 1);
     fill(&mut one[sig::ONE], &mut rest[sig::TA - sig::ONE - 1]);
-    Affine { kind: ModelKind::Eha, n, coef, capacity: [1.0; MAX_NODES] }
+    Affine { kind: ModelKind::Eha, n, coef, capacity: [1.0; MAX_NODES], oil: None }
 }
 
 #[test]
