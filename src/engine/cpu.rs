@@ -16,7 +16,7 @@
 //! the CPU has them, chosen at run time). Stretches where the flow or
 //! pressure ramps go through the vectorised RK4 of [`crate::engine::ramp`].
 
-use super::ramp::{rk4_lanes, AffineLanes, StageSignals};
+use super::ramp::{rk4_lanes, AffineLanes, LaneRhs, OilLanes, StageSignals};
 use super::{Backend, BackendError, ChunkJob, StepClock, VariantOutput, NEVER};
 use crate::integrate::{exact_map, rk4_step_map, StepMap};
 use crate::model::Affine;
@@ -277,24 +277,24 @@ struct RampStep {
 /// compiled again below for AVX-512 and AVX2 (separate multiplies and adds,
 /// so every instruction set gives the same bits).
 #[inline(always)]
-fn ramp_step(b: &mut Block, rhs: &mut AffineLanes, s: &RampStep) {
+fn ramp_step(b: &mut Block, rhs: &mut impl LaneRhs, s: &RampStep) {
     rk4_lanes(rhs, s.i, s.t, s.h, s.n, &mut b.y);
     track_lanes(&b.y, &mut b.peak, &mut b.peak_step, &mut b.cross, &b.limit, s.idx, s.any_limit);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn ramp_step_avx512(b: &mut Block, rhs: &mut AffineLanes, s: &RampStep) {
+unsafe fn ramp_step_avx512(b: &mut Block, rhs: &mut impl LaneRhs, s: &RampStep) {
     ramp_step(b, rhs, s)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn ramp_step_avx2(b: &mut Block, rhs: &mut AffineLanes, s: &RampStep) {
+unsafe fn ramp_step_avx2(b: &mut Block, rhs: &mut impl LaneRhs, s: &RampStep) {
     ramp_step(b, rhs, s)
 }
 
-fn dispatch_ramp_step(b: &mut Block, rhs: &mut AffineLanes, s: &RampStep) {
+fn dispatch_ramp_step(b: &mut Block, rhs: &mut impl LaneRhs, s: &RampStep) {
     dispatch!(ramp_step_avx512(b, rhs, s), ramp_step_avx2(b, rhs, s), ramp_step(b, rhs, s))
 }
 
@@ -304,12 +304,13 @@ pub struct Ramps<'a>(Vec<Option<StageSignals<'a>>>);
 
 impl<'a> Ramps<'a> {
     pub fn new(job: &ChunkJob<'a>) -> Ramps<'a> {
+        let general = job.systems.first().is_some_and(|a| !a.is_affine());
         Ramps(
             job.grid
                 .segments
                 .iter()
                 .map(|seg| {
-                    (!seg.exact && !job.schedule.jacobian_constant_on(seg.sched_seg))
+                    (general || (!seg.exact && !job.schedule.jacobian_constant_on(seg.sched_seg)))
                         .then(|| StageSignals::new(job.schedule, seg))
                 })
                 .collect(),
@@ -371,11 +372,36 @@ pub fn run_block(job: &ChunkJob, vars: &[usize], clock: &StepClock, ramps: &Ramp
         check_finite(b, n, step, bad_at);
         *next_band += 1;
     };
+    // Where the oil follows a law: every stretch through the general
+    // kernel, and the step index at which each lane ran away (0 = never).
+    let general = !job.systems[lane_var[0]].is_affine();
+    let mut runaway_at = [0u64; LANES];
+    let runaway: Lanes = std::array::from_fn(|l| job.systems[lane_var[l]].oil.as_ref().map_or(0.0, |o| o.runaway_k));
+    let outlet = job.systems[lane_var[0]].kind.outlet();
     let mut step_index: u64 = 0;
     for (si, seg) in job.grid.segments.iter().enumerate() {
         let seg_first = step_index;
         let seg_end = step_index + seg.steps as u64;
-        if seg.exact || job.schedule.jacobian_constant_on(seg.sched_seg) {
+        if general {
+            debug_assert!(!seg.exact, "the plan refuses the exact integrator for a state-dependent Jacobian");
+            let systems: [&Affine; LANES] = std::array::from_fn(|l| &job.systems[lane_var[l]]);
+            let signals = ramps.of(si).expect("stage signals of every stretch");
+            let mut rhs = OilLanes::new(&systems, signals);
+            for i in 0..seg.steps {
+                let t = seg.t0 + seg.h * i as f64;
+                step_index += 1;
+                let step = RampStep { i, t, h: seg.h, n, idx: step_index as f64, any_limit };
+                dispatch_ramp_step(&mut b, &mut rhs, &step);
+                for l in 0..LANES {
+                    if runaway_at[l] == 0 && b.y[outlet][l] >= runaway[l] {
+                        runaway_at[l] = step_index;
+                    }
+                }
+                if next_band < bt && job.band_steps[next_band] as u64 + 1 == step_index {
+                    record(&b, &mut next_band, &mut bad_at, step_index);
+                }
+            }
+        } else if seg.exact || job.schedule.jacobian_constant_on(seg.sched_seg) {
             let maps: Vec<StepMap> = lane_var
                 .iter()
                 .map(|&v| {
@@ -438,6 +464,14 @@ pub fn run_block(job: &ChunkJob, vars: &[usize], clock: &StepClock, ramps: &Ramp
     check_finite(&b, n, step_index, &mut bad_at);
     let mut out = Vec::with_capacity(nv);
     for (l, band) in bands.chunks((1 + bt) * n).enumerate().take(nv) {
+        // A runaway comes first: the state after it is not the model's.
+        if runaway_at[l] != 0 && (bad_at[l] == 0 || runaway_at[l] <= bad_at[l]) {
+            out.push(VariantOutput::failed(
+                job.limits.len(),
+                super::Failure::Runaway { at_s: clock.at(runaway_at[l]) },
+            ));
+            continue;
+        }
         if bad_at[l] != 0 {
             out.push(VariantOutput::failed(job.limits.len(), clock.failure_time(bad_at[l])));
             continue;

@@ -15,8 +15,9 @@ use super::cpu::CpuBackend;
 use super::plan::Plan;
 use super::row::Row;
 use super::{Backend, ChunkJob, Failure, VariantOutput};
+use crate::integrate::check_state_step;
 use crate::model::params::{to_kelvin, Params};
-use crate::model::Affine;
+use crate::model::{Affine, MAX_NODES};
 use rayon::prelude::*;
 
 /// What a run of a plan produced.
@@ -133,6 +134,24 @@ impl Done {
         sink: &mut impl FnMut(&[Row], &Bands, &[String]) -> std::io::Result<()>,
         progress: &impl Fn(u64),
     ) -> std::io::Result<()> {
+        // Where the Jacobian follows the state (the oil law), the step must
+        // be stable at the states each variant visited: checked at its band
+        // samples.
+        let unstable: Vec<Option<Failure>> = prep
+            .systems
+            .par_iter()
+            .zip(&outputs)
+            .map(
+                |(aff, o)| {
+                    if aff.is_affine() || o.failure.is_some() {
+                        None
+                    } else {
+                        visited_unstable(plan, n, aff, o)
+                    }
+                },
+            )
+            .collect();
+        let mut unstable = unstable.into_iter();
         let mut out_iter = outputs.into_iter();
         let mut chunk_rows = Vec::with_capacity(prep.params.len());
         for (v, (p, failure)) in prep.params.iter().zip(prep.failures).enumerate() {
@@ -141,7 +160,10 @@ impl Done {
             let row = match failure {
                 Some(f) => Row::failed(i, sampled, plan.limits_k.len(), f),
                 None => {
-                    let o = out_iter.next().expect("one output per run variant");
+                    let mut o = out_iter.next().expect("one output per run variant");
+                    if let Some(f) = unstable.next().flatten() {
+                        o = VariantOutput::failed(plan.limits_k.len(), f);
+                    }
                     let finite = o.peak[..n].iter().chain(&o.last[..n]).all(|v| v.is_finite());
                     if o.failure.is_none() && !finite {
                         let f = Failure::NonFinite { by_s: plan.grid.t_end };
@@ -161,6 +183,23 @@ impl Done {
         progress(chunk_rows.len() as u64);
         Ok(())
     }
+}
+
+/// The first band sample of `o` at whose state the plan's step is not a
+/// stable RK4 step of `aff`'s Jacobian, as a failure.
+fn visited_unstable(plan: &Plan, n: usize, aff: &Affine, o: &VariantOutput) -> Option<Failure> {
+    for (i, sample) in o.bands.chunks(n).enumerate() {
+        let t = plan.band_times[i];
+        let mut y = [0.0; MAX_NODES];
+        for (k, &v) in sample.iter().enumerate() {
+            y[k] = v as f64;
+        }
+        let s = plan.case.schedule.channels(t).signals();
+        if let Err(stable_s) = check_state_step(aff, &s, &y, plan.dt) {
+            return Some(Failure::UnstableState { dt_s: plan.dt, stable_s, at_s: t });
+        }
+    }
+    None
 }
 
 /// One chunk assembled for a backend: every variant's parameters and

@@ -15,6 +15,7 @@
 
 use super::cpu::{Lanes, LANES};
 use crate::integrate::Segment;
+use crate::model::oil::{scale, OilTerms, Scale, Viscosity, MAX_GROUPS};
 use crate::model::schedule::{Schedule, Signals, NSIG};
 use crate::model::{Affine, MAX_NODES};
 
@@ -235,6 +236,113 @@ impl LaneRhs for AffineLanes<'_> {
                 }
             }
             dy[k] = acc;
+        }
+    }
+}
+
+/// The right-hand side of systems whose oil follows a viscosity law
+/// ([`crate::model::oil`]): the constant-property part and each group's
+/// part as [`AffineLanes`], each group times its factor at the stage
+/// state, per lane, added in group order: [`crate::model::oil::rhs`] to
+/// the bit.
+pub struct OilLanes<'a> {
+    base: AffineLanes<'a>,
+    groups: Vec<AffineLanes<'a>>,
+    /// The nodes whose ratio the groups use, and each group's index into them.
+    nodes: Vec<usize>,
+    slot: Vec<usize>,
+    scales: Vec<Scale>,
+    /// Each lane's law: `a`, `b`, `nu_ref`, `n_film`.
+    a: Lanes,
+    b: Lanes,
+    nu_ref: Lanes,
+    n_film: Lanes,
+    /// Whether every lane's `n_film` is 0, and which ratios are then needed.
+    no_film: bool,
+    needed: Vec<bool>,
+}
+
+impl<'a> OilLanes<'a> {
+    /// The right-hand side of `systems` (one per lane, one model, each with
+    /// oil terms of the same groups) on a stretch with stage signals `signals`.
+    pub fn new(systems: &[&'a Affine; LANES], signals: &'a StageSignals<'a>) -> OilLanes<'a> {
+        let oils: [&OilTerms; LANES] =
+            std::array::from_fn(|l| systems[l].oil.as_deref().expect("a system with oil terms"));
+        let count = oils[0].groups.len();
+        debug_assert!(
+            oils.iter().all(|o| o
+                .groups
+                .iter()
+                .zip(&oils[0].groups)
+                .all(|(x, y)| (x.node, x.scale) == (y.node, y.scale))),
+            "every lane has the same groups"
+        );
+        let groups = (0..count)
+            .map(|g| {
+                let sys: [&Affine; LANES] = std::array::from_fn(|l| &oils[l].groups[g].sys);
+                AffineLanes::new(&sys, signals)
+            })
+            .collect();
+        let (nodes, slot) = oils[0].slots();
+        let no_film = oils.iter().all(|o| o.n_film == 0.0);
+        let needed = (0..nodes.len())
+            .map(|i| oils[0].groups.iter().zip(&slot).any(|(g, &s)| s == i && !(no_film && g.scale == Scale::Film)))
+            .collect();
+        OilLanes {
+            no_film,
+            needed,
+            base: AffineLanes::new(systems, signals),
+            groups,
+            nodes,
+            slot,
+            scales: oils[0].groups.iter().map(|g| g.scale).collect(),
+            a: std::array::from_fn(|l| oils[l].law.a),
+            b: std::array::from_fn(|l| oils[l].law.b),
+            nu_ref: std::array::from_fn(|l| oils[l].law.nu_ref),
+            n_film: std::array::from_fn(|l| oils[l].n_film),
+        }
+    }
+}
+
+impl LaneRhs for OilLanes<'_> {
+    #[inline(always)]
+    fn begin_step(&mut self, i: usize, t: f64, h: f64) {
+        self.base.begin_step(i, t, h);
+        for g in self.groups.iter_mut() {
+            g.begin_step(i, t, h);
+        }
+    }
+
+    #[inline(always)]
+    fn eval(&self, stage: usize, n: usize, y: &[Lanes; MAX_NODES], dy: &mut [Lanes; MAX_NODES]) {
+        self.base.eval(stage, n, y, dy);
+        // `OilTerms::factors`, lane by lane (the loops vectorise). Where no
+        // lane has a film exponent the film factors are 1 exactly, as
+        // `scale` gives them, and the ratios only they use are not needed.
+        let mut r = [[0.0; LANES]; MAX_GROUPS];
+        for (i, &node) in self.nodes.iter().enumerate() {
+            if !self.needed[i] {
+                continue;
+            }
+            for l in 0..LANES {
+                let law = Viscosity { a: self.a[l], b: self.b[l], nu_ref: self.nu_ref[l] };
+                r[i][l] = law.ratio(y[node][l]);
+            }
+        }
+        let mut dg = [[0.0; LANES]; MAX_NODES];
+        for (g, grp) in self.groups.iter().enumerate() {
+            let mut f = [1.0; LANES];
+            if !(self.scales[g] == Scale::Film && self.no_film) {
+                for l in 0..LANES {
+                    f[l] = scale(self.scales[g], r[self.slot[g]][l], self.n_film[l]);
+                }
+            }
+            grp.eval(stage, n, y, &mut dg);
+            for k in 0..n {
+                for l in 0..LANES {
+                    dy[k][l] += f[l] * dg[k][l];
+                }
+            }
         }
     }
 }

@@ -3,7 +3,7 @@
 //! rise times that the reproduction of the paper compares.
 
 use crate::input::case::Case;
-use crate::integrate::{integrate, steady_state, Extremes, Halt, TimeGrid};
+use crate::integrate::{integrate, steady_state_of, Extremes, Halt, TimeGrid};
 use crate::model::params::{to_celsius, to_kelvin};
 use crate::model::{Affine, ModelKind, MAX_NODES};
 
@@ -42,7 +42,7 @@ pub fn run_model(case: &Case, kind: ModelKind, grid: &TimeGrid) -> Result<Trace,
     let p = &case.params;
     let aff = Affine::new(kind, p);
     let n = aff.n;
-    let steady_k = steady_state(&aff.eval(&case.final_channels().signals()), n).ok();
+    let steady_k = steady_state_of(&aff, &case.final_channels().signals()).ok();
     let t0 = to_kelvin(p.T_0);
     let mut y0 = [0.0; MAX_NODES];
     y0[..n].fill(t0);

@@ -13,7 +13,8 @@
 
 use crate::input::{parse_toml, InputError, Section};
 use crate::integrate::{auto_step, is_stable_step, stable_step, stable_step_below, TimeGrid};
-use crate::model::params::{is_optional, ParamViolation, Params, Range, SPECS};
+use crate::model::fluids::{self, Fluid, PRESETS};
+use crate::model::params::{is_optional, ParamViolation, Params, Range, SPECS, VISCOSITY_KEYS};
 use crate::model::schedule::{Channels, Schedule, CHANNELS};
 use crate::model::{Affine, ModelKind};
 use std::path::{Path, PathBuf};
@@ -33,6 +34,7 @@ pub const TOP_KEYS: &[&str] = &[
     "uncertain",
     "correlation",
     "limits",
+    "fluid",
 ];
 
 const SIM_KEYS: &[&str] = &["t_end_s", "dt_s", "output_interval_s", "conventional", "integrator"];
@@ -95,8 +97,80 @@ pub struct Case {
     pub schedule: Schedule,
     pub simulation: Simulation,
     pub calibration: Option<Calibration>,
+    /// The fluid preset the case names (`[fluid] preset = ...`), if any.
+    pub fluid: Option<FluidChoice>,
     /// The whole parsed table, for the sweep sections.
     pub table: Table,
+}
+
+/// A fluid preset as a case uses it: which of its values the parameters
+/// took, and which the case's own `[parameters]` overrode.
+#[derive(Clone, Debug)]
+pub struct FluidChoice {
+    pub preset: &'static Fluid,
+    pub from_preset: Vec<&'static str>,
+    pub overridden: Vec<&'static str>,
+}
+
+impl FluidChoice {
+    /// The preset's temperature limit named `which` (`max_continuous`,
+    /// `max_short_term`, `max_use`), in C, if it publishes one.
+    pub fn limit(&self, which: &str) -> Option<f64> {
+        match which {
+            "max_continuous" => self.preset.max_continuous_c,
+            "max_short_term" => self.preset.max_short_term_c,
+            "max_use" => self.preset.max_use_c,
+            _ => None,
+        }
+    }
+}
+
+/// The names of a fluid's limits in `[limits]` (`node = "fluid.<name>"`).
+pub const FLUID_LIMITS: [&str; 3] = ["max_continuous", "max_short_term", "max_use"];
+
+/// The preset's values under their parameter names.
+fn preset_values(f: &Fluid) -> Vec<(&'static str, f64)> {
+    let mut out = Vec::new();
+    if let Some([(t1, nu1), (t2, nu2)]) = f.viscosity {
+        out.extend([("T_nu1", t1), ("nu_1", nu1), ("T_nu2", t2), ("nu_2", nu2)]);
+    }
+    if let Some(rho) = f.rho {
+        out.push(("rho", rho));
+    }
+    if let Some(c_p) = f.c_p {
+        out.push(("c_p", c_p));
+    }
+    out
+}
+
+/// Apply `[fluid]` to the merged parameters: the preset fills each of its
+/// values the parameters do not give.
+fn apply_fluid(sec: &Section, params: &mut Table) -> Result<FluidChoice, InputError> {
+    sec.only(&["preset"])?;
+    let names = PRESETS.iter().map(|f| format!("{:?}", f.name)).collect::<Vec<_>>().join(", ");
+    let name = sec.str_opt("preset")?.ok_or_else(|| sec.err("preset", format!("missing; one of {names}")))?;
+    let preset = fluids::preset(name)
+        .ok_or_else(|| sec.err("preset", format!("{name:?}: not a known fluid; one of {names} (docs/FLUIDS.md)")))?;
+    let mut choice = FluidChoice { preset, from_preset: Vec::new(), overridden: Vec::new() };
+    for (key, v) in preset_values(preset) {
+        if params.contains_key(key) {
+            choice.overridden.push(key);
+        } else {
+            params.insert(key.to_string(), toml::Value::Float(v));
+            choice.from_preset.push(key);
+        }
+    }
+    if preset.viscosity.is_none() && !VISCOSITY_KEYS.iter().all(|k| params.contains_key(*k)) {
+        return Err(sec.err(
+            "preset",
+            format!(
+                "{:?} has no published viscosity points (docs/FLUIDS.md): give {} in [parameters]",
+                preset.name,
+                VISCOSITY_KEYS.join(", ")
+            ),
+        ));
+    }
+    Ok(choice)
 }
 
 impl Case {
@@ -155,14 +229,26 @@ impl Case {
                 )
             })?,
         };
-        let merged = top
+        let mut merged = top
             .table_opt("parameters")?
             .ok_or_else(|| {
                 InputError::new(file, "parameters", "missing; the case needs a [parameters] table (or a `base` case)")
             })?
             .table
             .clone();
+        let fluid = match top.table_opt("fluid")? {
+            Some(sec) => Some(apply_fluid(&sec, &mut merged)?),
+            None => None,
+        };
         let params = parse_params(&Section::new(file, "parameters", &merged))?;
+        if params.has_oil_law() && simulation_integrator(&top)? == Some(Integrator::Exact) {
+            return Err(InputError::new(
+                file,
+                "simulation.integrator",
+                "\"exact\": the exponential map needs a constant Jacobian, and with a viscosity law the \
+                 Jacobian follows the temperatures; use \"rk4\"",
+            ));
+        }
 
         let sim_sec = top.table_opt("simulation")?.ok_or_else(|| {
             InputError::new(file, "simulation", "missing; the case needs a [simulation] table with t_end_s")
@@ -189,6 +275,7 @@ impl Case {
             schedule,
             simulation,
             calibration,
+            fluid,
             table,
         };
         // The step must be stable for the nominal case.
@@ -354,6 +441,18 @@ fn parse_params(sec: &Section) -> Result<Params, InputError> {
     }
     p.validate().map_err(|v| sec.err(v.key, format!("{}: must be {}", v.value, v.allowed)))?;
     Ok(p)
+}
+
+/// The `simulation.integrator` a table names, if it names a known one.
+fn simulation_integrator(top: &Section) -> Result<Option<Integrator>, InputError> {
+    Ok(match top.table_opt("simulation")? {
+        Some(sim) => match sim.str_opt("integrator")? {
+            Some("exact") => Some(Integrator::Exact),
+            Some("rk4") => Some(Integrator::Rk4),
+            _ => None,
+        },
+        None => None,
+    })
 }
 
 fn parse_simulation(sec: &Section) -> Result<Simulation, InputError> {

@@ -24,10 +24,9 @@
 //! pump_outlet = 135.0
 //! ```
 
-use crate::input::case::Case;
+use crate::input::case::{Case, FLUID_LIMITS};
 use crate::input::{closest, unknown_key, InputError, Section};
-use crate::model::params::{Range, SPECS};
-use crate::model::ModelKind;
+use crate::model::params::{Range, OIL_LAW_KEYS, SPECS};
 use crate::sampling::{cholesky, normal_correlation, Dist, Method, Uncertain, SOBOL_MAX_DIMS};
 
 const SWEEP_KEYS: &[&str] =
@@ -132,7 +131,7 @@ impl SweepSpec {
             ));
         }
         let limits = match top.table_opt("limits")? {
-            Some(l) => parse_limits(&l, case.model)?,
+            Some(l) => parse_limits(&l, case)?,
             None => Vec::new(),
         };
         let spec = SweepSpec {
@@ -198,6 +197,13 @@ fn parse_uncertain(sec: &Section, case: &Case) -> Result<Vec<Uncertain>, InputEr
     // order keys appear in the file.
     for s in SPECS {
         let Some(t) = sec.table_opt(s.key)? else { continue };
+        if OIL_LAW_KEYS.contains(&s.key) && !case.params.has_oil_law() {
+            return Err(sec.err(
+                s.key,
+                "the case's oil has constant properties: give the viscosity law in [parameters] \
+                 (T_ref, T_nu1, nu_1, T_nu2, nu_2, f_visc) or a [fluid] preset before sweeping it",
+            ));
+        }
         let nominal = case.params.get(s.key).unwrap();
         let dist = parse_dist(&t, nominal)?;
         check_support(&t, s.key, &dist, s.range)?;
@@ -349,16 +355,23 @@ fn parse_correlation(top: &Section, uncertain: &[Uncertain]) -> Result<Option<Ve
     Ok(Some(m))
 }
 
-fn parse_limits(sec: &Section, model: ModelKind) -> Result<Vec<Limit>, InputError> {
+fn parse_limits(sec: &Section, case: &Case) -> Result<Vec<Limit>, InputError> {
+    let model = case.model;
     sec.only(model.nodes())?;
     let mut out = Vec::new();
     for (index, node) in model.nodes().iter().enumerate() {
-        if let Some(v) = sec.f64_opt(node)? {
-            if !Range::Celsius.contains(v) {
-                return Err(sec.err(node, format!("{v}: must be {}", Range::Celsius.describe())));
-            }
-            out.push(Limit { index, node: node.to_string(), limit_c: v });
+        // A number in C, or `"fluid.<limit>"`: the fluid preset's.
+        let v = match sec.table.get(*node) {
+            Some(toml::Value::String(s)) => fluid_limit(sec, node, s, case)?,
+            _ => match sec.f64_opt(node)? {
+                Some(v) => v,
+                None => continue,
+            },
+        };
+        if !Range::Celsius.contains(v) {
+            return Err(sec.err(node, format!("{v}: must be {}", Range::Celsius.describe())));
         }
+        out.push(Limit { index, node: node.to_string(), limit_c: v });
     }
     if out.len() > MAX_LIMITS {
         return Err(InputError::new(
@@ -368,4 +381,21 @@ fn parse_limits(sec: &Section, model: ModelKind) -> Result<Vec<Limit>, InputErro
         ));
     }
     Ok(out)
+}
+
+/// The limit `"fluid.<name>"` of the case's fluid preset (C).
+fn fluid_limit(sec: &Section, node: &str, text: &str, case: &Case) -> Result<f64, InputError> {
+    let names = FLUID_LIMITS.map(|n| format!("\"fluid.{n}\"")).join(", ");
+    let Some(which) = text.strip_prefix("fluid.").filter(|w| FLUID_LIMITS.contains(w)) else {
+        return Err(sec.err(node, format!("{text:?}: a limit is a temperature in C or one of {names}")));
+    };
+    let fluid = case.fluid.as_ref().ok_or_else(|| {
+        sec.err(node, format!("{text:?}: the case names no fluid; add [fluid] preset = \"...\" or give a number in C"))
+    })?;
+    fluid.limit(which).ok_or_else(|| {
+        let has: Vec<String> =
+            FLUID_LIMITS.iter().filter(|n| fluid.limit(n).is_some()).map(|n| format!("\"fluid.{n}\"")).collect();
+        let has = if has.is_empty() { "none".to_string() } else { has.join(", ") };
+        sec.err(node, format!("{text:?}: {} publishes no such limit (docs/FLUIDS.md); it has {has}", fluid.preset.name))
+    })
 }

@@ -725,6 +725,75 @@ pub fn auto_step(stable: f64, cap: f64) -> f64 {
 pub enum SteadyError {
     #[error("the system has no unique steady state (its matrix is singular, e.g. no flow and isolated oil nodes)")]
     Singular,
+    #[error(
+        "Newton's method on the steady equations did not converge in {iterations} iterations \
+         (last correction {correction_k:.3e} K); the oil law may have no steady state here"
+    )]
+    NoConvergence { iterations: usize, correction_k: f64 },
+    #[error(
+        "no steady state below the runaway: the leakage reaches the pump flow (Q_d <= 0) before the \
+         pump outlet settles (at {runaway_c:.1} C)"
+    )]
+    Runaway { runaway_c: f64 },
+}
+
+/// Most Newton iterations of [`steady_state_of`].
+pub const NEWTON_MAX_ITER: usize = 60;
+
+/// The steady state of `aff` at signals `s` (kelvin): the direct solve
+/// where the system is affine; where the oil follows a law, Newton's
+/// method on `f(T) = 0` with the analytic Jacobian, started from the
+/// steady state at constant properties (every factor 1, the oil at
+/// `T_ref` everywhere), each correction halved until it keeps the pump
+/// outlet below the runaway temperature.
+pub fn steady_state_of(aff: &Affine, s: &crate::model::schedule::Signals) -> Result<[f64; MAX_NODES], SteadyError> {
+    let Some(oil) = &aff.oil else {
+        return steady_state(&aff.eval(s), aff.n);
+    };
+    let n = aff.n;
+    let mut constant = aff.eval(s);
+    for g in &oil.groups {
+        let m = g.sys.eval(s);
+        for k in 0..n {
+            for j in 0..crate::model::COLS {
+                constant[k][j] += m[k][j];
+            }
+        }
+    }
+    let mut x = steady_state(&constant, n)?;
+    let runaway = |x: &[f64; MAX_NODES]| oil.runaway(x) || !x[..n].iter().all(|v| v.is_finite());
+    if runaway(&x) {
+        // Start below the runaway: the outlet just under it, the rest as found.
+        x[oil.outlet] = x[oil.outlet].min(oil.runaway_k - 1.0);
+    }
+    let mut last = f64::INFINITY;
+    for _ in 0..NEWTON_MAX_ITER {
+        let f = aff.rhs(s, &x);
+        let j = aff.jacobian(s, &x);
+        let m = DMatrix::from_fn(n, n, |i, c| j[i][c]);
+        let rhs = DVector::from_fn(n, |i, _| -f[i]);
+        let dx = m.lu().solve(&rhs).ok_or(SteadyError::Singular)?;
+        let mut step = 1.0;
+        let mut next = x;
+        loop {
+            for k in 0..n {
+                next[k] = x[k] + step * dx[k];
+            }
+            if !runaway(&next) {
+                break;
+            }
+            step *= 0.5;
+            if step < 1e-6 {
+                return Err(SteadyError::Runaway { runaway_c: crate::model::params::to_celsius(oil.runaway_k) });
+            }
+        }
+        last = (0..n).map(|k| (next[k] - x[k]).abs()).fold(0.0, f64::max);
+        x = next;
+        if last < 1e-9 {
+            return Ok(x);
+        }
+    }
+    Err(SteadyError::NoConvergence { iterations: NEWTON_MAX_ITER, correction_k: last })
 }
 
 /// The steady state `A T + b = 0` of the effective matrix (kelvin).

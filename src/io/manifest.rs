@@ -48,6 +48,8 @@ pub struct Manifest {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fallback_chunks: Option<Vec<String>>,
     pub files: Vec<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fluid: Option<FluidRecord>,
     pub integrator: String,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub limits_c: Option<BTreeMap<String, f64>>,
@@ -86,6 +88,33 @@ pub struct Manifest {
     pub wall_time_s: f64,
 }
 
+/// The fluid preset a case names: which of its values the parameters took
+/// and which `[parameters]` overrode, and its published limits (C).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct FluidRecord {
+    pub preset: String,
+    pub from_preset: Vec<String>,
+    pub overridden: Vec<String>,
+    pub max_continuous_c: Option<f64>,
+    pub max_short_term_c: Option<f64>,
+    pub max_use_c: Option<f64>,
+    pub min_operating_c: Option<f64>,
+}
+
+impl FluidRecord {
+    pub fn of(f: &crate::input::case::FluidChoice) -> FluidRecord {
+        FluidRecord {
+            preset: f.preset.name.to_string(),
+            from_preset: f.from_preset.iter().map(|s| s.to_string()).collect(),
+            overridden: f.overridden.iter().map(|s| s.to_string()).collect(),
+            max_continuous_c: f.preset.max_continuous_c,
+            max_short_term_c: f.preset.max_short_term_c,
+            max_use_c: f.preset.max_use_c,
+            min_operating_c: f.preset.min_operating_c,
+        }
+    }
+}
+
 /// Every resolved parameter under its MODEL.md name, in file units (the
 /// oil law's only where the case has one).
 pub fn parameters(p: &Params) -> BTreeMap<String, f64> {
@@ -111,6 +140,7 @@ impl Manifest {
             failed_variants: None,
             fallback_chunks: None,
             files: Vec::new(),
+            fluid: case.fluid.as_ref().map(FluidRecord::of),
             integrator: case.simulation.integrator.name().to_string(),
             limits_c: None,
             merged_from: None,

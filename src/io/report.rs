@@ -57,6 +57,9 @@ td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}}th{{background:#e
         let _ = writeln!(h, "<tr><td>{}</td><td>{}</td></tr>", u.key, html_escape(&u.dist.to_toml()));
     }
     h.push_str("</table>\n");
+    if let Some(oil) = oil_section(plan) {
+        h.push_str(&oil);
+    }
     if let Some(note) = crate::stats::sweep::pooled_note(plan) {
         let _ = writeln!(h, "<p>{}</p>", html_escape(&note));
     }
@@ -86,4 +89,41 @@ td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}}th{{background:#e
     }
     h.push_str("</body></html>\n");
     h
+}
+
+/// The oil's viscosity law, its fluid preset and the preset's published
+/// limits, where the case has a law.
+fn oil_section(plan: &Plan) -> Option<String> {
+    let p = &plan.case.params;
+    if !p.has_oil_law() {
+        return None;
+    }
+    let mut h = String::from("<h2>Oil</h2>\n<table>\n");
+    let mut row = |k: &str, v: String| {
+        let _ = writeln!(h, "<tr><th>{}</th><td>{}</td></tr>", html_escape(k), html_escape(&v));
+    };
+    if let Some(f) = &plan.case.fluid {
+        row("fluid preset", format!("{} ({})", f.preset.name, f.preset.description));
+        let c = |v: Option<f64>| v.map_or("not published".to_string(), |x| format!("{x} C"));
+        row("maximum continuous temperature", c(f.preset.max_continuous_c));
+        row("maximum short-term temperature", c(f.preset.max_short_term_c));
+        row("upper end of the use range", c(f.preset.max_use_c));
+        row("lowest operating temperature", c(f.preset.min_operating_c));
+        row("values from the preset", f.from_preset.join(", "));
+        if !f.overridden.is_empty() {
+            row("preset values overridden by [parameters]", f.overridden.join(", "));
+        }
+        row("source", f.preset.source.to_string());
+    }
+    row(
+        "viscosity law (ASTM D341)",
+        format!(
+            "{} mm^2/s at {} C, {} mm^2/s at {} C; efficiencies at T_ref = {} C",
+            p.nu_1, p.T_nu1, p.nu_2, p.T_nu2, p.T_ref
+        ),
+    );
+    row("viscous share of the mechanical loss f_visc", format!("{}", p.f_visc));
+    row("film exponent n_film", format!("{}", p.n_film));
+    h.push_str("</table>\n<p>Leakage follows r(T_p) = nu(T_ref)/nu(T_p), the viscous loss 1/r(T_l), the oil-side films r^n_film (docs/MODEL.md); a variant whose leakage reaches the pump flow fails as a runaway.</p>\n");
+    Some(h)
 }

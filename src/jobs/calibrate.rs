@@ -3,7 +3,7 @@
 //! until the steady temperatures of the target nodes equal the targets.
 
 use crate::input::case::{Calibration, Case};
-use crate::integrate::steady_state;
+use crate::integrate::steady_state_of;
 use crate::model::params::{to_celsius, Params};
 use crate::model::Affine;
 
@@ -23,7 +23,7 @@ pub struct Fit {
 fn targets_of(case: &Case, cal: &Calibration, p: &Params) -> Result<Vec<f64>, String> {
     p.validate().map_err(|v| format!("the fit left the valid range: {v}"))?;
     let a = Affine::new(case.model, p);
-    let ss = steady_state(&a.eval(&case.final_channels().signals()), a.n).map_err(|e| e.to_string())?;
+    let ss = steady_state_of(&a, &case.final_channels().signals()).map_err(|e| e.to_string())?;
     Ok(cal
         .targets
         .iter()

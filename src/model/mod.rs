@@ -12,6 +12,7 @@
 //! the steady-state solve and the GPU shader all consume [`Affine`] and know
 //! no physics.
 
+pub mod fluids;
 pub mod oil;
 pub mod params;
 pub mod schedule;
@@ -224,10 +225,11 @@ impl Assembler<'_> {
     }
 
     /// Write the next terms to the group scaled by `scale` of node
-    /// `node`'s ratio (group 0 where the oil is constant, or a film group
-    /// whose exponent is 0).
+    /// `node`'s ratio (group 0 where the oil is constant). A film group is
+    /// kept where `n_film` is 0 (its factor is then 1), so that every
+    /// variant of a sweep has the same groups.
     fn scaled(&mut self, node: usize, scale: Scale) {
-        if !self.law || (scale == Scale::Film && self.p.n_film == 0.0) {
+        if !self.law {
             self.g = 0;
             return;
         }
@@ -637,7 +639,7 @@ pub fn apply(a: &Matrix, n: usize, t: &[f64]) -> [f64; MAX_NODES] {
 /// The energy flows of the EHA at one state: what goes in, what leaves.
 #[derive(Clone, Copy, Debug)]
 pub struct PowerBalance {
-    /// Shaft power `Q*dp/eta_hm` (W).
+    /// Shaft power `Q*dp/eta_hm` (W), `Q*dp + L_m` with the oil law.
     pub shaft: f64,
     /// Work on the load `phi*Q_d*dp` (W).
     pub load: f64,
@@ -658,13 +660,24 @@ impl PowerBalance {
 /// The EHA's power balance at state `t` (kelvin), computed from the
 /// parameters directly (not from the assembled matrices), so that it checks
 /// the assembly.
+///
+/// Where the oil follows a viscosity law, at the current temperatures:
+/// `P_shaft = Q*dp + L_m` with `L_m = Q*dp*(1/eta_hm - 1)*((1 - f_visc) +
+/// f_visc/r(T_l))`, and `W_load = phi*Q_d*dp` with `Q_d = Q - r(T_p)*(Q_el + Q_il)`.
 pub fn eha_power_balance(p: &Params, aff: &Affine, ch: &Channels, t: &[f64]) -> PowerBalance {
     use eha::*;
     let f = Flows::of(p);
     let w = ch.omega_frac;
     let dp = p.p_high * ch.p_high_frac - p.p_low;
-    let shaft = f.q * w * dp / p.eta_hm;
-    let load = p.phi * ch.phi_frac * f.q_d * w * dp;
+    let (shaft, q_d) = match Viscosity::of(p) {
+        None => (f.q * w * dp / p.eta_hm, f.q_d),
+        Some(law) => {
+            let visc = (1.0 - p.f_visc) + p.f_visc / law.ratio(t[LEAKAGE]);
+            let l_m = f.q * w * dp * (1.0 / p.eta_hm - 1.0) * visc;
+            (f.q * w * dp + l_m, f.q - law.ratio(t[OUTLET]) * (f.q_el + f.q_il))
+        }
+    };
+    let load = p.phi * ch.phi_frac * q_d * w * dp;
     let ta = to_kelvin(p.T_a) + ch.t_a_offset;
     let to_ambient = p.k_wpa * p.A_wpa * (t[PUMP_SHELL] - ta)
         + p.k_waa * p.A_waa * (t[ACC_SHELL] - ta)

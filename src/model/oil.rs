@@ -57,11 +57,14 @@ impl Viscosity {
         v
     }
 
-    /// Kinematic viscosity (mm^2/s) at `t_k` (K).
+    /// Kinematic viscosity (mm^2/s) at `t_k` (K):
+    /// `10^(10^(a - b log10 T)) - 0.7`, written as
+    /// `exp(exp(a ln10 - b ln T) ln10) - 0.7` with the branch-free
+    /// [`exp_poly`] and [`ln_poly`], so that a block of lanes computes it
+    /// with vector instructions and the same bits as one variant.
     #[inline(always)]
     pub fn nu(&self, t_k: f64) -> f64 {
-        let w = self.a - self.b * t_k.log10();
-        ((w * LN_10).exp() * LN_10).exp() - WALTHER_C
+        exp_poly(exp_poly(self.a * LN_10 - self.b * ln_poly(t_k)) * LN_10) - WALTHER_C
     }
 
     /// `r(T) = nu(T_ref)/nu(T)`, above 1 where the oil is hotter than `T_ref`.
@@ -86,6 +89,100 @@ impl Viscosity {
         }
         10f64.powf((self.a - walther(nu)) / self.b)
     }
+}
+
+/// `sum_k c_k x^k` for 14 coefficients by Estrin's scheme.
+#[inline(always)]
+fn estrin7(x: f64, c: &[f64; 14]) -> f64 {
+    let x2 = x * x;
+    let x4 = x2 * x2;
+    let x8 = x4 * x4;
+    let q: [f64; 7] = std::array::from_fn(|i| c[2 * i] + c[2 * i + 1] * x);
+    let s0 = q[0] + q[1] * x2;
+    let s1 = q[2] + q[3] * x2;
+    let s2 = q[4] + q[5] * x2;
+    let t0 = s0 + s1 * x4;
+    let t1 = s2 + q[6] * x4;
+    t0 + t1 * x8
+}
+
+/// `e^x` to about 1 ulp for `|x| < 700` (clamped beyond), without a branch:
+/// `x = n ln2 + r` with `|r| <= ln2/2`, the Taylor polynomial of degree 13
+/// (remainder below 2e-17), scaled by `2^n` through the exponent bits. Plain multiplies and adds (no fused operations), so every
+/// instruction set gives the same bits.
+#[inline(always)]
+pub fn exp_poly(x: f64) -> f64 {
+    // ln 2 split (fdlibm): the high part has 32 zero low bits, so n*LN2_HI is exact.
+    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
+    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
+    // 1.5 * 2^52: adding and subtracting it rounds to an integer (to
+    // nearest, ties to even), and the sum holds that integer in its low
+    // mantissa bits; no float-integer conversion, so the lanes vectorise
+    // without AVX-512DQ.
+    const SHIFTER: f64 = 6_755_399_441_055_744.0;
+    let x = x.clamp(-700.0, 700.0);
+    let big = x * std::f64::consts::LOG2_E + SHIFTER;
+    let n = big - SHIFTER;
+    let r = (x - n * LN2_HI) - n * LN2_LO;
+    // sum r^k/k!, k <= 13, by Estrin's scheme: pairs, then powers r^2, r^4,
+    // r^8 (a dependency chain of 8 operations instead of Horner's 26).
+    const C: [f64; 14] = [
+        1.0,
+        1.0,
+        1.0 / 2.0,
+        1.0 / 6.0,
+        1.0 / 24.0,
+        1.0 / 120.0,
+        1.0 / 720.0,
+        1.0 / 5_040.0,
+        1.0 / 40_320.0,
+        1.0 / 362_880.0,
+        1.0 / 3_628_800.0,
+        1.0 / 39_916_800.0,
+        1.0 / 479_001_600.0,
+        1.0 / 6_227_020_800.0,
+    ];
+    let p = estrin7(r, &C);
+    // 2^n: the low bits of `big + 1023` (n + 1023 in 1..2047) moved into
+    // the exponent field.
+    p * f64::from_bits((big + 1023.0).to_bits() << 52)
+}
+
+/// `ln x` to about 1 ulp for normal positive `x`, without a branch:
+/// `x = m 2^e` with `m` in `[sqrt(1/2), sqrt(2))`, `ln m = 2 atanh(s)`,
+/// `s = (m - 1)/(m + 1)`, `|s| < 0.172`, by its odd series to `s^27`
+/// (remainder below 1e-21). Plain multiplies and adds, as [`exp_poly`].
+#[inline(always)]
+pub fn ln_poly(x: f64) -> f64 {
+    let bits = x.to_bits();
+    // Exponent relative to [sqrt(1/2), sqrt(2)): shift the mantissa by
+    // the bits of sqrt(1/2) so that m lands in that interval.
+    const SQRT_HALF_BITS: u64 = 0x3fe6_a09e_667f_3bcd;
+    let e = (bits.wrapping_sub(SQRT_HALF_BITS) as i64) >> 52;
+    let m = f64::from_bits(bits.wrapping_sub((e as u64) << 52));
+    let s = (m - 1.0) / (m + 1.0);
+    let s2 = s * s;
+    // sum s2^j/(2j+1), j <= 13 (Estrin's scheme, as exp_poly).
+    const C: [f64; 14] = [
+        1.0,
+        1.0 / 3.0,
+        1.0 / 5.0,
+        1.0 / 7.0,
+        1.0 / 9.0,
+        1.0 / 11.0,
+        1.0 / 13.0,
+        1.0 / 15.0,
+        1.0 / 17.0,
+        1.0 / 19.0,
+        1.0 / 21.0,
+        1.0 / 23.0,
+        1.0 / 25.0,
+        1.0 / 27.0,
+    ];
+    let p = estrin7(s2, &C);
+    // e as f64 through the same shifter (|e| < 1100).
+    let ef = f64::from_bits(0x4338_0000_0000_0000u64.wrapping_add(e as u64)) - 6_755_399_441_055_744.0;
+    2.0 * s * p + ef * std::f64::consts::LN_2
 }
 
 /// What a group's factor is, as a function of the ratio `r` at its node.
@@ -128,19 +225,35 @@ pub struct OilTerms {
 }
 
 impl OilTerms {
-    /// Each group's factor at state `t` (K), in group order; the ratio is
-    /// computed once per node. The one form of the factors, for the
-    /// reference step and the CPU kernel alike.
-    #[inline(always)]
-    pub fn factors(&self, t: &[f64]) -> [f64; MAX_GROUPS] {
-        let mut out = [0.0; MAX_GROUPS];
-        let mut r_at = [f64::NAN; MAX_NODES];
-        for (g, grp) in self.groups.iter().enumerate() {
-            let node = grp.node;
-            if r_at[node].is_nan() {
-                r_at[node] = self.law.ratio(t[node]);
+    /// The distinct nodes whose ratio the groups use, in group order, and
+    /// each group's index into them.
+    pub fn slots(&self) -> (Vec<usize>, Vec<usize>) {
+        let mut nodes: Vec<usize> = Vec::new();
+        let mut slot = Vec::with_capacity(self.groups.len());
+        for g in &self.groups {
+            match nodes.iter().position(|&n| n == g.node) {
+                Some(i) => slot.push(i),
+                None => {
+                    slot.push(nodes.len());
+                    nodes.push(g.node);
+                }
             }
-            out[g] = scale(grp.scale, r_at[node], self.n_film);
+        }
+        (nodes, slot)
+    }
+
+    /// Each group's factor at state `t` (K), in group order; the ratio is
+    /// computed once per node. The one form of the factors: the CPU
+    /// kernel does these operations lane by lane.
+    pub fn factors(&self, t: &[f64]) -> [f64; MAX_GROUPS] {
+        let (nodes, slot) = self.slots();
+        let mut r = [0.0; MAX_GROUPS];
+        for (i, &node) in nodes.iter().enumerate() {
+            r[i] = self.law.ratio(t[node]);
+        }
+        let mut out = [0.0; MAX_GROUPS];
+        for (g, grp) in self.groups.iter().enumerate() {
+            out[g] = scale(grp.scale, r[slot[g]], self.n_film);
         }
         out
     }
@@ -151,13 +264,14 @@ impl OilTerms {
     }
 }
 
-/// A group's factor for ratio `r`.
+/// A group's factor for ratio `r`: `r`, `1/r`, or `r^n_film` as
+/// `exp(n_film ln r)` (exactly 1 where `n_film` is 0).
 #[inline(always)]
 pub fn scale(s: Scale, r: f64, n_film: f64) -> f64 {
     match s {
         Scale::Leakage => r,
         Scale::Viscous => 1.0 / r,
-        Scale::Film => r.powf(n_film),
+        Scale::Film => exp_poly(n_film * ln_poly(r)),
     }
 }
 
@@ -220,6 +334,26 @@ pub fn jacobian(aff: &Affine, oil: &OilTerms, s: &Signals, t: &[f64]) -> Matrix 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn polynomial_exp_and_ln_agree_with_the_library() {
+        let mut worst: f64 = 0.0;
+        for i in 0..20000 {
+            let x = -60.0 + 120.0 * i as f64 / 20000.0;
+            let rel = (exp_poly(x) - x.exp()).abs() / x.exp();
+            worst = worst.max(rel);
+        }
+        assert!(worst < 1e-15, "exp: {worst:e}");
+        let mut worst: f64 = 0.0;
+        for i in 1..20000 {
+            let x = 1e-3 * (1.0 + i as f64).powf(1.7);
+            let err = (ln_poly(x) - x.ln()).abs() / x.ln().abs().max(1.0);
+            worst = worst.max(err);
+        }
+        assert!(worst < 1e-15, "ln: {worst:e}");
+        assert_eq!(exp_poly(0.0), 1.0);
+        assert_eq!(ln_poly(1.0), 0.0);
+    }
 
     #[test]
     fn law_passes_through_its_points() {
