@@ -509,6 +509,9 @@ fn print_simulation(case: &Case, sim: &Simulation) {
                 t63
             );
         }
+        if let Some(why) = &tr.steady_error {
+            println!("  no steady state: {why}");
+        }
     }
 }
 

@@ -19,6 +19,8 @@ pub struct Trace {
     pub extremes: Extremes,
     /// The steady state at the final operating point (C), if there is one.
     pub steady_c: Option<Vec<f64>>,
+    /// Why there is none (the solve's error), where there is none.
+    pub steady_error: Option<String>,
     /// Per node: time (s) to reach 63.2 % and 90 % of its steady rise
     /// above the initial temperature (None if not reached or no rise).
     pub rise_63_s: Vec<Option<f64>>,
@@ -42,7 +44,9 @@ pub fn run_model(case: &Case, kind: ModelKind, grid: &TimeGrid) -> Result<Trace,
     let p = &case.params;
     let aff = Affine::new(kind, p);
     let n = aff.n;
-    let steady_k = steady_state_of(&aff, &case.final_channels().signals()).ok();
+    let steady = steady_state_of(&aff, &case.final_channels().signals());
+    let steady_error = steady.as_ref().err().map(|e| e.to_string());
+    let steady_k = steady.ok();
     let t0 = to_kelvin(p.T_0);
     let mut y0 = [0.0; MAX_NODES];
     y0[..n].fill(t0);
@@ -88,6 +92,7 @@ pub fn run_model(case: &Case, kind: ModelKind, grid: &TimeGrid) -> Result<Trace,
         temps_c,
         extremes,
         steady_c: steady_k.map(|s| s[..n].iter().map(|&v| to_celsius(v)).collect()),
+        steady_error,
         rise_63_s: rise_63,
         rise_90_s: rise_90,
     })

@@ -446,15 +446,15 @@ pub const OIL_PROBE_SPAN_K: f64 = 200.0;
 
 /// The uniform temperatures (K) at which a plan bounds the step of a
 /// system whose oil follows a law: from the initial temperature up by
-/// 20 K steps to [`OIL_PROBE_SPAN_K`] above it, and no hotter than the
+/// 40 K steps to [`OIL_PROBE_SPAN_K`] above it, and no hotter than the
 /// runaway temperature (where the variant fails anyway).
 pub fn oil_probe_temperatures(oil: &crate::model::oil::OilTerms) -> Vec<f64> {
     let top = (oil.t0_k + OIL_PROBE_SPAN_K).min(oil.runaway_k - 1e-3);
     let mut out = vec![oil.t0_k];
-    let mut t = oil.t0_k + 20.0;
+    let mut t = oil.t0_k + 40.0;
     while t < top {
         out.push(t);
-        t += 20.0;
+        t += 40.0;
     }
     if top > oil.t0_k {
         out.push(top);

@@ -310,9 +310,10 @@ pub fn effective(aff: &Affine, oil: &OilTerms, s: &Signals, t: &[f64]) -> Matrix
 /// effective matrix plus, for each group, the derivative of its factor
 /// times its part, in its node's column.
 pub fn jacobian(aff: &Affine, oil: &OilTerms, s: &Signals, t: &[f64]) -> Matrix {
-    let mut m = effective(aff, oil, s, t);
+    let mut m = aff.eval(s);
     let f = oil.factors(t);
     for (g, grp) in oil.groups.iter().enumerate() {
+        let mg = grp.sys.eval(s);
         let node = grp.node;
         let dln = oil.law.dln_ratio(t[node]);
         let dfactor = match grp.scale {
@@ -320,8 +321,11 @@ pub fn jacobian(aff: &Affine, oil: &OilTerms, s: &Signals, t: &[f64]) -> Matrix 
             Scale::Viscous => -f[g] * dln,
             Scale::Film => oil.n_film * f[g] * dln,
         };
-        let dg = apply(&grp.sys.eval(s), aff.n, t);
+        let dg = apply(&mg, aff.n, t);
         for k in 0..aff.n {
+            for j in 0..COLS {
+                m[k][j] += f[g] * mg[k][j];
+            }
             m[k][node] += dfactor * dg[k];
         }
     }

@@ -308,3 +308,20 @@ fn bad_oil_input_names_the_key() {
         assert!(!dir.path().join("s").exists(), "no results for bad input");
     }
 }
+
+#[test]
+fn calibrate_fits_with_the_law_on() {
+    // The reference case's fit (phi, A_wca to 117 C / 105 C) with the law on:
+    // the fitted values differ from the constant-property ones, and the
+    // Newton steady state with them hits the targets.
+    let case = paper_with(LAW);
+    let fit = eha_sweep::jobs::calibrate::calibrate(&case, 1e-3).unwrap();
+    for (node, target, got) in &fit.achieved {
+        assert!((target - got).abs() < 1e-3, "{node}: {got} vs {target}");
+    }
+    let plain = eha_sweep::jobs::calibrate::calibrate(&paper_with(""), 1e-3).unwrap();
+    let a_wca = |f: &eha_sweep::jobs::calibrate::Fit| f.values.iter().find(|v| v.0 == "A_wca").unwrap().1;
+    assert!((a_wca(&fit) - a_wca(&plain)).abs() > 1e-3, "the law did not move the fit");
+    let ss = steady_state_of(&Affine::eha(&fit.params), &case.final_channels().signals()).unwrap();
+    assert!((ss[1] - to_kelvin(117.0)).abs() < 2e-3);
+}
