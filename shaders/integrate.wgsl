@@ -3,15 +3,31 @@
 // come from Rust (src/model/mod.rs, shifted to the rise u = T - T_ref in f64),
 // the signals of every RK4 stage from the schedule (src/engine/gpu/mod.rs).
 //
+// Where the oil follows a viscosity law (the pipeline with OIL) the system is
+// a base part plus groups, each scaled by a factor of one node's temperature:
+//     du/dt = sum_s sig_s (A_0s u + b_0s) + sum_g phi_g(T_n(g)) sum_s sig_s (A_gs u + b_gs)
+// and every pattern entry names its group (0: the base, factor 1). All the
+// shader knows of the oil is the ASTM D341 (Walther) law of viscosity,
+// log10(log10(nu + WALTHER_C)) = a - b log10(T), the ratio r = nu_ref / nu(T)
+// and the three scales a group's factor may be: r (SCALE_LEAKAGE), 1/r
+// (SCALE_VISCOUS), r^n_film (SCALE_FILM); which terms are in which group,
+// at which node, and the runaway temperature at which a variant stops
+// (STATUS_RUNAWAY) come from Rust (src/model/oil.rs) per variant, in `oil`.
+//
 // Everything this file shares with Rust is prepended by `prelude` in
 // src/engine/gpu/mod.rs, generated from the Rust definitions so that they
 // cannot drift apart: the constants (MAX_NODES, CONST_COL, MAX_LIMITS,
-// LIMIT_VEC4S, SIGW, NEVER, PATTERN_BITS and the step-map layout MAP_D,
-// MAP_D_WORDS, MAP_C0, MAP_C1, MAP_WORDS) and the declarations of the bindings
-// (d, pattern, coef, sigtab, band_steps, state, bands) from its table
-// BINDINGS. No node or limit count is written here.
+// LIMIT_VEC4S, SIGW, NEVER, PATTERN_BITS, GROUP_SHIFT, the step-map layout
+// MAP_D, MAP_D_WORDS, MAP_C0, MAP_C1, MAP_WORDS, the oil law's MAX_GROUPS,
+// N_FACTORS, SCALE_*, WALTHER_C, LOG10_2, LOG2_10, and the statuses
+// STATUS_NON_FINITE, STATUS_RUNAWAY) and the declarations of the bindings (d,
+// pattern, coef, sigtab, band_steps, state, bands, oil) from its table
+// BINDINGS. No node, limit or group count is written here.
 
 override WG: u32 = 64u;
+// Whether the systems' oil follows a viscosity law: the RK4 kernel's second
+// pipeline (false, the default, for the affine kernel and constant oil).
+override OIL: bool = false;
 
 // One value per node.
 alias Nodes = array<f32, MAX_NODES>;
@@ -49,8 +65,61 @@ struct VState {
     pad: u32,
 }
 
-// dy = A(stage) y + b(stage) for variant v, stage signals at sigtab[sbase..].
+// One variant's viscosity law (src/engine/gpu/mod.rs, OilLaw).
+struct OilLaw {
+    // Walther coefficients: log10(log10(nu + WALTHER_C)) = a - b log10(T), T in K.
+    a: f32,
+    b: f32,
+    // nu at the reference temperature of the efficiencies: r = nu_ref / nu(T).
+    nu_ref: f32,
+    n_film: f32,
+    // T = u + t_ref (K).
+    t_ref: f32,
+    // The variant stops when u[outlet] >= runaway.
+    runaway: f32,
+    outlet: u32,
+    n_groups: u32,
+    // Group g (pattern group g + 1): the node of its factor and its scale.
+    node: array<u32, MAX_GROUPS>,
+    scale: array<u32, MAX_GROUPS>,
+}
+
+// One factor per pattern group.
+alias Factors = array<f32, N_FACTORS>;
+
+// The invocation's law, loaded once by the OIL pipeline.
+var<private> law: OilLaw;
+
+// r = nu_ref / nu(T) at T (K), with 10^x as exp2(x LOG2_10).
+fn ratio(t: f32) -> f32 {
+    let w = law.a - law.b * (log2(t) * LOG10_2);
+    let nu = exp2(exp2(w * LOG2_10) * LOG2_10) - WALTHER_C;
+    return law.nu_ref / nu;
+}
+
+// Each group's factor at stage state y (the rise), after the base's 1.
+fn factors(y: ptr<function, Nodes>, f: ptr<function, Factors>) {
+    (*f)[0] = 1.0;
+    for (var g = 0u; g < law.n_groups; g = g + 1u) {
+        let r = ratio((*y)[law.node[g]] + law.t_ref);
+        let sc = law.scale[g];
+        var x = r;
+        if (sc == SCALE_VISCOUS) {
+            x = 1.0 / r;
+        } else if (sc == SCALE_FILM) {
+            x = exp2(law.n_film * log2(r));
+        }
+        (*f)[g + 1u] = x;
+    }
+}
+
+// dy = A(stage) y + b(stage) for variant v, stage signals at sigtab[sbase..]
+// (with OIL, each entry times its group's factor at y).
 fn deriv(v: u32, sbase: u32, y: ptr<function, Nodes>, dy: ptr<function, Nodes>) {
+    var f: Factors;
+    if (OIL) {
+        factors(y, &f);
+    }
     for (var k = 0u; k < MAX_NODES; k = k + 1u) {
         (*dy)[k] = 0.0;
     }
@@ -59,7 +128,10 @@ fn deriv(v: u32, sbase: u32, y: ptr<function, Nodes>, dy: ptr<function, Nodes>) 
         let s = p & PATTERN_MASK;
         let row = (p >> PATTERN_BITS) & PATTERN_MASK;
         let col = (p >> (2u * PATTERN_BITS)) & PATTERN_MASK;
-        let c = coef[e * d.n_variants + v] * sigtab[sbase + s];
+        var c = coef[e * d.n_variants + v] * sigtab[sbase + s];
+        if (OIL) {
+            c = c * f[p >> GROUP_SHIFT];
+        }
         if (col == CONST_COL) {
             (*dy)[row] = (*dy)[row] + c;
         } else {
@@ -75,7 +147,8 @@ fn non_finite(x: f32) -> bool {
 // Add the step's increment to the state (Kahan-compensated: the increment
 // is a thousandth of the state, so plain f32 addition would lose its low
 // digits every step), then track peaks, limit crossings and band samples
-// after global step i. Returns false if the state stopped being finite.
+// after global step i. Returns false if the state stopped being finite or,
+// with OIL, the pump outlet reached the runaway temperature.
 fn advance(v: u32, i: u32, inc: ptr<function, Nodes>, y: ptr<function, Nodes>,
            comp: ptr<function, Nodes>, st: ptr<function, VState>) -> bool {
     let n = d.n_nodes;
@@ -92,7 +165,12 @@ fn advance(v: u32, i: u32, inc: ptr<function, Nodes>, y: ptr<function, Nodes>,
         }
     }
     if (bad) {
-        (*st).status = 1u;
+        (*st).status = STATUS_NON_FINITE;
+        (*st).fail_step = i + 1u;
+        return false;
+    }
+    if (OIL && (*y)[law.outlet] >= law.runaway) {
+        (*st).status = STATUS_RUNAWAY;
         (*st).fail_step = i + 1u;
         return false;
     }
@@ -123,6 +201,9 @@ fn integrate(@builtin(global_invocation_id) gid: vec3<u32>) {
     var st = state[v];
     if (st.status != 0u) {
         return;
+    }
+    if (OIL) {
+        law = oil[v];
     }
     let n = d.n_nodes;
     var y = st.y;

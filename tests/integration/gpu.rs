@@ -5,10 +5,12 @@
 
 use eha_sweep::engine::cpu::CpuBackend;
 use eha_sweep::engine::gpu::{GpuBackend, GpuContext};
-use eha_sweep::engine::{Backend, ChunkJob, VariantOutput};
+use eha_sweep::engine::reference::ReferenceBackend;
+use eha_sweep::engine::{Backend, ChunkJob, Failure, VariantOutput};
+use eha_sweep::input::case::Case;
 use eha_sweep::input::reference::paper_fig6;
 use eha_sweep::integrate::TimeGrid;
-use eha_sweep::model::params::to_kelvin;
+use eha_sweep::model::params::{to_kelvin, Params};
 use eha_sweep::model::schedule::Schedule;
 use eha_sweep::model::{Affine, ModelKind};
 
@@ -151,6 +153,201 @@ fn conventional_pump_sweep_matches_the_cpu() {
     }
 }
 
+/// The hot-day mission of the reference EHA (sweeps/mission-profile.toml,
+/// the mission of certification-hot-day.toml) with the oil following the
+/// viscosity law: `extra` lines are added to its `[parameters]`.
+fn oil_case(extra: &str) -> Case {
+    let law = "T_ref = 40.0\nT_nu1 = -40.0\nnu_1 = 500.0\nT_nu2 = 100.0\nnu_2 = 5.0\nf_visc = 0.5\nn_film = 0.4\n";
+    let text = format!("base = \"mission-profile.toml\"\n[parameters]\n{law}{extra}");
+    // Named as a file beside its base, which `base` is read relative to.
+    let file = crate::common::root().join("sweeps/gpu-oil-law.toml");
+    Case::parse(&file.display().to_string(), &text).expect("the oil-law case parses")
+}
+
+/// `nv` variants of `base` with every uncertain kind of parameter moved:
+/// films, efficiencies, the ambient and the law's own parameters.
+fn oil_variants(base: &Params, nv: usize) -> Vec<Params> {
+    (0..nv)
+        .map(|i| {
+            let x = |k: usize| ((i * k + 3) % nv) as f64 / nv as f64 - 0.5; // in [-0.5, 0.5)
+            let mut p = *base;
+            p.k_fwp *= 1.0 + 0.5 * x(7);
+            p.k_fwc *= 1.0 + 0.5 * x(11);
+            p.k_wca *= 1.0 + 0.5 * x(13);
+            p.eta_v += 0.03 * x(5);
+            p.eta_hm += 0.03 * x(3);
+            p.T_a += 8.0 * x(17);
+            p.nu_2 *= 1.0 + 0.3 * x(19);
+            p.f_visc = (p.f_visc + 0.6 * x(23)).clamp(0.0, 1.0);
+            p.n_film *= 1.0 + x(29);
+            p
+        })
+        .collect()
+}
+
+/// The job of `variants` on `case`'s mission, with the smallest of their
+/// steps: (systems, t0, grid, band steps).
+fn oil_job_parts(case: &Case, variants: &[Params]) -> (Vec<Affine>, Vec<f64>, TimeGrid, Vec<usize>) {
+    let dt = variants.iter().map(|p| case.step(p).expect("a stable step")).fold(f64::INFINITY, f64::min);
+    let grid = case.grid_with(dt);
+    let bands = grid.sample_steps(20.0);
+    let systems: Vec<Affine> = variants.iter().map(|p| Affine::new(ModelKind::Eha, p)).collect();
+    assert!(systems.iter().all(|a| !a.is_affine()), "the law is on");
+    let t0 = variants.iter().map(|p| to_kelvin(p.T_0)).collect();
+    (systems, t0, grid, bands)
+}
+
+/// Largest |GPU - reference| over the peaks, the finals and the band
+/// samples, each on its own.
+fn diffs(a: &[VariantOutput], b: &[VariantOutput], n: usize) -> [f64; 3] {
+    let mut w = [0f64; 3];
+    for (x, y) in a.iter().zip(b) {
+        assert!(x.failure.is_none() && y.failure.is_none(), "{:?} / {:?}", x.failure, y.failure);
+        for k in 0..n {
+            w[0] = w[0].max((x.peak[k] - y.peak[k]).abs());
+            w[1] = w[1].max((x.last[k] - y.last[k]).abs());
+        }
+        assert_eq!(x.bands.len(), y.bands.len());
+        for (u, v) in x.bands.iter().zip(&y.bands) {
+            w[2] = w[2].max((u - v).abs() as f64);
+        }
+    }
+    w
+}
+
+#[test]
+fn oil_law_hot_day_matches_the_reference() {
+    let Some(g) = gpu() else { return };
+    let case = oil_case("");
+    let variants = oil_variants(&case.params, 40);
+    let (systems, t0, grid, bands) = oil_job_parts(&case, &variants);
+    let lim = [(1usize, to_kelvin(70.0)), (6, to_kelvin(65.0))];
+    let j = job(&systems, &t0, &case.schedule, &grid, &bands, &lim);
+    let a = g.run(&j).unwrap();
+    let b = ReferenceBackend.run(&j).unwrap();
+    let [peaks, finals, band] = diffs(&a, &b, 8);
+    eprintln!(
+        "oil law, hot day, {} variants, dt {} s: max |GPU - reference| peaks {peaks:.2e} K, finals {finals:.2e} K, \
+         bands {band:.2e} K",
+        systems.len(),
+        grid.dt
+    );
+    for (what, d) in [("peaks", peaks), ("finals", finals), ("bands", band)] {
+        assert!(d < 0.05, "{what}: GPU and reference differ by {d} K");
+    }
+    // The law matters here: the same variants with constant oil end elsewhere.
+    let constant: Vec<Affine> = systems
+        .iter()
+        .map(|a| {
+            let mut c = a.clone();
+            c.oil = None;
+            c
+        })
+        .collect();
+    let jc = job(&constant, &t0, &case.schedule, &grid, &bands, &lim);
+    let c = g.run(&jc).unwrap();
+    let moved = a.iter().zip(&c).map(|(x, y)| (x.peak[1] - y.peak[1]).abs()).fold(0.0, f64::max);
+    assert!(moved > 1.0, "the law moves the outlet's peak by {moved} K only");
+    // The crossings are the reference's, to a step where the state is near
+    // a limit (the two differ by a few hundredths of a kelvin).
+    for (x, y) in a.iter().zip(&b) {
+        for (cx, cy) in x.cross.iter().zip(&y.cross) {
+            match (cx, cy) {
+                (Some(tx), Some(ty)) => assert!((tx - ty).abs() <= 60.0, "crossed at {tx} s and {ty} s"),
+                (None, None) => {}
+                _ => eprintln!("a crossing seen by one backend only: {cx:?} / {cy:?}"),
+            }
+        }
+    }
+}
+
+#[test]
+fn oil_law_runaway_is_reported_by_both_at_the_same_time() {
+    let Some(g) = gpu() else { return };
+    // Worn pump, thin oil, all the loss viscous: the leakage reaches the
+    // pump's flow within the first half hour.
+    let case = oil_case("eta_v = 0.80\n");
+    let mut base = case.params;
+    base.nu_2 = 2.0;
+    base.f_visc = 1.0;
+    let mut variants: Vec<Params> = (0..12)
+        .map(|i| {
+            let mut p = base;
+            p.eta_v = 0.77 + 0.03 * i as f64 / 12.0;
+            p.T_a += (i % 4) as f64;
+            p.k_wca *= 0.8 + 0.05 * (i % 5) as f64;
+            p
+        })
+        .collect();
+    // And one that does not run away, in the same job: the thin oil in a
+    // pump of the mission's efficiency.
+    let mut calm = base;
+    calm.eta_v = 0.92;
+    variants.push(calm);
+    let (systems, t0, grid, bands) = oil_job_parts(&case, &variants);
+    let j = job(&systems, &t0, &case.schedule, &grid, &bands, &[]);
+    let a = g.run(&j).unwrap();
+    let b = ReferenceBackend.run(&j).unwrap();
+    let mut worst: f64 = 0.0;
+    for (v, (x, y)) in a.iter().zip(&b).enumerate().take(12) {
+        match (&x.failure, &y.failure) {
+            (Some(Failure::Runaway { at_s: tx }), Some(Failure::Runaway { at_s: ty })) => {
+                worst = worst.max((tx - ty).abs());
+                assert!((tx - ty).abs() <= 5.0 * grid.dt + 1e-9, "variant {v}: GPU at {tx} s, reference at {ty} s");
+                assert!(x.peak[0].is_nan() && x.bands.is_empty(), "a failed variant has no numbers");
+            }
+            other => panic!("variant {v}: not a runaway on both: {other:?}"),
+        }
+    }
+    let times: Vec<String> = b[..12]
+        .iter()
+        .map(|o| match o.failure {
+            Some(Failure::Runaway { at_s }) => format!("{at_s:.1}"),
+            _ => "-".into(),
+        })
+        .collect();
+    eprintln!(
+        "runaway: 12 variants at t = {} s (reference), max |GPU - reference| {worst:.3} s (dt {} s)",
+        times.join(", "),
+        grid.dt
+    );
+    let (x, y) = (&a[12], &b[12]);
+    assert!(x.failure.is_none() && y.failure.is_none(), "{:?} / {:?}", x.failure, y.failure);
+    let d = diffs(&a[12..], &b[12..], 8);
+    assert!(d.iter().all(|&d| d < 0.05), "the nominal variant beside them: {d:?} K");
+}
+
+/// GPU throughput with the law on against the same variants with constant
+/// oil (variant-steps/s); `cargo test --release --test integration gpu::oil_law_throughput -- --ignored --nocapture`.
+#[test]
+#[ignore = "a measurement, not a check"]
+fn oil_law_throughput() {
+    let Some(g) = gpu() else { return };
+    let case = oil_case("");
+    let nv: usize = std::env::var("OIL_BENCH_VARIANTS").ok().and_then(|s| s.parse().ok()).unwrap_or(512);
+    let variants = oil_variants(&case.params, nv);
+    let (systems, t0, grid, bands) = oil_job_parts(&case, &variants);
+    let constant: Vec<Affine> = systems
+        .iter()
+        .map(|a| {
+            let mut c = a.clone();
+            c.oil = None;
+            c
+        })
+        .collect();
+    let work = (nv * grid.steps()) as f64;
+    for (what, sys) in
+        [("constant oil", &constant), ("oil law", &systems), ("constant oil", &constant), ("oil law", &systems)]
+    {
+        let j = job(sys, &t0, &case.schedule, &grid, &bands, &[]);
+        let t = std::time::Instant::now();
+        let out = g.run(&j).unwrap();
+        let s = t.elapsed().as_secs_f64();
+        assert!(out.iter().all(|o| o.failure.is_none()));
+        eprintln!("{what}: {nv} variants x {} steps in {s:.2} s: {:.3e} variant-steps/s", grid.steps(), work / s);
+    }
+}
+
 /// The size of a struct field, from an accessor (no instance needed).
 fn field_size<T, F>(_: fn(&T) -> &F) -> usize {
     std::mem::size_of::<F>()
@@ -174,6 +371,7 @@ fn shader_structs_match_the_rust_layout() {
     use std::mem::{offset_of, size_of};
     type V = eha_sweep::engine::gpu::VState;
     type D = eha_sweep::engine::gpu::DispatchUniform;
+    type O = eha_sweep::engine::gpu::OilLaw;
     let u32_size = size_of::<u32>();
     // (struct, size, [(member, offset, size)])
     type Layout = (&'static str, usize, Vec<(&'static str, usize, usize)>);
@@ -212,6 +410,22 @@ fn shader_structs_match_the_rust_layout() {
                 ("pad1", offset_of!(D, pad) + u32_size, u32_size),
                 ("pad2", offset_of!(D, pad) + 2 * u32_size, u32_size),
                 ("limit_node", offset_of!(D, limit_node), field_size(|d: &D| &d.limit_node)),
+            ],
+        ),
+        (
+            "OilLaw",
+            size_of::<O>(),
+            vec![
+                ("a", offset_of!(O, a), field_size(|o: &O| &o.a)),
+                ("b", offset_of!(O, b), field_size(|o: &O| &o.b)),
+                ("nu_ref", offset_of!(O, nu_ref), field_size(|o: &O| &o.nu_ref)),
+                ("n_film", offset_of!(O, n_film), field_size(|o: &O| &o.n_film)),
+                ("t_ref", offset_of!(O, t_ref), field_size(|o: &O| &o.t_ref)),
+                ("runaway", offset_of!(O, runaway), field_size(|o: &O| &o.runaway)),
+                ("outlet", offset_of!(O, outlet), field_size(|o: &O| &o.outlet)),
+                ("n_groups", offset_of!(O, n_groups), field_size(|o: &O| &o.n_groups)),
+                ("node", offset_of!(O, node), field_size(|o: &O| &o.node)),
+                ("scale", offset_of!(O, scale), field_size(|o: &O| &o.scale)),
             ],
         ),
     ];

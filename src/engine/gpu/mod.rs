@@ -12,9 +12,20 @@
 //! bind group are made as well. [`GpuContext::new`] finds an adapter and
 //! builds the pipelines once; [`GpuContext::from_device`] takes a device a
 //! test made. A context keeps its buffers from one chunk to the next.
+//!
+//! Where the oil follows a viscosity law ([`crate::model::oil`]) the system
+//! is a base part plus groups of terms, each scaled by a factor of one
+//! node's temperature. Every stretch then runs the RK4 kernel (the affine
+//! step maps need a constant Jacobian) in its `OIL` pipeline: the pattern
+//! carries each entry's group, and the per-variant law ([`OilLaw`]: the
+//! Walther coefficients, the group nodes and scales, the runaway
+//! temperature) lets the shader evaluate the factors at every RK4 stage
+//! and stop a variant at the runaway ([`STATUS_RUNAWAY`]).
 
+use crate::engine::Failure;
 use crate::engine::{Backend, BackendError, ChunkJob, StepClock, VariantOutput, MAX_LIMITS, NEVER};
 use crate::integrate::{rk4_step_map, Segment, StepMap};
+use crate::model::oil::{Scale, MAX_GROUPS, WALTHER_C};
 use crate::model::schedule::{Schedule, NSIG};
 use crate::model::{Affine, COLS, MAX_NODES};
 use bytemuck::{Pod, Zeroable};
@@ -44,9 +55,14 @@ pub fn workgroup_size(info: &wgpu::AdapterInfo, limits: &wgpu::Limits) -> u32 {
 /// Wall time one submission should take (s), well under desktop watchdogs.
 pub const TARGET_SUBMISSION_S: f64 = 0.25;
 
-/// Bits of each field of a coefficient-pattern word: the signal, the row
-/// and the column of a non-zero slot, `s | row << B | col << 2 B`.
+/// Bits of each field of a coefficient-pattern word: the signal, the row,
+/// the column of a non-zero slot and its group (0: the base part, factor
+/// 1; `g >= 1`: the oil law's group `g - 1`), `s | row << B | col << 2 B |
+/// g << 3 B`. Without the law every group is 0 and the words are those of
+/// the three fields alone.
 pub const PATTERN_BITS: usize = 8;
+/// Factors per RK4 stage: the base part's 1, then one per oil group.
+pub const N_FACTORS: usize = 1 + MAX_GROUPS;
 /// `vec4<u32>`s in `Dispatch::limit_node`: the elements of an array in a
 /// uniform buffer are 16 bytes apart, so the limits' nodes go four to one.
 pub const LIMIT_VEC4S: usize = MAX_LIMITS / 4;
@@ -71,10 +87,38 @@ const _: () = assert!(
     3 * PATTERN_BITS <= 32 && NSIG <= 1 << PATTERN_BITS && COLS <= 1 << PATTERN_BITS,
     "a pattern word holds a signal, a row and a column (the constant term's too)"
 );
+const _: () = assert!(
+    4 * PATTERN_BITS <= 32 && N_FACTORS <= 1 << PATTERN_BITS,
+    "a pattern word holds the group above the column"
+);
+
+/// `VState::status` of a variant still running.
+pub const STATUS_RUNNING: u32 = 0;
+/// `VState::status` of a variant whose state stopped being finite.
+pub const STATUS_NON_FINITE: u32 = 1;
+/// `VState::status` of a variant whose pump outlet reached the oil law's
+/// runaway temperature (`Q_d <= 0`).
+pub const STATUS_RUNAWAY: u32 = 2;
+
+/// [`OilLaw::scale`] of a group scaled by `r` (leakage).
+pub const SCALE_LEAKAGE: u32 = 0;
+/// ... by `1/r` (the viscous share of the loss).
+pub const SCALE_VISCOUS: u32 = 1;
+/// ... by `r^n_film` (an oil-side film).
+pub const SCALE_FILM: u32 = 2;
+
+/// A group's scale as the shader codes it.
+pub fn scale_code(s: Scale) -> u32 {
+    match s {
+        Scale::Leakage => SCALE_LEAKAGE,
+        Scale::Viscous => SCALE_VISCOUS,
+        Scale::Film => SCALE_FILM,
+    }
+}
 
 /// Every number the shader shares with Rust, by its name there (a WGSL
 /// `const` of type `u32`); [`prelude`] is the only place they enter it.
-pub const SHADER_CONSTS: [(&str, usize); 12] = [
+pub const SHADER_CONSTS: [(&str, usize); 20] = [
     ("MAX_NODES", MAX_NODES),
     // The column of a coefficient row that holds the constant term.
     ("CONST_COL", COLS - 1),
@@ -88,7 +132,22 @@ pub const SHADER_CONSTS: [(&str, usize); 12] = [
     ("MAP_C0", MAP_C0),
     ("MAP_C1", MAP_C1),
     ("MAP_WORDS", MAP_WORDS),
+    ("MAX_GROUPS", MAX_GROUPS),
+    ("N_FACTORS", N_FACTORS),
+    ("STATUS_NON_FINITE", STATUS_NON_FINITE as usize),
+    ("STATUS_RUNAWAY", STATUS_RUNAWAY as usize),
+    ("SCALE_LEAKAGE", SCALE_LEAKAGE as usize),
+    ("SCALE_VISCOUS", SCALE_VISCOUS as usize),
+    ("SCALE_FILM", SCALE_FILM as usize),
+    // The shift of a pattern word's group field.
+    ("GROUP_SHIFT", 3 * PATTERN_BITS),
 ];
+
+/// The shader's floating-point constants (WGSL `const` of type `f32`), by
+/// name: the Walther law's offset and the logarithms that turn its base-10
+/// powers into `exp2`/`log2`.
+pub const SHADER_F32_CONSTS: [(&str, f64); 3] =
+    [("WALTHER_C", WALTHER_C), ("LOG10_2", std::f64::consts::LOG10_2), ("LOG2_10", std::f64::consts::LOG2_10)];
 
 const _: () = {
     let mut i = 0;
@@ -148,6 +207,7 @@ pub enum Slot {
     BandSteps,
     State,
     Bands,
+    Oil,
 }
 
 impl Slot {
@@ -175,7 +235,7 @@ pub struct Binding {
 /// The bind group of both kernels, in binding order: the one definition of
 /// the layout ([`GpuContext::from_device`]), of the bind groups and of the
 /// shader's declarations ([`prelude`]).
-pub const BINDINGS: [Binding; 7] = [
+pub const BINDINGS: [Binding; 8] = [
     Binding {
         slot: Slot::Dispatch,
         name: "d",
@@ -234,6 +294,14 @@ pub const BINDINGS: [Binding; 7] = [
         min_size: 4,
         doc: "Band samples: bands[(v * band_total + b) * MAX_NODES + k].",
     },
+    Binding {
+        slot: Slot::Oil,
+        name: "oil",
+        access: Access::Read,
+        ty: "array<OilLaw>",
+        min_size: size_of::<OilLaw>() as u64,
+        doc: "Per-variant viscosity law, read by the OIL pipeline only (one unused element otherwise).",
+    },
 ];
 
 const _: () = {
@@ -250,6 +318,10 @@ pub fn prelude() -> String {
     let mut s = String::from("// Generated by `prelude` in src/engine/gpu/mod.rs: what the shader shares with Rust.\n");
     for (name, value) in SHADER_CONSTS {
         let _ = writeln!(s, "const {name}: u32 = {value}u;");
+    }
+    for (name, value) in SHADER_F32_CONSTS {
+        // Debug prints the shortest text that reads back as the same f32.
+        let _ = writeln!(s, "const {name}: f32 = {:?}f;", value as f32);
     }
     for b in &BINDINGS {
         let _ = writeln!(s, "// {}", b.doc);
@@ -305,6 +377,31 @@ pub struct VState {
     pub pad: u32,
 }
 
+/// One variant's viscosity law (WGSL `OilLaw`), on the rise `u = T - t_ref`.
+/// The group nodes and scales are those of every variant of a job (the
+/// union of their groups, in the order of [`Pack`]'s pattern).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct OilLaw {
+    /// Walther: `log10(log10(nu + WALTHER_C)) = a - b log10(T)` (T in K).
+    pub a: f32,
+    pub b: f32,
+    /// `nu(T_ref)` (mm^2/s): the ratio is `r = nu_ref / nu(T)`.
+    pub nu_ref: f32,
+    pub n_film: f32,
+    /// The variant's reference temperature (K): `T = u + t_ref`.
+    pub t_ref: f32,
+    /// The runaway temperature on the rise: the variant stops when
+    /// `u[outlet] >= runaway`.
+    pub runaway: f32,
+    pub outlet: u32,
+    pub n_groups: u32,
+    /// The node whose temperature sets group `g`'s factor (pattern group `g + 1`).
+    pub node: [u32; MAX_GROUPS],
+    /// Its scale, [`SCALE_LEAKAGE`], [`SCALE_VISCOUS`] or [`SCALE_FILM`].
+    pub scale: [u32; MAX_GROUPS],
+}
+
 /// Why the GPU could not be used.
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum GpuError {
@@ -343,6 +440,8 @@ pub struct GpuContext {
     device: wgpu::Device,
     queue: wgpu::Queue,
     pipeline: wgpu::ComputePipeline,
+    /// The RK4 kernel with `OIL`: the factors of the oil law's groups.
+    oil_pipeline: wgpu::ComputePipeline,
     affine_pipeline: wgpu::ComputePipeline,
     layout: wgpu::BindGroupLayout,
     info: wgpu::AdapterInfo,
@@ -474,25 +573,27 @@ impl GpuContext {
             immediate_size: 0,
         });
         let wg = workgroup_size(&info, &limits);
-        let make = |entry: &str| {
+        let make = |label: &str, entry: &str, oil: bool| {
             device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(entry),
+                label: Some(label),
                 layout: Some(&pl),
                 module: &module,
                 entry_point: Some(entry),
                 compilation_options: wgpu::PipelineCompilationOptions {
-                    constants: &[("WG", wg as f64)],
+                    constants: &[("WG", wg as f64), ("OIL", if oil { 1.0 } else { 0.0 })],
                     ..Default::default()
                 },
                 cache: None,
             })
         };
-        let pipeline = make("integrate");
-        let affine_pipeline = make("affine");
+        let pipeline = make("integrate", "integrate", false);
+        let oil_pipeline = make("integrate (oil law)", "integrate", true);
+        let affine_pipeline = make("affine", "affine", false);
         GpuContext {
             device,
             queue,
             pipeline,
+            oil_pipeline,
             affine_pipeline,
             layout,
             info,
@@ -574,7 +675,7 @@ impl GpuContext {
             return Err(format!("more than {MAX_LIMITS} limits"));
         }
         // The CPU's share first, before the kept buffers are taken.
-        let pack = Pack::new(job);
+        let pack = Pack::new(job)?;
         let sigtab = signal_table(job);
         let mut kept = self.buffers();
         let out = self.run_packed(&mut kept, job, &pack, &sigtab);
@@ -614,6 +715,7 @@ impl GpuContext {
                 Slot::BandSteps => size_of_val(bsteps.as_slice()) as u64,
                 Slot::State => state_bytes,
                 Slot::Bands => band_bytes,
+                Slot::Oil => size_of_val(pack.oil.as_slice()) as u64,
             };
             let i = x.slot as usize;
             replaced[i] = ensure(dev, &mut b.bound[i], x.name, x.access.usage(), need.max(x.min_size));
@@ -631,6 +733,7 @@ impl GpuContext {
             (Slot::Sigtab, bytes(sigtab)),
             (Slot::BandSteps, bytes(&bsteps)),
             (Slot::State, bytes(&pack.state)),
+            (Slot::Oil, bytes(&pack.oil)),
         ] {
             if !data.is_empty() {
                 self.queue.write_buffer(b.bound(slot), 0, data);
@@ -673,7 +776,11 @@ impl GpuContext {
         // loops (peaks, limits, a band sample) and a margin.
         const MARGIN: usize = 8;
         let keep = 2 * MAX_NODES + job.limits.len() + MARGIN;
-        let rk4_iters = 4 * (MAX_NODES + pack.pattern.len()) + 4 * MAX_NODES + keep;
+        let mut rk4_iters = 4 * (MAX_NODES + pack.pattern.len()) + 4 * MAX_NODES + keep;
+        if pack.has_oil() {
+            // The factors of every stage, one iteration per group.
+            rk4_iters += 4 * MAX_GROUPS;
+        }
         let affine_iters = MAX_NODES * MAX_NODES + MAX_NODES + keep;
         let cap = |iters: usize| if is_hardware(&self.info) { usize::MAX } else { (60_000 / iters).max(1) };
         // Long horizons go in several submissions, sized from the measured
@@ -682,7 +789,8 @@ impl GpuContext {
         let mut per_submit = [first_guess.min(cap(rk4_iters)), first_guess.min(cap(affine_iters))];
         let mut step0 = 0usize;
         for seg in &job.grid.segments {
-            let affine = job.schedule.jacobian_constant_on(seg.sched_seg);
+            // A state-dependent Jacobian (the oil law) has no step map.
+            let affine = !pack.has_oil() && job.schedule.jacobian_constant_on(seg.sched_seg);
             if affine {
                 // The stretch's step maps, in f64 on the shifted systems,
                 // into the kept maps buffer.
@@ -704,6 +812,8 @@ impl GpuContext {
             }
             let (kind, pipeline, group) = if affine {
                 (1, &self.affine_pipeline, b.affine_group.as_ref())
+            } else if pack.has_oil() {
+                (0, &self.oil_pipeline, b.rk4_group.as_ref())
             } else {
                 (0, &self.pipeline, b.rk4_group.as_ref())
             };
@@ -805,17 +915,59 @@ impl GpuContext {
 
 /// A job packed for the shader.
 struct Pack {
-    /// The systems on the rise above each variant's reference (f64).
+    /// The systems on the rise above each variant's reference (f64), for
+    /// the step maps (none where the oil follows a law: no step maps).
     shifted: Vec<Affine>,
     pattern: Vec<u32>,
     coef: Vec<f32>,
     state: Vec<VState>,
     /// Each variant's reference temperature (K): u = T - t_ref.
     t_ref: Vec<f64>,
+    /// Each variant's viscosity law; empty where the oil is constant.
+    oil: Vec<OilLaw>,
+}
+
+/// One part of a system's coefficients (`Affine::coef`'s type).
+type Coefs = [[[f64; COLS]; MAX_NODES]; NSIG];
+
+/// The parts of `a` in pattern-group order: its base, then its part of
+/// each of the job's `groups` (None where it has no such group).
+fn parts<'a>(a: &'a Affine, groups: &[(usize, Scale)]) -> Vec<Option<&'a Coefs>> {
+    let own = |&(node, scale): &(usize, Scale)| {
+        a.oil.as_ref()?.groups.iter().find(|g| g.node == node && g.scale == scale).map(|g| &g.sys.coef)
+    };
+    std::iter::once(Some(&a.coef)).chain(groups.iter().map(own)).collect()
+}
+
+/// A pattern word: signal, row, column and group.
+fn pattern_word(s: usize, row: usize, col: usize, group: usize) -> u32 {
+    (s | row << PATTERN_BITS | col << (2 * PATTERN_BITS) | group << (3 * PATTERN_BITS)) as u32
+}
+
+/// The initial state of each variant: zero rise, the limits on the rise.
+fn initial_state(job: &ChunkJob) -> Vec<VState> {
+    job.t0
+        .iter()
+        .map(|&t0| {
+            let mut st = VState::zeroed();
+            for (j, &(_, lim)) in job.limits.iter().enumerate() {
+                st.limit[j] = (lim - t0) as f32;
+                // Above the limit from the start: crossed at step 0.
+                st.cross_step[j] = if t0 > lim { 0 } else { NEVER };
+            }
+            st
+        })
+        .collect()
 }
 
 impl Pack {
-    fn new(job: &ChunkJob) -> Pack {
+    fn new(job: &ChunkJob) -> Result<Pack, String> {
+        if job.systems[0].oil.is_some() {
+            return Pack::with_oil(job);
+        }
+        if job.systems.iter().any(|a| a.oil.is_some()) {
+            return Err("a job mixes systems with and without the oil law".into());
+        }
         let nv = job.systems.len();
         let n = job.systems[0].n;
         use rayon::prelude::*;
@@ -832,27 +984,126 @@ impl Pack {
                 }
             }
         }
-        let pattern = slots.iter().map(|&(s, r, c)| (s | r << PATTERN_BITS | c << (2 * PATTERN_BITS)) as u32).collect();
+        let pattern = slots.iter().map(|&(s, r, c)| pattern_word(s, r, c, 0)).collect();
         let mut coef = vec![0f32; slots.len() * nv];
         for (e, &(s, r, c)) in slots.iter().enumerate() {
             for (v, a) in shifted.iter().enumerate() {
                 coef[e * nv + v] = a.coef[s][r][c] as f32;
             }
         }
-        let state = job
-            .t0
-            .iter()
-            .map(|&t0| {
-                let mut st = VState::zeroed();
-                for (j, &(_, lim)) in job.limits.iter().enumerate() {
-                    st.limit[j] = (lim - t0) as f32;
-                    // Above the limit from the start: crossed at step 0.
-                    st.cross_step[j] = if t0 > lim { 0 } else { NEVER };
+        let state = initial_state(job);
+        Ok(Pack { shifted, pattern, coef, state, t_ref: job.t0.to_vec(), oil: Vec::new() })
+    }
+
+    /// A job whose oil follows a viscosity law: the pattern of the base
+    /// part (group 0), then of each group the job's variants have (groups
+    /// 1..), and each variant's law. The shifted systems are made twice
+    /// (once for the pattern, once for the coefficients) rather than kept:
+    /// with their groups they are six times the size of a constant-oil one.
+    fn with_oil(job: &ChunkJob) -> Result<Pack, String> {
+        use rayon::prelude::*;
+        let nv = job.systems.len();
+        let n = job.systems[0].n;
+        let mut groups: Vec<(usize, Scale)> = Vec::new();
+        for a in job.systems {
+            let oil = a.oil.as_ref().ok_or("a job mixes systems with and without the oil law")?;
+            for g in &oil.groups {
+                if !groups.contains(&(g.node, g.scale)) {
+                    groups.push((g.node, g.scale));
                 }
-                st
+            }
+        }
+        if groups.len() > MAX_GROUPS {
+            return Err(format!("{} oil groups: the shader holds {MAX_GROUPS}", groups.len()));
+        }
+        let cols = || (0..n).chain(std::iter::once(MAX_NODES));
+        // The slots non-zero in any variant, per group.
+        let per_group = NSIG * MAX_NODES * COLS;
+        let index = |g: usize, s: usize, row: usize, col: usize| ((g * NSIG + s) * MAX_NODES + row) * COLS + col;
+        let mask = job
+            .systems
+            .par_iter()
+            .zip(job.t0.par_iter())
+            .fold(
+                || vec![false; (1 + groups.len()) * per_group],
+                |mut m, (a, &t)| {
+                    let sh = a.shifted(t);
+                    for (g, part) in parts(&sh, &groups).into_iter().enumerate() {
+                        let Some(c) = part else { continue };
+                        for s in 0..NSIG {
+                            for row in 0..n {
+                                for col in cols() {
+                                    m[index(g, s, row, col)] |= c[s][row][col] != 0.0;
+                                }
+                            }
+                        }
+                    }
+                    m
+                },
+            )
+            .reduce(
+                || vec![false; (1 + groups.len()) * per_group],
+                |mut a, b| {
+                    a.iter_mut().zip(b).for_each(|(x, y)| *x |= y);
+                    a
+                },
+            );
+        let mut slots = Vec::new();
+        for g in 0..=groups.len() {
+            for s in 0..NSIG {
+                for row in 0..n {
+                    for col in cols() {
+                        if mask[index(g, s, row, col)] {
+                            slots.push((s, row, col, g));
+                        }
+                    }
+                }
+            }
+        }
+        let pattern = slots.iter().map(|&(s, r, c, g)| pattern_word(s, r, c, g)).collect();
+        let mut node = [0u32; MAX_GROUPS];
+        let mut scale = [0u32; MAX_GROUPS];
+        for (g, &(k, sc)) in groups.iter().enumerate() {
+            node[g] = k as u32;
+            scale[g] = scale_code(sc);
+        }
+        // Each variant's coefficients (entry order) and law.
+        let per_variant: Vec<(Vec<f32>, OilLaw)> = job
+            .systems
+            .par_iter()
+            .zip(job.t0.par_iter())
+            .map(|(a, &t)| {
+                let sh = a.shifted(t);
+                let p = parts(&sh, &groups);
+                let words = slots.iter().map(|&(s, r, c, g)| p[g].map_or(0.0, |x| x[s][r][c]) as f32).collect();
+                let o = a.oil.as_ref().expect("checked above");
+                let law = OilLaw {
+                    a: o.law.a as f32,
+                    b: o.law.b as f32,
+                    nu_ref: o.law.nu_ref as f32,
+                    n_film: o.n_film as f32,
+                    t_ref: t as f32,
+                    runaway: (o.runaway_k - t) as f32,
+                    outlet: o.outlet as u32,
+                    n_groups: groups.len() as u32,
+                    node,
+                    scale,
+                };
+                (words, law)
             })
             .collect();
-        Pack { shifted, pattern, coef, state, t_ref: job.t0.to_vec() }
+        let mut coef = vec![0f32; slots.len() * nv];
+        coef.par_chunks_mut(nv).enumerate().for_each(|(e, out)| {
+            for (x, (words, _)) in out.iter_mut().zip(&per_variant) {
+                *x = words[e];
+            }
+        });
+        let oil = per_variant.into_iter().map(|(_, law)| law).collect();
+        Ok(Pack { shifted: Vec::new(), pattern, coef, state: initial_state(job), t_ref: job.t0.to_vec(), oil })
+    }
+
+    fn has_oil(&self) -> bool {
+        !self.oil.is_empty()
     }
 }
 
@@ -918,8 +1169,15 @@ fn unpack(job: &ChunkJob, pack: &Pack, state: &[VState], bands: &[f32]) -> Vec<V
         .enumerate()
         .map(|(v, st)| {
             let r = pack.t_ref[v];
-            if st.status != 0 {
-                return VariantOutput::failed(job.limits.len(), clock.failure_time(st.fail_step as u64));
+            match st.status {
+                STATUS_RUNNING => {}
+                STATUS_RUNAWAY => {
+                    return VariantOutput::failed(
+                        job.limits.len(),
+                        Failure::Runaway { at_s: clock.at(st.fail_step as u64) },
+                    )
+                }
+                _ => return VariantOutput::failed(job.limits.len(), clock.failure_time(st.fail_step as u64)),
             }
             let mut peak = [0.0; MAX_NODES];
             let mut t_peak = [0.0; MAX_NODES];
@@ -953,9 +1211,9 @@ impl GpuBackend {
         GpuBackend { ctx, max_chunk: None }
     }
 
-    fn chunk_limit(&self, band_total: usize) -> usize {
-        // The step maps are the larger coefficients per variant.
-        let by_limits = self.ctx.max_chunk(band_total, MAP_WORDS);
+    /// Variants per chunk for `entries` coefficient words per variant.
+    fn chunk_limit(&self, band_total: usize, entries: usize) -> usize {
+        let by_limits = self.ctx.max_chunk(band_total, entries);
         self.max_chunk.map_or(by_limits, |m| m.min(by_limits)).max(1)
     }
 }
@@ -972,7 +1230,9 @@ impl Backend for GpuBackend {
     fn chunk_size(&self, band_total: usize) -> usize {
         // Large chunks fill a GPU; bounded by the binding limits and by the
         // f64 systems the CPU assembles for a chunk (4 KiB each).
-        self.chunk_limit(band_total).min(65_536)
+        // The step maps are the larger coefficients per variant of a
+        // constant-oil job (an oil-law job is chunked further in `run`).
+        self.chunk_limit(band_total, MAP_WORDS).min(65_536)
     }
 
     fn supports(&self, grid: &crate::integrate::TimeGrid, limits: usize) -> Result<(), String> {
@@ -988,7 +1248,11 @@ impl Backend for GpuBackend {
     fn run(&self, job: &ChunkJob) -> Result<Vec<VariantOutput>, BackendError> {
         let err = |message: String| BackendError { backend: "gpu".into(), message };
         self.supports(job.grid, job.limits.len()).map_err(err)?;
-        let max = self.chunk_limit(job.band_steps.len());
+        // An oil-law job's pattern: at most every slot of the base part and
+        // of each group (no step maps).
+        let oil = job.systems.first().is_some_and(|a| !a.is_affine());
+        let entries = if oil { N_FACTORS * NSIG * MAX_NODES * COLS } else { MAP_WORDS };
+        let max = self.chunk_limit(job.band_steps.len(), entries);
         let mut out = Vec::with_capacity(job.systems.len());
         let mut lo = 0;
         while lo < job.systems.len() {
