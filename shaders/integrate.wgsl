@@ -97,11 +97,16 @@ fn ratio(t: f32) -> f32 {
     return law.nu_ref / nu;
 }
 
-// Each group's factor at stage state y (the rise), after the base's 1.
+// Each group's factor at stage state y (the rise), after the base's 1. The
+// groups of one node are neighbours (Rust orders them by node): its ratio is
+// computed once.
 fn factors(y: ptr<function, Nodes>, f: ptr<function, Factors>) {
     (*f)[0] = 1.0;
+    var r = 1.0;
     for (var g = 0u; g < law.n_groups; g = g + 1u) {
-        let r = ratio((*y)[law.node[g]] + law.t_ref);
+        if (g == 0u || law.node[g] != law.node[g - 1u]) {
+            r = ratio((*y)[law.node[g]] + law.t_ref);
+        }
         let sc = law.scale[g];
         var x = r;
         if (sc == SCALE_VISCOUS) {

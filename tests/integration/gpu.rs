@@ -335,16 +335,49 @@ fn oil_law_throughput() {
             c
         })
         .collect();
-    let work = (nv * grid.steps()) as f64;
-    for (what, sys) in
-        [("constant oil", &constant), ("oil law", &systems), ("constant oil", &constant), ("oil law", &systems)]
-    {
-        let j = job(sys, &t0, &case.schedule, &grid, &bands, &[]);
-        let t = std::time::Instant::now();
-        let out = g.run(&j).unwrap();
-        let s = t.elapsed().as_secs_f64();
-        assert!(out.iter().all(|o| o.failure.is_none()));
-        eprintln!("{what}: {nv} variants x {} steps in {s:.2} s: {:.3e} variant-steps/s", grid.steps(), work / s);
+    // The non-zero slots of the first variant's parts (the RK4 kernel's
+    // pattern entries).
+    let sh = systems[0].shifted(t0[0]);
+    let slots = |a: &Affine| a.coef.iter().flatten().flatten().filter(|&&c| c != 0.0).count();
+    let oil = sh.oil.as_ref().unwrap();
+    eprintln!(
+        "pattern entries: {} constant oil, {} + {:?} with the law",
+        slots(&sh),
+        slots(&sh),
+        oil.groups.iter().map(|g| slots(&g.sys)).collect::<Vec<_>>()
+    );
+    // The mission (mostly affine step maps where the constant-oil job is
+    // concerned), then a ten-minute ramp that only the RK4 kernel runs.
+    let ramp = Schedule {
+        time_s: vec![0.0, 600.0],
+        omega_frac: vec![0.3, 1.0],
+        p_high_frac: vec![0.3, 1.0],
+        phi_frac: vec![1.0, 1.0],
+        t_a_offset: vec![0.0, 0.0],
+    };
+    let ramp_grid = TimeGrid::new(&ramp, 600.0, grid.dt);
+    let ramp_bands = ramp_grid.sample_steps(20.0);
+    // Alternating, best of three each (the machine is shared).
+    for (sched, gr, bs) in [(&case.schedule, &grid, &bands), (&ramp, &ramp_grid, &ramp_bands)] {
+        let work = (nv * gr.steps()) as f64;
+        let mut best = [f64::INFINITY; 2];
+        for _ in 0..3 {
+            for (i, sys) in [&constant, &systems].into_iter().enumerate() {
+                let j = job(sys, &t0, sched, gr, bs, &[]);
+                let t = std::time::Instant::now();
+                let out = g.run(&j).unwrap();
+                best[i] = best[i].min(t.elapsed().as_secs_f64());
+                assert!(out.iter().all(|o| o.failure.is_none()));
+            }
+        }
+        eprintln!(
+            "{} s horizon, {nv} variants x {} steps: constant oil {:.3e}, oil law {:.3e} variant-steps/s ({:.2})",
+            gr.t_end,
+            gr.steps(),
+            work / best[0],
+            work / best[1],
+            best[0] / best[1]
+        );
     }
 }
 

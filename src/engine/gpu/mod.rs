@@ -379,7 +379,7 @@ pub struct VState {
 
 /// One variant's viscosity law (WGSL `OilLaw`), on the rise `u = T - t_ref`.
 /// The group nodes and scales are those of every variant of a job (the
-/// union of their groups, in the order of [`Pack`]'s pattern).
+/// union of their groups, by node, in the order of [`Pack`]'s pattern).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct OilLaw {
@@ -1013,6 +1013,8 @@ impl Pack {
                 }
             }
         }
+        // By node, so that the shader computes each node's ratio once.
+        groups.sort_by_key(|&(node, scale)| (node, scale_code(scale)));
         if groups.len() > MAX_GROUPS {
             return Err(format!("{} oil groups: the shader holds {MAX_GROUPS}", groups.len()));
         }
