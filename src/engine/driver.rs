@@ -74,7 +74,12 @@ pub fn run_plan_from(
         None => (Vec::with_capacity(plan.range.len()), Bands::new(plan.band_times.len(), n)),
     };
     let mut done = Done { rows: rows_all, bands, fallback_chunks: Vec::new() };
-    let chunk = chunk.unwrap_or_else(|| backend.chunk_size(plan.band_steps.len())).max(1);
+    let mut chunk = chunk.unwrap_or_else(|| backend.chunk_size(plan.band_steps.len())).max(1);
+    if plan.case.params.has_oil_law() {
+        // A system with the oil law carries its groups (about 24 KiB): keep
+        // a chunk's systems to about 100 MB whatever the backend asks.
+        chunk = chunk.min(OIL_CHUNK);
+    }
     let mut lo = plan.range.start + done.rows.len();
     progress(done.rows.len() as u64);
     let mut next = (lo < plan.range.end).then(|| prepare(plan, lo, (lo + chunk).min(plan.range.end)));
@@ -111,6 +116,9 @@ pub fn run_plan_from(
     let Done { rows, bands, fallback_chunks } = done;
     Ok(Outcome { rows, bands, fallback_chunks, wall_s: start.elapsed().as_secs_f64() })
 }
+
+/// Most variants per chunk where the oil follows a law.
+pub const OIL_CHUNK: usize = 4096;
 
 /// What the finished chunks made: their rows, the bands and the notes of
 /// chunks that fell back.
