@@ -325,3 +325,28 @@ fn calibrate_fits_with_the_law_on() {
     let ss = steady_state_of(&Affine::eha(&fit.params), &case.final_channels().signals()).unwrap();
     assert!((ss[1] - to_kelvin(117.0)).abs() < 2e-3);
 }
+
+/// Mass balance with the law on: the leakage flows and the leakage's share
+/// of the delivered flow are one group, scaled by r(T_p); every group's
+/// flows balance at every node on their own, so the model balances at any
+/// ratio.
+#[test]
+fn every_group_of_flows_balances_on_its_own() {
+    for kind in eha_sweep::model::ModelKind::ALL {
+        let p = paper_with(LAW).params;
+        let flows = eha_sweep::model::flows(kind, &p);
+        let groups: std::collections::BTreeSet<usize> = flows.iter().map(|f| f.group).collect();
+        assert!(groups.len() >= 2, "{kind:?}: the leakage is a group of its own");
+        let q = p.D * p.omega;
+        for g in groups {
+            for k in 0..kind.node_count() {
+                let inflow: f64 = flows.iter().filter(|f| f.group == g && f.to == Some(k)).map(|f| f.q).sum();
+                let outflow: f64 = flows.iter().filter(|f| f.group == g && f.from == Some(k)).map(|f| f.q).sum();
+                assert!((inflow - outflow).abs() <= 1e-12 * q, "{kind:?} group {g} node {k}: {inflow} in, {outflow} out");
+            }
+            let outside_in: f64 = flows.iter().filter(|f| f.group == g && f.from.is_none()).map(|f| f.q).sum();
+            let outside_out: f64 = flows.iter().filter(|f| f.group == g && f.to.is_none()).map(|f| f.q).sum();
+            assert!((outside_in - outside_out).abs() <= 1e-12 * q, "{kind:?} group {g}");
+        }
+    }
+}
