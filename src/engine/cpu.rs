@@ -387,20 +387,16 @@ pub fn run_block(job: &ChunkJob, vars: &[usize], clock: &StepClock, ramps: &Ramp
             let systems: [&Affine; LANES] = std::array::from_fn(|l| &job.systems[lane_var[l]]);
             let signals = ramps.of(si).expect("stage signals of every stretch");
             let mut rhs = OilLanes::new(&systems, signals);
-            for i in 0..seg.steps {
-                let t = seg.t0 + seg.h * i as f64;
-                step_index += 1;
-                let step = RampStep { i, t, h: seg.h, n, idx: step_index as f64, any_limit };
-                dispatch_ramp_step(&mut b, &mut rhs, &step);
+            general_steps(&mut b, &mut rhs, seg, n, any_limit, &mut step_index, |b, step| {
                 for l in 0..LANES {
                     if runaway_at[l] == 0 && b.y[outlet][l] >= runaway[l] {
-                        runaway_at[l] = step_index;
+                        runaway_at[l] = step;
                     }
                 }
-                if next_band < bt && job.band_steps[next_band] as u64 + 1 == step_index {
-                    record(&b, &mut next_band, &mut bad_at, step_index);
+                if next_band < bt && job.band_steps[next_band] as u64 + 1 == step {
+                    record(b, &mut next_band, &mut bad_at, step);
                 }
-            }
+            });
         } else if seg.exact || job.schedule.jacobian_constant_on(seg.sched_seg) {
             let maps: Vec<StepMap> = lane_var
                 .iter()
@@ -450,15 +446,11 @@ pub fn run_block(job: &ChunkJob, vars: &[usize], clock: &StepClock, ramps: &Ramp
             let systems: [&Affine; LANES] = std::array::from_fn(|l| &job.systems[lane_var[l]]);
             let signals = ramps.of(si).expect("stage signals of every ramp");
             let mut rhs = AffineLanes::new(&systems, signals);
-            for i in 0..seg.steps {
-                let t = seg.t0 + seg.h * i as f64;
-                step_index += 1;
-                let step = RampStep { i, t, h: seg.h, n, idx: step_index as f64, any_limit };
-                dispatch_ramp_step(&mut b, &mut rhs, &step);
-                if next_band < bt && job.band_steps[next_band] as u64 + 1 == step_index {
-                    record(&b, &mut next_band, &mut bad_at, step_index);
+            general_steps(&mut b, &mut rhs, seg, n, any_limit, &mut step_index, |b, step| {
+                if next_band < bt && job.band_steps[next_band] as u64 + 1 == step {
+                    record(b, &mut next_band, &mut bad_at, step);
                 }
-            }
+            });
         }
     }
     check_finite(&b, n, step_index, &mut bad_at);
@@ -488,6 +480,27 @@ pub fn run_block(job: &ChunkJob, vars: &[usize], clock: &StepClock, ramps: &Ramp
         out.push(VariantOutput { peak, t_peak, last, cross, bands: band.to_vec(), failure: None });
     }
     out
+}
+
+/// Step the block over stretch `seg` through the general kernel with
+/// right-hand side `rhs`, `step_index` counting the steps; `after(block,
+/// step index)` after each.
+fn general_steps(
+    b: &mut Block,
+    rhs: &mut impl LaneRhs,
+    seg: &crate::integrate::Segment,
+    n: usize,
+    any_limit: bool,
+    step_index: &mut u64,
+    mut after: impl FnMut(&Block, u64),
+) {
+    for i in 0..seg.steps {
+        let t = seg.t0 + seg.h * i as f64;
+        *step_index += 1;
+        let step = RampStep { i, t, h: seg.h, n, idx: *step_index as f64, any_limit };
+        dispatch_ramp_step(b, rhs, &step);
+        after(b, *step_index);
+    }
 }
 
 /// Mark the lanes whose state or peaks are not finite at step index `step`

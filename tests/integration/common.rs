@@ -48,3 +48,31 @@ pub fn shared_gpu() -> Option<&'static eha_sweep::engine::gpu::GpuBackend> {
     }
     b.as_ref()
 }
+
+/// The checked plan of sweep `file` (from the repository root) at `samples`.
+pub fn plan(file: &str, samples: u64) -> eha_sweep::engine::plan::Plan {
+    use eha_sweep::jobs::sweep::{load_sweep, Overrides};
+    let path = root().join(file);
+    let (case, spec) = load_sweep(&path, &Overrides { samples: Some(samples), ..Overrides::default() }).unwrap();
+    eha_sweep::engine::plan::Plan::new(case, spec, eha_sweep::engine::plan::Shard::WHOLE).unwrap()
+}
+
+/// Every run of `plan` (EHA systems) through `backend` as one job.
+pub fn outputs(
+    plan: &eha_sweep::engine::plan::Plan,
+    backend: &dyn eha_sweep::engine::Backend,
+) -> Vec<eha_sweep::engine::VariantOutput> {
+    use eha_sweep::model::Affine;
+    let n = plan.total_runs();
+    let systems: Vec<Affine> = (0..n).map(|i| Affine::eha(&plan.params(i))).collect();
+    let t0: Vec<f64> = (0..n).map(|i| eha_sweep::model::params::to_kelvin(plan.params(i).T_0)).collect();
+    let job = eha_sweep::engine::ChunkJob {
+        systems: &systems,
+        t0: &t0,
+        schedule: &plan.case.schedule,
+        grid: &plan.grid,
+        band_steps: &plan.band_steps,
+        limits: &plan.limits_k,
+    };
+    backend.run(&job).unwrap()
+}

@@ -6,29 +6,9 @@ use eha_sweep::engine::cpu::CpuBackend;
 use eha_sweep::engine::plan::{Plan, Shard};
 use eha_sweep::engine::reference::ReferenceBackend;
 use eha_sweep::engine::{Backend, ChunkJob, VariantOutput};
-use eha_sweep::jobs::sweep::{load_sweep, Overrides};
 use eha_sweep::model::Affine;
 
-fn plan(file: &str, samples: u64) -> Plan {
-    let path = crate::common::root().join(file);
-    let (case, spec) = load_sweep(&path, &Overrides { samples: Some(samples), ..Overrides::default() }).unwrap();
-    Plan::new(case, spec, Shard::WHOLE).unwrap()
-}
-
-fn outputs(plan: &Plan, backend: &dyn Backend) -> Vec<VariantOutput> {
-    let n = plan.total_runs();
-    let systems: Vec<Affine> = (0..n).map(|i| Affine::eha(&plan.params(i))).collect();
-    let t0: Vec<f64> = (0..n).map(|i| eha_sweep::model::params::to_kelvin(plan.params(i).T_0)).collect();
-    let job = ChunkJob {
-        systems: &systems,
-        t0: &t0,
-        schedule: &plan.case.schedule,
-        grid: &plan.grid,
-        band_steps: &plan.band_steps,
-        limits: &plan.limits_k,
-    };
-    backend.run(&job).unwrap()
-}
+use crate::common::{outputs, plan};
 
 fn assert_close(a: &[VariantOutput], b: &[VariantOutput], tol: f64) {
     assert_eq!(a.len(), b.len());

@@ -236,14 +236,7 @@ fn oil_law_hot_day_matches_the_reference() {
         assert!(d < 0.05, "{what}: GPU and reference differ by {d} K");
     }
     // The law matters here: the same variants with constant oil end elsewhere.
-    let constant: Vec<Affine> = systems
-        .iter()
-        .map(|a| {
-            let mut c = a.clone();
-            c.oil = None;
-            c
-        })
-        .collect();
+    let constant = without_oil_groups(&systems);
     let jc = job(&constant, &t0, &case.schedule, &grid, &bands, &lim);
     let c = g.run(&jc).unwrap();
     let moved = a.iter().zip(&c).map(|(x, y)| (x.peak[1] - y.peak[1]).abs()).fold(0.0, f64::max);
@@ -327,14 +320,7 @@ fn oil_law_throughput() {
     let nv: usize = std::env::var("OIL_BENCH_VARIANTS").ok().and_then(|s| s.parse().ok()).unwrap_or(512);
     let variants = oil_variants(&case.params, nv);
     let (systems, t0, grid, bands) = oil_job_parts(&case, &variants);
-    let constant: Vec<Affine> = systems
-        .iter()
-        .map(|a| {
-            let mut c = a.clone();
-            c.oil = None;
-            c
-        })
-        .collect();
+    let constant = without_oil_groups(&systems);
     // The non-zero slots of the first variant's parts (the RK4 kernel's
     // pattern entries).
     let sh = systems[0].shifted(t0[0]);
@@ -506,4 +492,18 @@ fn shader_structs_match_the_rust_layout() {
     // The shader file itself declares no binding: they come from the prelude.
     let file = std::fs::read_to_string(crate::common::root().join("shaders/integrate.wgsl")).unwrap();
     assert!(!file.contains("@binding"), "shaders/integrate.wgsl declares a binding");
+}
+
+/// The same systems with their viscosity groups dropped: not the
+/// constant-property model (the leakage terms live in a group), but a
+/// system the law's factors do not touch, to show the law moves the result.
+fn without_oil_groups(systems: &[Affine]) -> Vec<Affine> {
+    systems
+        .iter()
+        .map(|a| {
+            let mut c = a.clone();
+            c.oil = None;
+            c
+        })
+        .collect()
 }

@@ -5,13 +5,11 @@
 //! the bit, and bad input.
 
 use eha_sweep::engine::cpu::CpuBackend;
-use eha_sweep::engine::plan::{Plan, Shard};
 use eha_sweep::engine::reference::ReferenceBackend;
-use eha_sweep::engine::{Backend, ChunkJob, Failure, VariantOutput};
+use eha_sweep::engine::{Backend, ChunkJob, Failure};
 use eha_sweep::input::case::Case;
 use eha_sweep::input::reference::PAPER_FIG6_TOML;
 use eha_sweep::integrate::{integrate, steady_state_of, TimeGrid};
-use eha_sweep::jobs::sweep::{load_sweep, Overrides};
 use eha_sweep::model::params::{to_kelvin, Params};
 use eha_sweep::model::schedule::{Channels, Schedule};
 use eha_sweep::model::{eha_power_balance, Affine, MAX_NODES};
@@ -170,26 +168,7 @@ fn a_runaway_is_a_failure_with_its_time() {
     }
 }
 
-fn plan(file: &str, samples: u64) -> Plan {
-    let path = crate::common::root().join(file);
-    let (case, spec) = load_sweep(&path, &Overrides { samples: Some(samples), ..Overrides::default() }).unwrap();
-    Plan::new(case, spec, Shard::WHOLE).unwrap()
-}
-
-fn outputs(plan: &Plan, backend: &dyn Backend) -> Vec<VariantOutput> {
-    let n = plan.total_runs();
-    let systems: Vec<Affine> = (0..n).map(|i| Affine::eha(&plan.params(i))).collect();
-    let t0: Vec<f64> = (0..n).map(|i| to_kelvin(plan.params(i).T_0)).collect();
-    let job = ChunkJob {
-        systems: &systems,
-        t0: &t0,
-        schedule: &plan.case.schedule,
-        grid: &plan.grid,
-        band_steps: &plan.band_steps,
-        limits: &plan.limits_k,
-    };
-    backend.run(&job).unwrap()
-}
+use crate::common::{outputs, plan};
 
 /// The vectorised kernel does the reference's arithmetic with the law on
 /// too: the same bits, on the hot-day mission (with the viscosity scatter
@@ -342,7 +321,10 @@ fn every_group_of_flows_balances_on_its_own() {
             for k in 0..kind.node_count() {
                 let inflow: f64 = flows.iter().filter(|f| f.group == g && f.to == Some(k)).map(|f| f.q).sum();
                 let outflow: f64 = flows.iter().filter(|f| f.group == g && f.from == Some(k)).map(|f| f.q).sum();
-                assert!((inflow - outflow).abs() <= 1e-12 * q, "{kind:?} group {g} node {k}: {inflow} in, {outflow} out");
+                assert!(
+                    (inflow - outflow).abs() <= 1e-12 * q,
+                    "{kind:?} group {g} node {k}: {inflow} in, {outflow} out"
+                );
             }
             let outside_in: f64 = flows.iter().filter(|f| f.group == g && f.from.is_none()).map(|f| f.q).sum();
             let outside_out: f64 = flows.iter().filter(|f| f.group == g && f.to.is_none()).map(|f| f.q).sum();
