@@ -76,3 +76,15 @@ pub fn outputs(
     };
     backend.run(&job).unwrap()
 }
+
+/// A 600 s schedule on which every channel moves all the time: every step
+/// goes through the general vectorised kernel.
+pub fn every_channel_ramps() -> eha_sweep::model::schedule::Schedule {
+    eha_sweep::model::schedule::Schedule {
+        time_s: vec![0.0, 200.0, 420.0, 600.0],
+        omega_frac: vec![0.2, 1.0, 0.4, 0.9],
+        p_high_frac: vec![0.3, 1.0, 0.5, 0.8],
+        phi_frac: vec![1.0, 0.9, 1.0, 0.95],
+        t_a_offset: vec![0.0, -15.0, 10.0, 5.0],
+    }
+}

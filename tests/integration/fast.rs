@@ -97,15 +97,8 @@ fn exact_integrator_agrees_with_fine_rk4() {
 #[test]
 fn the_ramp_kernel_is_the_reference_to_the_bit() {
     use eha_sweep::integrate::TimeGrid;
-    use eha_sweep::model::schedule::Schedule;
     let p = plan("tests/fixtures/small-sweep.toml", 13);
-    let sched = Schedule {
-        time_s: vec![0.0, 200.0, 420.0, 600.0],
-        omega_frac: vec![0.2, 1.0, 0.4, 0.9],
-        p_high_frac: vec![0.3, 1.0, 0.5, 0.8],
-        phi_frac: vec![1.0, 0.9, 1.0, 0.95],
-        t_a_offset: vec![0.0, -15.0, 10.0, 5.0],
-    };
+    let sched = crate::common::every_channel_ramps();
     assert!((0..3).all(|s| !sched.jacobian_constant_on(s)));
     let grid = TimeGrid::new(&sched, 600.0, 0.2);
     let samples = grid.sample_steps(30.0);

@@ -191,13 +191,7 @@ fn the_kernel_is_the_reference_to_the_bit_with_the_law() {
 #[test]
 fn a_schedule_that_ramps_every_channel_is_the_reference_to_the_bit() {
     let p = plan("tests/fixtures/oil-sweep.toml", 9);
-    let sched = Schedule {
-        time_s: vec![0.0, 200.0, 420.0, 600.0],
-        omega_frac: vec![0.2, 1.0, 0.4, 0.9],
-        p_high_frac: vec![0.3, 1.0, 0.5, 0.8],
-        phi_frac: vec![1.0, 0.9, 1.0, 0.95],
-        t_a_offset: vec![0.0, -15.0, 10.0, 5.0],
-    };
+    let sched = crate::common::every_channel_ramps();
     let grid = TimeGrid::new(&sched, 600.0, 0.1);
     let samples = grid.sample_steps(30.0);
     let n = p.total_runs();
