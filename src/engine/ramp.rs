@@ -211,6 +211,34 @@ fn lane_matrix(
     }
 }
 
+impl AffineLanes<'_> {
+    /// `dy += f * (this part's dy)` for the rows the part has (a row it
+    /// does not have adds `f * 0`, which changes nothing but the sign of a
+    /// zero): the oil groups' terms, without a scratch array per group.
+    #[inline(always)]
+    fn eval_add(&self, stage: usize, n: usize, y: &[Lanes; MAX_NODES], f: &Lanes, dy: &mut [Lanes; MAX_NODES]) {
+        let vals = &self.stage[stage];
+        for (k, (constant, cols)) in self.rows.iter().enumerate().take(n) {
+            if constant.is_none() && cols.is_empty() {
+                continue;
+            }
+            let mut acc = match constant {
+                Some(e) => vals[*e],
+                None => [0.0; LANES],
+            };
+            for &(j, e) in cols {
+                let (v, yj) = (&vals[e], &y[j.min(MAX_NODES - 1)]);
+                for l in 0..LANES {
+                    acc[l] += v[l] * yj[l];
+                }
+            }
+            for l in 0..LANES {
+                dy[k][l] += f[l] * acc[l];
+            }
+        }
+    }
+}
+
 impl LaneRhs for AffineLanes<'_> {
     #[inline(always)]
     fn begin_step(&mut self, i: usize, _t: f64, _h: f64) {
@@ -329,7 +357,6 @@ impl LaneRhs for OilLanes<'_> {
                 r[i][l] = law.ratio(y[node][l]);
             }
         }
-        let mut dg = [[0.0; LANES]; MAX_NODES];
         for (g, grp) in self.groups.iter().enumerate() {
             let mut f = [1.0; LANES];
             if !(self.scales[g] == Scale::Film && self.no_film) {
@@ -337,12 +364,7 @@ impl LaneRhs for OilLanes<'_> {
                     f[l] = scale(self.scales[g], r[self.slot[g]][l], self.n_film[l]);
                 }
             }
-            grp.eval(stage, n, y, &mut dg);
-            for k in 0..n {
-                for l in 0..LANES {
-                    dy[k][l] += f[l] * dg[k][l];
-                }
-            }
+            grp.eval_add(stage, n, y, &f, dy);
         }
     }
 }
