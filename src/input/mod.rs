@@ -5,6 +5,7 @@
 
 pub mod case;
 pub mod reference;
+pub mod sensitivity;
 pub mod sweep;
 
 use std::fmt;

@@ -9,6 +9,9 @@
 //! coverage = 0.95          # Wilks tolerance coverage
 //! band_interval_s = 30     # spacing of the band samples
 //! max_failed_fraction = 0.01
+//! shapley = true           # Shapley effects (correlated inputs allowed)
+//! convergence_target = 0.02 # saltelli: stop once every total index's
+//!                          # interval half-width is below it
 //!
 //! [uncertain]
 //! k_fwp = { dist = "uniform", min = 800, max = 1200 }
@@ -30,8 +33,17 @@ use crate::model::params::{Range, SPECS};
 use crate::model::ModelKind;
 use crate::sampling::{cholesky, normal_correlation, Dist, Method, Uncertain, SOBOL_MAX_DIMS};
 
-const SWEEP_KEYS: &[&str] =
-    &["samples", "seed", "method", "confidence", "coverage", "band_interval_s", "max_failed_fraction"];
+const SWEEP_KEYS: &[&str] = &[
+    "samples",
+    "seed",
+    "method",
+    "confidence",
+    "coverage",
+    "band_interval_s",
+    "max_failed_fraction",
+    "shapley",
+    "convergence_target",
+];
 const DIST_NAMES: &[&str] = &["uniform", "relative", "normal", "truncnormal", "lognormal", "triangular"];
 
 /// Most node limits one sweep may set (the first-crossing times of each
@@ -51,6 +63,11 @@ pub struct SweepSpec {
     pub coverage: f64,
     pub band_interval_s: f64,
     pub max_failed_fraction: f64,
+    /// Whether `sensitivity.csv` carries Shapley effects.
+    pub shapley: bool,
+    /// Saltelli only: stop at the first power-of-two base sample count at
+    /// which every total index's interval half-width is below this.
+    pub convergence_target: Option<f64>,
     /// In MODEL.md order.
     pub uncertain: Vec<Uncertain>,
     /// Full Spearman matrix over `uncertain`, if any pair is correlated.
@@ -114,6 +131,9 @@ impl SweepSpec {
             None => Vec::new(),
         };
         let rank_corr = parse_correlation(&top, &uncertain)?;
+        let shapley = sw.bool_opt("shapley")?.unwrap_or(false);
+        crate::input::sensitivity::check_shapley(&sw, shapley, uncertain.len())?;
+        let convergence_target = crate::input::sensitivity::convergence_target(&sw, method)?;
         if method == Method::Saltelli {
             if uncertain.is_empty() {
                 return Err(sw.err("method", "\"saltelli\" needs at least one [uncertain] parameter"));
@@ -121,7 +141,7 @@ impl SweepSpec {
             if rank_corr.is_some() {
                 return Err(sw.err(
                     "method",
-                    "\"saltelli\" Sobol indices assume independent inputs: remove [[correlation]] or use lhs",
+                    "\"saltelli\" Sobol indices assume independent inputs: remove [[correlation]], or use lhs with shapley = true",
                 ));
             }
         }
@@ -143,6 +163,8 @@ impl SweepSpec {
             coverage,
             band_interval_s,
             max_failed_fraction,
+            shapley,
+            convergence_target,
             uncertain,
             rank_corr,
             limits,

@@ -57,7 +57,8 @@ td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}}th{{background:#e
         let _ = writeln!(h, "<tr><td>{}</td><td>{}</td></tr>", u.key, html_escape(&u.dist.to_toml()));
     }
     h.push_str("</table>\n");
-    if let Some(note) = crate::stats::sweep::pooled_note(plan) {
+    for note in [crate::stats::sweep::pooled_note(plan), crate::stats::sweep::shapley_note(plan)].into_iter().flatten()
+    {
         let _ = writeln!(h, "<p>{}</p>", html_escape(&note));
     }
     for (title, name) in [

@@ -130,9 +130,11 @@ pub fn exceedance(s: &Stats) -> Table {
 }
 
 /// `sensitivity.csv`: per parameter and node, Spearman and PRCC of the peak
-/// temperature, and the Sobol indices with bootstrap intervals when the
-/// sweep used the Saltelli design.
+/// temperature, the Sobol indices with bootstrap intervals when the sweep
+/// used the Saltelli design, and, where the sweep asks (`shapley = true`),
+/// the Shapley effects with their intervals.
 pub fn sensitivity(s: &Stats) -> Table {
+    let shapley = s.shapley.is_some();
     let mut t = Table::new(owned([
         "parameter",
         "node",
@@ -145,6 +147,9 @@ pub fn sensitivity(s: &Stats) -> Table {
         "sobol_total_ci_lo",
         "sobol_total_ci_hi",
     ]));
+    if shapley {
+        t.header.extend(owned(["shapley", "shapley_ci_lo", "shapley_ci_hi"]));
+    }
     for (j, key) in s.parameters.iter().enumerate() {
         for (k, node) in s.nodes.iter().enumerate() {
             let (sp, pr) = s.rank[j][k];
@@ -162,6 +167,10 @@ pub fn sensitivity(s: &Stats) -> Table {
                     ]);
                 }
                 None => r.extend(std::iter::repeat_n(String::new(), 6)),
+            }
+            if let Some(sh) = &s.shapley {
+                let e = &sh[k];
+                r.extend([num(e.effect[j], 4), num(e.ci[j].0, 4), num(e.ci[j].1, 4)]);
             }
             t.rows.push(r);
         }

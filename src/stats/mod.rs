@@ -3,6 +3,7 @@
 //! intervals, and Wilks tolerance bounds.
 
 pub mod sensitivity;
+pub mod shapley;
 pub mod sweep;
 
 use statrs::distribution::{Beta, Binomial, ContinuousCDF, DiscreteCDF, Normal};

@@ -7,11 +7,15 @@ use crate::engine::plan::Plan;
 use crate::engine::row::Row;
 use crate::sampling::Method;
 use crate::stats::sensitivity::{pearson, prcc_ranked, ranks, sobol_indices, SobolIndices};
+use crate::stats::shapley::{shapley_effects, ShapleyEffects};
 use crate::stats::{self, PERCENTILES};
 use rayon::prelude::*;
 
 /// Bootstrap resamples for the Sobol intervals.
 pub const BOOTSTRAP: usize = 200;
+
+/// Random halvings of the rows for the Shapley effects' intervals.
+pub const SHAPLEY_SPLITS: usize = 10;
 
 /// One percentile of a node's peak temperature, with its
 /// distribution-free confidence interval (`None` where the sample is too
@@ -81,6 +85,9 @@ pub struct Stats {
     pub sobol: Option<Vec<SobolIndices>>,
     /// Saltelli blocks dropped because one of their runs failed.
     pub sobol_dropped: usize,
+    /// Per node, where the sweep asks for them (`shapley = true`; not a
+    /// number where the rows are too few).
+    pub shapley: Option<Vec<ShapleyEffects>>,
 }
 
 /// The rows the statistics of the peaks pool: every run that did not
@@ -102,6 +109,25 @@ pub fn pooled_note(plan: &Plan) -> Option<String> {
             "Saltelli design: the statistics of the peaks (summary, exceedance, rank correlations, histograms) pool the {} independent runs of the A and B matrices; the {} AB runs, which share all but one coordinate with their A run, enter only the Sobol indices (the bands use every run).",
             2 * plan.spec.samples,
             plan.spec.samples * plan.spec.uncertain.len() as u64
+        )
+    })
+}
+
+/// What the Shapley columns mean, for the report: `None` where the sweep
+/// does not ask for them.
+pub fn shapley_note(plan: &Plan) -> Option<String> {
+    plan.spec.shapley.then(|| {
+        let corr = if plan.spec.rank_corr.is_some() {
+            "This sweep's inputs are correlated ([[correlation]]), as it declares them: an input's effect includes what it explains through the inputs it is correlated with, shared between them, so a correlated pair can rank higher together than either would alone, and Sobol indices (which assume independence) would be undefined."
+        } else {
+            "The inputs are independent here, so each effect lies between the first-order and the total Sobol index."
+        };
+        format!(
+            "Shapley effects (Owen 2014): the share of the variance of each peak temperature that each input accounts for, the variance explained by every group of inputs shared fairly among its members (an interaction's share split equally); they are non-negative and sum to one per node, whatever the dependence between the inputs. {corr} Estimated from the {} pooled runs themselves, without further model runs (nearest-neighbour estimator of Broto, Bachoc and Depecker 2020, {} neighbours, distances between normal scores of the ranks), with {}% intervals from {} random halvings of the runs; the intervals do not include the estimator's small nearest-neighbour bias.",
+            if plan.spec.method == Method::Saltelli { 2 * plan.spec.samples } else { plan.spec.samples },
+            crate::stats::shapley::NEIGHBOURS,
+            plan.spec.confidence * 100.0,
+            SHAPLEY_SPLITS
         )
     })
 }
@@ -184,6 +210,17 @@ pub fn compute(plan: &Plan, rows: &[Row]) -> Stats {
     // Per parameter, per node.
     let rank: Vec<Vec<(f64, f64)>> = (0..d).map(|j| (0..n_nodes).map(|k| per_node[k][j]).collect()).collect();
     let (sobol, sobol_dropped) = if plan.spec.method == Method::Saltelli { saltelli(plan, rows) } else { (None, 0) };
+    // Shapley effects from the pooled rows: every run of an mc, lhs or
+    // sobol design (correlated or not), the independent A and B runs of a
+    // Saltelli design.
+    let shapley = plan.spec.shapley.then(|| {
+        let x: Vec<Vec<f64>> = (0..d).map(|j| ok.iter().map(|r| r.sampled[j]).collect()).collect();
+        let y: Vec<Vec<f64>> = (0..n_nodes).map(|k| ok.iter().map(|r| r.peak_c[k]).collect()).collect();
+        // Too few rows, or a node that does not vary: empty cells.
+        shapley_effects(&x, &y, SHAPLEY_SPLITS, conf, plan.spec.seed).unwrap_or_else(|| {
+            vec![ShapleyEffects { effect: vec![f64::NAN; d], ci: vec![(f64::NAN, f64::NAN); d] }; n_nodes]
+        })
+    });
     Stats {
         confidence: conf,
         coverage: plan.spec.coverage,
@@ -195,6 +232,7 @@ pub fn compute(plan: &Plan, rows: &[Row]) -> Stats {
         rank,
         sobol,
         sobol_dropped,
+        shapley,
     }
 }
 

@@ -12,6 +12,7 @@ use eha_sweep::io::plot::{render_tornado, Tornado};
 use eha_sweep::io::{report, tables};
 use eha_sweep::model::ModelKind;
 use eha_sweep::stats::sensitivity::SobolIndices;
+use eha_sweep::stats::shapley::ShapleyEffects;
 use eha_sweep::stats::sweep::{Exceedance, NodeSummary, Percentile, Stats};
 use eha_sweep::stats::PERCENTILES;
 
@@ -97,6 +98,7 @@ fn stats() -> Stats {
             2
         ]),
         sobol_dropped: 0,
+        shapley: None,
     }
 }
 
@@ -111,6 +113,19 @@ fn tables_match_their_golden_files() {
         b.add(&v);
     }
     golden("bands.csv", &tables::bands(&["inlet", "outlet"], &[0.0, 30.0], &b).to_csv());
+}
+
+#[test]
+fn sensitivity_csv_carries_shapley_columns_only_where_asked() {
+    let mut s = stats();
+    s.shapley = Some(vec![ShapleyEffects { effect: vec![0.4, 0.6], ci: vec![(0.35, 0.45), (f64::NAN, f64::NAN)] }; 2]);
+    let csv = String::from_utf8(tables::sensitivity(&s).to_csv()).unwrap();
+    let mut lines = csv.lines();
+    assert!(lines.next().unwrap().ends_with(",sobol_total_ci_hi,shapley,shapley_ci_lo,shapley_ci_hi"));
+    assert!(lines.next().unwrap().ends_with(",0.4000,0.3500,0.4500"), "{csv}");
+    assert!(lines.nth(1).unwrap().ends_with(",0.6000,,"), "{csv}");
+    let plain = String::from_utf8(tables::sensitivity(&stats()).to_csv()).unwrap();
+    assert!(!plain.contains("shapley"));
 }
 
 #[test]

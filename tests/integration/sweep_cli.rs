@@ -130,6 +130,34 @@ fn saltelli_design_writes_sobol_indices() {
 }
 
 #[test]
+fn shapley_effects_honour_the_correlation_and_sum_to_one_issue_13() {
+    let dir = scratch();
+    let text = std::fs::read_to_string(fixture("small-sweep.toml"))
+        .unwrap()
+        .replace(
+            "base = \"../../sweeps/paper-fig6.toml\"",
+            &format!("base = {:?}", root().join("sweeps/paper-fig6.toml").display().to_string()),
+        )
+        .replace("samples = 67", "samples = 400")
+        .replace("band_interval_s = 10", "band_interval_s = 10\nshapley = true");
+    std::fs::write(dir.path().join("sh.toml"), text).unwrap();
+    run_ok(dir.path(), &["run", "sh.toml", "--out", "s", "-q"]);
+    let sens = std::fs::read_to_string(dir.path().join("s/sensitivity.csv")).unwrap();
+    let mut lines = sens.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(header[header.len() - 3..], ["shapley", "shapley_ci_lo", "shapley_ci_hi"]);
+    let mut sum = 0.0;
+    for l in lines.filter(|l| l.split(',').nth(1) == Some("pump_outlet")) {
+        let c: Vec<f64> = l.split(',').skip(10).map(|v| v.parse().unwrap()).collect();
+        assert!(c[1] <= c[0] && c[0] <= c[2], "{l}");
+        sum += c[0];
+    }
+    assert!((sum - 1.0).abs() < 0.002, "the effects sum to {sum}");
+    let html = std::fs::read_to_string(dir.path().join("s/report.html")).unwrap();
+    assert!(html.contains("Shapley effects (Owen 2014)") && html.contains("correlated"));
+}
+
+#[test]
 fn unstable_variants_are_marked_and_excluded() {
     let dir = scratch();
     // A user step just under the nominal bound; a wider speed range makes
@@ -228,6 +256,38 @@ fn bad_sweep_unknown_method() {
 #[test]
 fn bad_sweep_inconsistent_correlation() {
     assert_bad_sweep(|t| t.replace("a = \"eta_v\"", "a = \"eta_w\""), "did you mean `eta_v`");
+}
+
+/// The small sweep with only `k_wca` uncertain.
+fn one_input(t: String) -> String {
+    let a = t.find("eta_v = {").unwrap();
+    let b = t.find("[limits]").unwrap();
+    format!("{}{}", &t[..a], &t[b..])
+}
+
+#[test]
+fn bad_sweep_shapley_with_one_input_issue_13() {
+    assert_bad_sweep(
+        |t| one_input(t).replace("band_interval_s = 10", "band_interval_s = 10\nshapley = true"),
+        "sweep.shapley",
+    );
+    assert_bad_sweep(|t| t.replace("band_interval_s = 10", "band_interval_s = 10\nshapley = 1"), "sweep.shapley");
+}
+
+#[test]
+fn bad_sweep_convergence_target_outside_the_unit_interval_issue_13() {
+    let saltelli = |t: String, target: &str| {
+        t.replace("method = \"lhs\"", &format!("method = \"saltelli\"\nconvergence_target = {target}"))
+            .replace("[[correlation]]\na = \"eta_v\"\nb = \"eta_hm\"\nrank = 0.4\n", "")
+    };
+    for target in ["0.0", "1.0", "-0.1", "1.5", "\"small\""] {
+        assert_bad_sweep(|t| saltelli(t, target), "sweep.convergence_target");
+    }
+    // A target needs the total indices of the Saltelli design.
+    assert_bad_sweep(
+        |t| t.replace("band_interval_s = 10", "band_interval_s = 10\nconvergence_target = 0.05"),
+        "sweep.convergence_target",
+    );
 }
 
 #[test]
