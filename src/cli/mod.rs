@@ -320,6 +320,10 @@ fn cmd_run(
     let plan = Plan::new(case, spec, shard)?;
     let plan_s = planning.elapsed().as_secs_f64();
     let backend = select_backend(backend, &plan, quiet)?;
+    let plan = match plan.spec.convergence_target {
+        Some(target) => converge(plan, backend.as_ref(), target, shard, opts.resume, quiet)?,
+        None => plan,
+    };
     if !quiet {
         eprintln!(
             "{}: {} runs{} of the {} model ({} {}), {} dt = {} s x {} steps, backend {} ({})",
@@ -532,4 +536,37 @@ fn cmd_calibrate(path: &Path, tol: f64) -> Result<()> {
         println!("{k} = {v:.6}");
     }
     Ok(())
+}
+
+/// Stop a Saltelli sweep at the first power of two base samples whose total
+/// indices meet `convergence_target` ([`crate::jobs::converge`]); a shard or a
+/// resumed run cannot, as the stages need the whole sweep.
+fn converge(plan: Plan, backend: &dyn Backend, target: f64, shard: Shard, resume: bool, quiet: bool) -> Result<Plan> {
+    if !shard.is_whole() || resume {
+        let flag = if resume { "--resume" } else { "--shard" };
+        return Err(InputError::flag(
+            flag,
+            "sweep.convergence_target runs the sweep in stages and cannot be split or resumed; remove the key or the flag",
+        )
+        .into());
+    }
+    let full = plan.spec.samples;
+    let (plan, stages) = crate::jobs::converge::stop_early(plan, backend, target)?;
+    if !quiet {
+        for s in &stages {
+            eprintln!(
+                "convergence: {} base samples, largest total-index half-width {:.4}",
+                s.samples, s.max_half_width
+            );
+        }
+        if plan.spec.samples < full {
+            eprintln!(
+                "convergence: below {target} at {} of {full} base samples; running that sweep",
+                plan.spec.samples
+            );
+        } else {
+            eprintln!("convergence: not below {target} before {full} base samples; running them all");
+        }
+    }
+    Ok(plan)
 }

@@ -239,7 +239,9 @@ pub fn compute(plan: &Plan, rows: &[Row]) -> Stats {
 /// f(A), f(B) and f(AB_j) of one node over the base points.
 type SaltelliOutputs = (Vec<f64>, Vec<f64>, Vec<Vec<f64>>);
 
-fn saltelli(plan: &Plan, rows: &[Row]) -> (Option<Vec<SobolIndices>>, usize) {
+/// The Sobol indices of every node from the rows of a Saltelli sweep, and
+/// the blocks dropped because one of their runs failed.
+pub fn saltelli(plan: &Plan, rows: &[Row]) -> (Option<Vec<SobolIndices>>, usize) {
     let d = plan.spec.uncertain.len();
     let block = d + 2;
     let mut dropped = 0;

@@ -10,6 +10,7 @@ use std::path::Path;
 const SWEEPS: &[(&str, &str)] = &[
     ("sweeps/certification-hot-day.toml", "results/certification-hot-day"),
     ("sweeps/sensitivity.toml", "results/sensitivity"),
+    ("sweeps/sensitivity-correlated.toml", "results/sensitivity-correlated"),
     ("sweeps/conventional-pump.toml", "results/conventional-pump"),
 ];
 

@@ -157,6 +157,48 @@ fn shapley_effects_honour_the_correlation_and_sum_to_one_issue_13() {
     assert!(html.contains("Shapley effects (Owen 2014)") && html.contains("correlated"));
 }
 
+/// The Saltelli fixture with 256 base samples and a convergence target.
+fn converging(dir: &std::path::Path, target: &str) -> std::process::Output {
+    let text = std::fs::read_to_string(fixture("saltelli-sweep.toml"))
+        .unwrap()
+        .replace("base = \"small-sweep.toml\"", &format!("base = {:?}", fixture("small-sweep.toml")))
+        .replace("samples = 32", &format!("samples = 256\nconvergence_target = {target}"));
+    std::fs::write(dir.join("c.toml"), text).unwrap();
+    run_in(dir, &["run", "c.toml", "--out", "c", "--force"])
+}
+
+#[test]
+fn a_convergence_target_stops_the_saltelli_sweep_at_a_power_of_two_issue_13() {
+    let dir = scratch();
+    // A loose target: met at the first stage, 32 base samples.
+    let o = converging(dir.path(), "0.9");
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("below 0.9 at 32 of 256 base samples"), "{}", stderr(&o));
+    let v = std::fs::read_to_string(dir.path().join("c/variants.csv")).unwrap();
+    assert_eq!(v.lines().count(), 1 + 32 * (5 + 2));
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("c/manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["samples"], 32);
+    // The stopped sweep is the sweep of that sample count.
+    run_ok(dir.path(), &["run", &fixture("saltelli-sweep.toml"), "--out", "s", "-q"]);
+    let plain = std::fs::read_to_string(dir.path().join("s/sensitivity.csv")).unwrap();
+    assert_eq!(std::fs::read_to_string(dir.path().join("c/sensitivity.csv")).unwrap(), plain);
+    // A target out of reach: every stage tried, all 256 run.
+    let o = converging(dir.path(), "0.000001");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let err = stderr(&o);
+    for n in [32, 64, 128] {
+        assert!(err.contains(&format!("convergence: {n} base samples")), "{err}");
+    }
+    assert!(err.contains("not below 0.000001 before 256"), "{err}");
+    let v = std::fs::read_to_string(dir.path().join("c/variants.csv")).unwrap();
+    assert_eq!(v.lines().count(), 1 + 256 * (5 + 2));
+    // Stages need the whole sweep.
+    let o = run_in(dir.path(), &["run", "c.toml", "--out", "d", "--shard", "1/2", "-q"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--shard") && stderr(&o).contains("convergence_target"), "{}", stderr(&o));
+}
+
 #[test]
 fn unstable_variants_are_marked_and_excluded() {
     let dir = scratch();
