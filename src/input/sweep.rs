@@ -12,6 +12,7 @@
 //! shapley = true           # Shapley effects (correlated inputs allowed)
 //! convergence_target = 0.02 # saltelli: stop once every total index's
 //!                          # interval half-width is below it
+//! time_resolved = true     # indices at every band time (sensitivity_time.csv)
 //!
 //! [uncertain]
 //! k_fwp = { dist = "uniform", min = 800, max = 1200 }
@@ -43,6 +44,7 @@ const SWEEP_KEYS: &[&str] = &[
     "max_failed_fraction",
     "shapley",
     "convergence_target",
+    "time_resolved",
 ];
 const DIST_NAMES: &[&str] = &["uniform", "relative", "normal", "truncnormal", "lognormal", "triangular"];
 
@@ -68,6 +70,8 @@ pub struct SweepSpec {
     /// Saltelli only: stop at the first power-of-two base sample count at
     /// which every total index's interval half-width is below this.
     pub convergence_target: Option<f64>,
+    /// Whether to write the indices at every band sample time.
+    pub time_resolved: bool,
     /// In MODEL.md order.
     pub uncertain: Vec<Uncertain>,
     /// Full Spearman matrix over `uncertain`, if any pair is correlated.
@@ -134,6 +138,7 @@ impl SweepSpec {
         let shapley = sw.bool_opt("shapley")?.unwrap_or(false);
         crate::input::sensitivity::check_shapley(&sw, shapley, uncertain.len())?;
         let convergence_target = crate::input::sensitivity::convergence_target(&sw, method)?;
+        let time_resolved = sw.bool_opt("time_resolved")?.unwrap_or(false);
         if method == Method::Saltelli {
             if uncertain.is_empty() {
                 return Err(sw.err("method", "\"saltelli\" needs at least one [uncertain] parameter"));
@@ -165,6 +170,7 @@ impl SweepSpec {
             max_failed_fraction,
             shapley,
             convergence_target,
+            time_resolved,
             uncertain,
             rank_corr,
             limits,

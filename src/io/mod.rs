@@ -7,6 +7,7 @@ pub mod folder;
 pub mod manifest;
 pub mod plot;
 pub mod report;
+pub mod sensitivity;
 pub mod tables;
 pub mod timeseries;
 pub mod variants;

@@ -75,6 +75,8 @@ td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}}th{{background:#e
         ("Temperature bands over time", "bands"),
         ("Peak temperature histograms", "peaks_histogram"),
         ("Sensitivity (tornado)", "tornado"),
+        ("Convergence of the Sobol indices with the base sample count", "convergence"),
+        ("Sensitivity over time (sensitivity_time.csv)", "sensitivity_time"),
     ] {
         if let Some(fig) = figures.iter().find(|f| f.stem == stem) {
             let svg = &fig.svg;

@@ -5,3 +5,4 @@ pub mod calibrate;
 pub mod converge;
 pub mod simulate;
 pub mod sweep;
+pub mod time_sensitivity;

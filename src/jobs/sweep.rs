@@ -35,6 +35,19 @@ pub const SWEEP_FILES: &[&str] = &[
     "manifest.json",
 ];
 
+/// The files of a complete sweep folder of `plan`: [`SWEEP_FILES`] and
+/// those its sensitivity keys add (issue 13).
+pub fn sweep_files(plan: &Plan) -> Vec<&'static str> {
+    let mut f = SWEEP_FILES.to_vec();
+    if plan.spec.method == crate::sampling::Method::Saltelli {
+        f.extend(["convergence.png", "convergence.svg"]);
+    }
+    if plan.spec.time_resolved {
+        f.extend(["sensitivity_time.csv", "sensitivity_time.png", "sensitivity_time.svg"]);
+    }
+    f
+}
+
 /// The files of one shard's folder.
 pub const SHARD_FILES: &[&str] = &["variants.csv", "bands.bin", "manifest.json"];
 
@@ -157,13 +170,41 @@ fn write_complete(
     for (name, table) in &named {
         dir.write(name, table.to_csv())?;
     }
-    let figs = figures::figures(plan, rows, &stats, bands).map_err(anyhow::Error::msg)?;
+    let mut figs = figures::figures(plan, rows, &stats, bands).map_err(anyhow::Error::msg)?;
+    let time_table = extra_sensitivity(plan, rows, &mut figs)?;
+    if let Some(t) = &time_table {
+        dir.write("sensitivity_time.csv", t.to_csv())?;
+    }
     for f in &figs {
         dir.write(&format!("{}.png", f.stem), &f.png)?;
         dir.write(&format!("{}.svg", f.stem), &f.svg)?;
     }
     dir.write("report.html", report::report_html(plan, &stats, &named, &figs, info))?;
     Ok(stats)
+}
+
+/// The figures (and `sensitivity_time.csv`'s table) of issue 13: the
+/// convergence of a Saltelli sweep's indices, the indices over time where
+/// the sweep asks.
+fn extra_sensitivity(
+    plan: &Plan,
+    rows: &[Row],
+    figs: &mut Vec<crate::io::plot::Figure>,
+) -> Result<Option<tables::Table>> {
+    use crate::io::sensitivity as sens;
+    if plan.spec.method == crate::sampling::Method::Saltelli {
+        let stages = sweep_stats::sobol_convergence(plan, rows);
+        let k = plan.spec.limits.first().map(|l| l.index).unwrap_or(plan.model().outlet());
+        if !stages.is_empty() {
+            figs.push(sens::convergence_figure(plan, k, &stages).map_err(anyhow::Error::msg)?);
+        }
+    }
+    if !plan.spec.time_resolved {
+        return Ok(None);
+    }
+    let ti = crate::jobs::time_sensitivity::time_indices(plan, rows)?;
+    figs.push(sens::sensitivity_time_figure(plan, &ti).map_err(anyhow::Error::msg)?);
+    Ok(Some(sens::sensitivity_time(plan, &ti)))
 }
 
 /// How `run` treats its results folder.
@@ -312,7 +353,8 @@ pub fn run_sweep(
         format!("{:.2} s ({vsps:.3e} variant-steps/s)", outcome.wall_s),
     );
     let whole = plan.shard.is_whole();
-    let mut m = manifest(plan, "run", backend.name(), &adapter, if whole { SWEEP_FILES } else { SHARD_FILES });
+    let files = if whole { sweep_files(plan) } else { SHARD_FILES.to_vec() };
+    let mut m = manifest(plan, "run", backend.name(), &adapter, &files);
     m.wall_time_s = outcome.wall_s;
     m.variant_steps_per_s = Some(vsps);
     m.failed_variants = Some(failed);
@@ -452,7 +494,7 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
     let info = run_info(&plan, &format!("{backend} ({adapter})"), format!("{wall:.2} s summed over {n} shards"));
     let stats = write_complete(&dir, &plan, &rows, &bands, &info)?;
     let fallback: Vec<String> = shards.iter().flat_map(|s| s.1.fallback_chunks.clone().unwrap_or_default()).collect();
-    let mut m = manifest(&plan, "merge", &backend, &adapter, SWEEP_FILES);
+    let mut m = manifest(&plan, "merge", &backend, &adapter, &sweep_files(&plan));
     m.wall_time_s = wall;
     m.variant_steps_per_s = Some(vsps);
     m.failed_variants = Some(failed);

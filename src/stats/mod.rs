@@ -5,6 +5,7 @@
 pub mod sensitivity;
 pub mod shapley;
 pub mod sweep;
+pub mod time_indices;
 
 use statrs::distribution::{Beta, Binomial, ContinuousCDF, DiscreteCDF, Normal};
 

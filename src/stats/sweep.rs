@@ -268,3 +268,15 @@ pub fn saltelli(plan: &Plan, rows: &[Row]) -> (Option<Vec<SobolIndices>>, usize)
         per_node.iter().map(|(fa, fb, fab)| sobol_indices(fa, fb, fab, BOOTSTRAP, conf, plan.spec.seed)).collect();
     (Some(out), dropped)
 }
+
+/// The Sobol indices of a Saltelli sweep from its first `N` base samples,
+/// for `N` = 32, 64, ... (powers of two, where the Sobol design is
+/// balanced) and the sweep's own count: how the indices converge.
+pub fn sobol_convergence(plan: &Plan, rows: &[Row]) -> Vec<(usize, Vec<SobolIndices>)> {
+    let block = plan.spec.uncertain.len() + 2;
+    let full = rows.len() / block;
+    let mut sizes: Vec<usize> =
+        std::iter::successors(Some(32usize), |n| Some(2 * n)).take_while(|&n| n < full).collect();
+    sizes.push(full);
+    sizes.into_iter().filter_map(|n| saltelli(plan, &rows[..n * block]).0.map(|s| (n, s))).collect()
+}

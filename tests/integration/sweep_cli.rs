@@ -200,6 +200,38 @@ fn a_convergence_target_stops_the_saltelli_sweep_at_a_power_of_two_issue_13() {
 }
 
 #[test]
+fn time_resolved_indices_are_the_same_from_shards_and_show_the_convergence_issue_13() {
+    let dir = scratch();
+    let text = std::fs::read_to_string(fixture("saltelli-sweep.toml"))
+        .unwrap()
+        .replace("base = \"small-sweep.toml\"", &format!("base = {:?}", fixture("small-sweep.toml")))
+        .replace("samples = 32", "samples = 64\ntime_resolved = true");
+    std::fs::write(dir.path().join("t.toml"), text).unwrap();
+    run_ok(dir.path(), &["run", "t.toml", "--out", "w", "-q"]);
+    let whole = std::fs::read_to_string(dir.path().join("w/sensitivity_time.csv")).unwrap();
+    let mut lines = whole.lines();
+    assert_eq!(lines.next().unwrap(), "time_s,node,parameter,sobol_first,sobol_total,spearman,prcc");
+    // 61 band times (10 min every 10 s) x 8 nodes x 5 parameters.
+    assert_eq!(lines.clone().count(), 61 * 8 * 5);
+    let late: Vec<f64> = lines
+        .filter(|l| l.starts_with("600.000,pump_outlet,"))
+        .map(|l| l.split(',').nth(4).unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(late.len(), 5);
+    assert!(late.iter().all(|v| v.is_finite()) && late.iter().sum::<f64>() > 0.5, "{late:?}");
+    for f in ["sensitivity_time.png", "sensitivity_time.svg", "convergence.png", "convergence.svg"] {
+        assert!(dir.path().join("w").join(f).exists(), "{f}");
+    }
+    let html = std::fs::read_to_string(dir.path().join("w/report.html")).unwrap();
+    assert!(html.contains("Sensitivity over time") && html.contains("Convergence of the Sobol indices"));
+    for k in ["1/2", "2/2"] {
+        run_ok(dir.path(), &["run", "t.toml", "--out", &format!("s{}", &k[..1]), "--shard", k, "-q"]);
+    }
+    run_ok(dir.path(), &["merge", "s1", "s2", "--out", "m"]);
+    assert_eq!(std::fs::read_to_string(dir.path().join("m/sensitivity_time.csv")).unwrap(), whole);
+}
+
+#[test]
 fn unstable_variants_are_marked_and_excluded() {
     let dir = scratch();
     // A user step just under the nominal bound; a wider speed range makes

@@ -1,0 +1,113 @@
+//! The sensitivity exporters of issue 13: `sensitivity_time.csv` and its
+//! figure (indices against time, one panel per node, the schedule's speed
+//! fraction shaded), and the convergence figure of a Saltelli sweep
+//! (indices against the base sample count).
+
+use crate::engine::plan::Plan;
+use crate::io::plot::{self, Band, Figure, Item, Panel, Series};
+use crate::io::tables::{num, Table};
+use crate::stats::sensitivity::SobolIndices;
+use crate::stats::time_indices::TimeIndices;
+
+/// `sensitivity_time.csv`: per band sample time, node and parameter, the
+/// Sobol first-order and total indices (Saltelli designs) and the Spearman
+/// and partial rank correlations of the node's temperature at that time.
+pub fn sensitivity_time(plan: &Plan, ti: &TimeIndices) -> Table {
+    let header = ["time_s", "node", "parameter", "sobol_first", "sobol_total", "spearman", "prcc"];
+    let mut t = Table { header: header.iter().map(|s| s.to_string()).collect(), rows: Vec::new() };
+    for (s, time) in plan.band_times.iter().enumerate() {
+        for (k, node) in plan.model().nodes().iter().enumerate() {
+            for (j, u) in plan.spec.uncertain.iter().enumerate() {
+                let (f, tot, sp, pr) = ti.get(s, k, j);
+                t.rows.push(vec![
+                    format!("{time:.3}"),
+                    node.to_string(),
+                    u.key.clone(),
+                    num(f, 4),
+                    num(tot, 4),
+                    num(sp, 4),
+                    num(pr, 4),
+                ]);
+            }
+        }
+    }
+    t
+}
+
+/// `sensitivity_time`: per node, each parameter's total index (Saltelli)
+/// or Spearman correlation against time, over the schedule's speed
+/// fraction shaded from 0.
+pub fn sensitivity_time_figure(plan: &Plan, ti: &TimeIndices) -> Result<Figure, String> {
+    let saltelli = ti.blocks >= 2;
+    let what = if saltelli { "Sobol total index" } else { "Spearman rank correlation" };
+    let minutes: Vec<f64> = plan.band_times.iter().map(|t| t / 60.0).collect();
+    let speed: Vec<f64> = plan.band_times.iter().map(|&t| plan.case.schedule.channels(t).omega_frac).collect();
+    let panels: Vec<Panel> = plan
+        .model()
+        .nodes()
+        .iter()
+        .enumerate()
+        .map(|(k, node)| Panel {
+            title: format!("{node}: {what}"),
+            x_label: "time (min)".into(),
+            y_label: what.into(),
+            series: plan
+                .spec
+                .uncertain
+                .iter()
+                .enumerate()
+                .map(|(j, u)| Series {
+                    label: u.key.clone(),
+                    points: (0..minutes.len())
+                        .filter_map(|s| {
+                            let (_, tot, sp, _) = ti.get(s, k, j);
+                            let v = if saltelli { tot } else { sp };
+                            v.is_finite().then_some((minutes[s], v))
+                        })
+                        .collect(),
+                })
+                .collect(),
+            bands: vec![Band {
+                label: "schedule: speed fraction".into(),
+                x: minutes.clone(),
+                lo: vec![0.0; minutes.len()],
+                mid: speed.clone(),
+                hi: speed.clone(),
+            }],
+            hlines: vec![],
+        })
+        .collect();
+    let items: Vec<Item> = panels.iter().map(Item::Lines).collect();
+    plot::render("sensitivity_time", &items, 4, 480, 340)
+}
+
+/// `convergence`: the first-order and total indices of the peak of `node`
+/// (index `k`) against the base sample count, from the stages `stages`
+/// (base samples, indices of every node).
+pub fn convergence_figure(plan: &Plan, k: usize, stages: &[(usize, Vec<SobolIndices>)]) -> Result<Figure, String> {
+    let node = plan.model().nodes()[k];
+    let panel = |first: bool| Panel {
+        title: format!("{} index of peak {node}", if first { "first-order" } else { "total" }),
+        x_label: "log2 of the base samples N".into(),
+        y_label: "Sobol index".into(),
+        series: plan
+            .spec
+            .uncertain
+            .iter()
+            .enumerate()
+            .map(|(j, u)| Series {
+                label: u.key.clone(),
+                points: stages
+                    .iter()
+                    .map(|(n, s)| ((*n as f64).log2(), if first { s[k].first[j] } else { s[k].total[j] }))
+                    .filter(|p| p.1.is_finite())
+                    .collect(),
+            })
+            .collect(),
+        bands: vec![],
+        hlines: vec![],
+    };
+    let panels = [panel(true), panel(false)];
+    let items: Vec<Item> = panels.iter().map(Item::Lines).collect();
+    plot::render("convergence", &items, 2, 560, 380)
+}
