@@ -209,7 +209,13 @@ fn estimate(z: &[Vec<f64>], outputs: &[Vec<f64>], rows: &[usize]) -> Vec<Vec<f64
             (0..d)
                 .map(|i| {
                     let s: f64 = blocks.iter().map(|b| b[o * d + i]).sum();
-                    (weight(d, 0) * var + s / n as f64) / var
+                    let sh = (weight(d, 0) * var + s / n as f64) / var;
+                    // An output that does not vary has no shares.
+                    if var > 0.0 && sh.is_finite() {
+                        sh
+                    } else {
+                        f64::NAN
+                    }
                 })
                 .collect()
         })
@@ -219,8 +225,8 @@ fn estimate(z: &[Vec<f64>], outputs: &[Vec<f64>], rows: &[usize]) -> Vec<Vec<f64
 /// Shapley effects of the `inputs` (`inputs[j][n]`, `d >= 2` columns of the
 /// same `N` rows) on each output (`outputs[m][n]`), with intervals at
 /// `conf` from `splits` random halvings of the rows (counter-based, from
-/// `seed`). `None` with fewer than [`MIN_ROWS`] rows or an output of no
-/// variance.
+/// `seed`). `None` with fewer than twice [`MIN_ROWS`] rows; not a number
+/// for an output of no variance.
 ///
 /// The interval is by half-sample replication (McCarthy 1969; the
 /// bootstrap without replacement at half the sample): the estimator is run
@@ -243,9 +249,7 @@ pub fn shapley_effects(
     let d = inputs.len();
     let n = inputs.first().map_or(0, |c| c.len());
     assert!((2..=MAX_INPUTS).contains(&d), "checked by the sweep parser");
-    if n < 2 * MIN_ROWS
-        || outputs.iter().any(|y| crate::stats::mean_std(y).1.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater))
-    {
+    if n < 2 * MIN_ROWS {
         return None;
     }
     let norm = statrs::distribution::Normal::new(0.0, 1.0).expect("a standard normal");
@@ -282,9 +286,7 @@ pub fn shapley_effects(
             ShapleyEffects { effect, ci }
         })
         .collect();
-    out.iter()
-        .all(|e| e.effect.iter().chain(e.ci.iter().flat_map(|c| [&c.0, &c.1])).all(|v| v.is_finite()))
-        .then_some(out)
+    Some(out)
 }
 
 #[cfg(test)]
@@ -363,6 +365,18 @@ mod tests {
             s -= pick(&rest, u) * pick(u, u).try_inverse().unwrap() * pick(u, &rest);
         }
         (br.transpose() * s * br)[(0, 0)]
+    }
+
+    #[test]
+    fn an_output_that_does_not_vary_has_no_effects_and_spoils_no_other() {
+        let design = Design::new(Method::Mc, 2, 200, 1, None);
+        let x: Vec<Vec<f64>> = (0..2).map(|j| (0..200).map(|i| design.point(i)[j]).collect()).collect();
+        let y: Vec<f64> = (0..200).map(|i| x[0][i] + 0.5 * x[1][i]).collect();
+        let e = shapley_effects(&x, &[vec![3.0; 200], y], 4, 0.95, 1).unwrap();
+        assert!(e[0].effect.iter().all(|v| v.is_nan()));
+        assert!(e[1].effect[0] > e[1].effect[1] && (e[1].effect.iter().sum::<f64>() - 1.0).abs() < 1e-9);
+        assert!(shapley_effects(&x.iter().map(|c| c[..20].to_vec()).collect::<Vec<_>>(), &[vec![0.0; 20]], 4, 0.95, 1)
+            .is_none());
     }
 
     #[test]
