@@ -9,6 +9,10 @@
 //! coverage = 0.95          # Wilks tolerance coverage
 //! band_interval_s = 30     # spacing of the band samples
 //! max_failed_fraction = 0.01
+//! shapley = true           # Shapley effects (correlated inputs allowed)
+//! convergence_target = 0.02 # saltelli: stop once every total index's
+//!                          # interval half-width is below it
+//! time_resolved = true     # indices at every band time (sensitivity_time.csv)
 //!
 //! [uncertain]
 //! k_fwp = { dist = "uniform", min = 800, max = 1200 }
@@ -29,8 +33,18 @@ use crate::input::{closest, unknown_key, InputError, Section};
 use crate::model::params::{Range, OIL_LAW_KEYS, SPECS};
 use crate::sampling::{cholesky, normal_correlation, Dist, Method, Uncertain, SOBOL_MAX_DIMS};
 
-const SWEEP_KEYS: &[&str] =
-    &["samples", "seed", "method", "confidence", "coverage", "band_interval_s", "max_failed_fraction"];
+const SWEEP_KEYS: &[&str] = &[
+    "samples",
+    "seed",
+    "method",
+    "confidence",
+    "coverage",
+    "band_interval_s",
+    "max_failed_fraction",
+    "shapley",
+    "convergence_target",
+    "time_resolved",
+];
 const DIST_NAMES: &[&str] = &["uniform", "relative", "normal", "truncnormal", "lognormal", "triangular"];
 
 /// Most node limits one sweep may set (the first-crossing times of each
@@ -50,6 +64,13 @@ pub struct SweepSpec {
     pub coverage: f64,
     pub band_interval_s: f64,
     pub max_failed_fraction: f64,
+    /// Whether `sensitivity.csv` carries Shapley effects.
+    pub shapley: bool,
+    /// Saltelli only: stop at the first power-of-two base sample count at
+    /// which every total index's interval half-width is below this.
+    pub convergence_target: Option<f64>,
+    /// Whether to write the indices at every band sample time.
+    pub time_resolved: bool,
     /// In MODEL.md order.
     pub uncertain: Vec<Uncertain>,
     /// Full Spearman matrix over `uncertain`, if any pair is correlated.
@@ -113,6 +134,10 @@ impl SweepSpec {
             None => Vec::new(),
         };
         let rank_corr = parse_correlation(&top, &uncertain)?;
+        let shapley = sw.bool_opt("shapley")?.unwrap_or(false);
+        crate::input::sensitivity::check_shapley(&sw, shapley, uncertain.len())?;
+        let convergence_target = crate::input::sensitivity::convergence_target(&sw, method)?;
+        let time_resolved = sw.bool_opt("time_resolved")?.unwrap_or(false);
         if method == Method::Saltelli {
             if uncertain.is_empty() {
                 return Err(sw.err("method", "\"saltelli\" needs at least one [uncertain] parameter"));
@@ -120,7 +145,7 @@ impl SweepSpec {
             if rank_corr.is_some() {
                 return Err(sw.err(
                     "method",
-                    "\"saltelli\" Sobol indices assume independent inputs: remove [[correlation]] or use lhs",
+                    "\"saltelli\" Sobol indices assume independent inputs: remove [[correlation]], or use lhs with shapley = true",
                 ));
             }
         }
@@ -142,6 +167,9 @@ impl SweepSpec {
             coverage,
             band_interval_s,
             max_failed_fraction,
+            shapley,
+            convergence_target,
+            time_resolved,
             uncertain,
             rank_corr,
             limits,

@@ -60,7 +60,8 @@ td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}}th{{background:#e
     if let Some(oil) = oil_section(plan) {
         h.push_str(&oil);
     }
-    if let Some(note) = crate::stats::sweep::pooled_note(plan) {
+    for note in [crate::stats::sweep::pooled_note(plan), crate::stats::sweep::shapley_note(plan)].into_iter().flatten()
+    {
         let _ = writeln!(h, "<p>{}</p>", html_escape(&note));
     }
     for (title, name) in [
@@ -77,6 +78,8 @@ td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}}th{{background:#e
         ("Temperature bands over time", "bands"),
         ("Peak temperature histograms", "peaks_histogram"),
         ("Sensitivity (tornado)", "tornado"),
+        ("Convergence of the Sobol indices with the base sample count", "convergence"),
+        ("Sensitivity over time (sensitivity_time.csv)", "sensitivity_time"),
     ] {
         if let Some(fig) = figures.iter().find(|f| f.stem == stem) {
             let svg = &fig.svg;

@@ -2,5 +2,7 @@
 //! nominal transient, a calibration.
 
 pub mod calibrate;
+pub mod converge;
 pub mod simulate;
 pub mod sweep;
+pub mod time_sensitivity;

@@ -3,7 +3,9 @@
 //! intervals, and Wilks tolerance bounds.
 
 pub mod sensitivity;
+pub mod shapley;
 pub mod sweep;
+pub mod time_indices;
 
 use statrs::distribution::{Beta, Binomial, ContinuousCDF, DiscreteCDF, Normal};
 

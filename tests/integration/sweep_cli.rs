@@ -130,6 +130,108 @@ fn saltelli_design_writes_sobol_indices() {
 }
 
 #[test]
+fn shapley_effects_honour_the_correlation_and_sum_to_one_issue_13() {
+    let dir = scratch();
+    let text = std::fs::read_to_string(fixture("small-sweep.toml"))
+        .unwrap()
+        .replace(
+            "base = \"../../sweeps/paper-fig6.toml\"",
+            &format!("base = {:?}", root().join("sweeps/paper-fig6.toml").display().to_string()),
+        )
+        .replace("samples = 67", "samples = 400")
+        .replace("band_interval_s = 10", "band_interval_s = 10\nshapley = true");
+    std::fs::write(dir.path().join("sh.toml"), text).unwrap();
+    run_ok(dir.path(), &["run", "sh.toml", "--out", "s", "-q"]);
+    let sens = std::fs::read_to_string(dir.path().join("s/sensitivity.csv")).unwrap();
+    let mut lines = sens.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(header[header.len() - 3..], ["shapley", "shapley_ci_lo", "shapley_ci_hi"]);
+    let mut sum = 0.0;
+    for l in lines.filter(|l| l.split(',').nth(1) == Some("pump_outlet")) {
+        let c: Vec<f64> = l.split(',').skip(10).map(|v| v.parse().unwrap()).collect();
+        assert!(c[1] <= c[0] && c[0] <= c[2], "{l}");
+        sum += c[0];
+    }
+    assert!((sum - 1.0).abs() < 0.002, "the effects sum to {sum}");
+    let html = std::fs::read_to_string(dir.path().join("s/report.html")).unwrap();
+    assert!(html.contains("Shapley effects (Owen 2014)") && html.contains("correlated"));
+}
+
+/// The Saltelli fixture with 256 base samples and a convergence target.
+fn converging(dir: &std::path::Path, target: &str) -> std::process::Output {
+    let text = std::fs::read_to_string(fixture("saltelli-sweep.toml"))
+        .unwrap()
+        .replace("base = \"small-sweep.toml\"", &format!("base = {:?}", fixture("small-sweep.toml")))
+        .replace("samples = 32", &format!("samples = 256\nconvergence_target = {target}"));
+    std::fs::write(dir.join("c.toml"), text).unwrap();
+    run_in(dir, &["run", "c.toml", "--out", "c", "--force"])
+}
+
+#[test]
+fn a_convergence_target_stops_the_saltelli_sweep_at_a_power_of_two_issue_13() {
+    let dir = scratch();
+    // A loose target: met at the first stage, 32 base samples.
+    let o = converging(dir.path(), "0.9");
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("below 0.9 at 32 of 256 base samples"), "{}", stderr(&o));
+    let v = std::fs::read_to_string(dir.path().join("c/variants.csv")).unwrap();
+    assert_eq!(v.lines().count(), 1 + 32 * (5 + 2));
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("c/manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["samples"], 32);
+    // The stopped sweep is the sweep of that sample count.
+    run_ok(dir.path(), &["run", &fixture("saltelli-sweep.toml"), "--out", "s", "-q"]);
+    let plain = std::fs::read_to_string(dir.path().join("s/sensitivity.csv")).unwrap();
+    assert_eq!(std::fs::read_to_string(dir.path().join("c/sensitivity.csv")).unwrap(), plain);
+    // A target out of reach: every stage tried, all 256 run.
+    let o = converging(dir.path(), "0.000001");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let err = stderr(&o);
+    for n in [32, 64, 128] {
+        assert!(err.contains(&format!("convergence: {n} base samples")), "{err}");
+    }
+    assert!(err.contains("not below 0.000001 before 256"), "{err}");
+    let v = std::fs::read_to_string(dir.path().join("c/variants.csv")).unwrap();
+    assert_eq!(v.lines().count(), 1 + 256 * (5 + 2));
+    // Stages need the whole sweep.
+    let o = run_in(dir.path(), &["run", "c.toml", "--out", "d", "--shard", "1/2", "-q"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--shard") && stderr(&o).contains("convergence_target"), "{}", stderr(&o));
+}
+
+#[test]
+fn time_resolved_indices_are_the_same_from_shards_and_show_the_convergence_issue_13() {
+    let dir = scratch();
+    let text = std::fs::read_to_string(fixture("saltelli-sweep.toml"))
+        .unwrap()
+        .replace("base = \"small-sweep.toml\"", &format!("base = {:?}", fixture("small-sweep.toml")))
+        .replace("samples = 32", "samples = 64\ntime_resolved = true");
+    std::fs::write(dir.path().join("t.toml"), text).unwrap();
+    run_ok(dir.path(), &["run", "t.toml", "--out", "w", "-q"]);
+    let whole = std::fs::read_to_string(dir.path().join("w/sensitivity_time.csv")).unwrap();
+    let mut lines = whole.lines();
+    assert_eq!(lines.next().unwrap(), "time_s,node,parameter,sobol_first,sobol_total,spearman,prcc");
+    // 61 band times (10 min every 10 s) x 8 nodes x 5 parameters.
+    assert_eq!(lines.clone().count(), 61 * 8 * 5);
+    let late: Vec<f64> = lines
+        .filter(|l| l.starts_with("600.000,pump_outlet,"))
+        .map(|l| l.split(',').nth(4).unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(late.len(), 5);
+    assert!(late.iter().all(|v| v.is_finite()) && late.iter().sum::<f64>() > 0.5, "{late:?}");
+    for f in ["sensitivity_time.png", "sensitivity_time.svg", "convergence.png", "convergence.svg"] {
+        assert!(dir.path().join("w").join(f).exists(), "{f}");
+    }
+    let html = std::fs::read_to_string(dir.path().join("w/report.html")).unwrap();
+    assert!(html.contains("Sensitivity over time") && html.contains("Convergence of the Sobol indices"));
+    for k in ["1/2", "2/2"] {
+        run_ok(dir.path(), &["run", "t.toml", "--out", &format!("s{}", &k[..1]), "--shard", k, "-q"]);
+    }
+    run_ok(dir.path(), &["merge", "s1", "s2", "--out", "m"]);
+    assert_eq!(std::fs::read_to_string(dir.path().join("m/sensitivity_time.csv")).unwrap(), whole);
+}
+
+#[test]
 fn unstable_variants_are_marked_and_excluded() {
     let dir = scratch();
     // A user step just under the nominal bound; a wider speed range makes
@@ -228,6 +330,38 @@ fn bad_sweep_unknown_method() {
 #[test]
 fn bad_sweep_inconsistent_correlation() {
     assert_bad_sweep(|t| t.replace("a = \"eta_v\"", "a = \"eta_w\""), "did you mean `eta_v`");
+}
+
+/// The small sweep with only `k_wca` uncertain.
+fn one_input(t: String) -> String {
+    let a = t.find("eta_v = {").unwrap();
+    let b = t.find("[limits]").unwrap();
+    format!("{}{}", &t[..a], &t[b..])
+}
+
+#[test]
+fn bad_sweep_shapley_with_one_input_issue_13() {
+    assert_bad_sweep(
+        |t| one_input(t).replace("band_interval_s = 10", "band_interval_s = 10\nshapley = true"),
+        "sweep.shapley",
+    );
+    assert_bad_sweep(|t| t.replace("band_interval_s = 10", "band_interval_s = 10\nshapley = 1"), "sweep.shapley");
+}
+
+#[test]
+fn bad_sweep_convergence_target_outside_the_unit_interval_issue_13() {
+    let saltelli = |t: String, target: &str| {
+        t.replace("method = \"lhs\"", &format!("method = \"saltelli\"\nconvergence_target = {target}"))
+            .replace("[[correlation]]\na = \"eta_v\"\nb = \"eta_hm\"\nrank = 0.4\n", "")
+    };
+    for target in ["0.0", "1.0", "-0.1", "1.5", "\"small\""] {
+        assert_bad_sweep(|t| saltelli(t, target), "sweep.convergence_target");
+    }
+    // A target needs the total indices of the Saltelli design.
+    assert_bad_sweep(
+        |t| t.replace("band_interval_s = 10", "band_interval_s = 10\nconvergence_target = 0.05"),
+        "sweep.convergence_target",
+    );
 }
 
 #[test]
