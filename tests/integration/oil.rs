@@ -87,6 +87,7 @@ fn simulate_agrees_with_an_independent_integration_of_the_law() {
             }
         }
     }
+    eprintln!("simulate vs the independent integration: {worst:.3e} K at most");
     assert!(worst < 0.05, "simulate and the independent integration differ by {worst} K");
     // Both are RK4 on the same equations at the same step: the difference
     // is round-off, far inside the 0.05 K.
@@ -112,6 +113,7 @@ fn energy_balance_holds_at_every_step_with_the_law() {
         worst = worst.max((b.residual() / b.shaft).abs());
     })
     .unwrap();
+    eprintln!("energy balance with the law: worst residual {worst:.3e} of P_shaft");
     assert!(worst < 5e-3, "worst residual {worst} of P_shaft");
 }
 
