@@ -2,6 +2,7 @@
 //! confidence intervals, exceedance probabilities with Clopper-Pearson
 //! intervals, and Wilks tolerance bounds.
 
+pub mod rare;
 pub mod sensitivity;
 pub mod sweep;
 
