@@ -16,6 +16,8 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use std::path::{Path, PathBuf};
 
+mod rare;
+
 /// Thermal certification sweeps of electro-hydrostatic actuators.
 #[derive(Parser, Debug)]
 #[command(name = "eha-sweep", version, about, long_about = None)]
@@ -299,6 +301,9 @@ fn cmd_run(
     };
     set_threads(threads)?;
     let (case, spec) = jobs::load_sweep(path, ov)?;
+    if spec.rare.is_some() {
+        return rare::cmd_rare(case, spec, out, backend, shard, opts);
+    }
     let target = out.unwrap_or_else(|| {
         let base = case.default_out();
         if shard.is_whole() {

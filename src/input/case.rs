@@ -33,6 +33,7 @@ pub const TOP_KEYS: &[&str] = &[
     "uncertain",
     "correlation",
     "limits",
+    "rare",
 ];
 
 const SIM_KEYS: &[&str] = &["t_end_s", "dt_s", "output_interval_s", "conventional", "integrator"];

@@ -4,6 +4,7 @@
 //! one.
 
 pub mod case;
+pub mod rare;
 pub mod reference;
 pub mod sweep;
 

@@ -56,6 +56,8 @@ pub struct SweepSpec {
     /// Full Spearman matrix over `uncertain`, if any pair is correlated.
     pub rank_corr: Option<Vec<Vec<f64>>>,
     pub limits: Vec<Limit>,
+    /// The `[rare]` study, if the file asks for one.
+    pub rare: Option<crate::input::rare::RareSpec>,
 }
 
 /// A temperature limit on one node of the model.
@@ -135,6 +137,7 @@ impl SweepSpec {
             Some(l) => parse_limits(&l, case.model)?,
             None => Vec::new(),
         };
+        let rare = crate::input::rare::RareSpec::parse(&top, case.model, &limits, seed)?;
         let spec = SweepSpec {
             samples,
             seed,
@@ -146,6 +149,7 @@ impl SweepSpec {
             uncertain,
             rank_corr,
             limits,
+            rare,
         };
         spec.check_samples(file, "sweep.samples")?;
         Ok(spec)

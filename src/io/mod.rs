@@ -6,6 +6,7 @@ pub mod figures;
 pub mod folder;
 pub mod manifest;
 pub mod plot;
+pub mod rare;
 pub mod report;
 pub mod tables;
 pub mod timeseries;

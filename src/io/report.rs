@@ -7,7 +7,7 @@ use crate::io::tables::Table;
 use crate::stats::sweep::Stats;
 use std::fmt::Write as _;
 
-fn html_table(t: &Table, max_rows: usize) -> String {
+pub(crate) fn html_table(t: &Table, max_rows: usize) -> String {
     let mut out = String::from("<table>\n");
     for (i, line) in std::iter::once(&t.header).chain(&t.rows).enumerate() {
         if i > max_rows {
@@ -25,7 +25,7 @@ fn html_table(t: &Table, max_rows: usize) -> String {
     out
 }
 
-fn html_escape(s: &str) -> String {
+pub(crate) fn html_escape(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 

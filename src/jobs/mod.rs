@@ -2,5 +2,6 @@
 //! nominal transient, a calibration.
 
 pub mod calibrate;
+pub mod rare;
 pub mod simulate;
 pub mod sweep;

@@ -30,32 +30,7 @@ use statrs::distribution::{ContinuousCDF, Normal};
 /// A point in the standard normal space of the inputs.
 pub type Point = Vec<f64>;
 
-/// The methods, as `rare_events.csv` names them.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
-pub enum RareMethod {
-    Subset,
-    Importance,
-    Form,
-    Mc,
-}
-
-impl RareMethod {
-    pub const NAMES: [&'static str; 4] = ["subset", "importance", "form", "mc"];
-
-    pub fn parse(s: &str) -> Option<RareMethod> {
-        match s {
-            "subset" => Some(RareMethod::Subset),
-            "importance" => Some(RareMethod::Importance),
-            "form" => Some(RareMethod::Form),
-            "mc" => Some(RareMethod::Mc),
-            _ => None,
-        }
-    }
-
-    pub fn name(self) -> &'static str {
-        RareMethod::NAMES[self as usize]
-    }
-}
+pub use crate::input::rare::RareMethod;
 
 /// What the estimators need besides the evaluator.
 #[derive(Clone, Debug)]
@@ -90,6 +65,33 @@ impl Settings {
     /// Runs of one subset level after the first (the seeds are not run again).
     pub fn level_runs(&self) -> u64 {
         (self.samples - self.chains()) as u64
+    }
+}
+
+/// One limit's results.
+#[derive(Clone, Debug)]
+pub struct LimitResult {
+    pub limit: crate::input::sweep::Limit,
+    /// In the order of the spec's methods.
+    pub estimates: Vec<Estimate>,
+    /// Subset simulation's levels (empty without it).
+    pub levels: Vec<Level>,
+    /// FORM's design point and the parameter values there (file units).
+    pub design: Option<(DesignPoint, Vec<f64>)>,
+}
+
+impl LimitResult {
+    /// Model runs of every method for this limit (FORM's once, though the
+    /// importance row counts them too).
+    pub fn runs(&self) -> u64 {
+        let all: u64 = self.estimates.iter().map(|e| e.runs).sum();
+        let has_is = self.estimates.iter().any(|e| e.method == RareMethod::Importance);
+        let form = self.estimates.iter().find(|e| e.method == RareMethod::Form).map_or(0, |e| e.runs);
+        if has_is {
+            all - form
+        } else {
+            all
+        }
     }
 }
 
@@ -372,16 +374,29 @@ where
                     values: ys,
                 }
             };
-        // The level's indicator for the next threshold (or the limit). Chains
-        // that stay put repeat a value, so ties at the threshold happen: the
-        // seeds are the points strictly above it, `pj` their share.
-        let next = if nf >= nc { s.limit } else { 0.5 * (ys[order[nc - 1]] + ys[order[nc]]) };
+        // The level's indicator for the next threshold (or the limit). A
+        // chain whose candidates are refused repeats its point, so values
+        // tie: the threshold is the midpoint of the nearest two distinct
+        // values at or below the `Nc`-th largest (or, failing that, above
+        // it), and `pj` the share strictly above it. Only when every value
+        // of the level is the same does the response stop rising.
+        let cut = (nc..n)
+            .find(|&m| ys[order[m - 1]] > ys[order[m]])
+            .or_else(|| (1..nc).rev().find(|&m| ys[order[m - 1]] > ys[order[m]]));
+        let next = match cut {
+            _ if nf >= nc => s.limit,
+            Some(m) => (0.5 * (ys[order[m - 1]] + ys[order[m]])).min(s.limit),
+            None => {
+                let at = ys[order[0]];
+                return Ok(close(Status::Unreached { at }, levels, prob, cov2, ev.runs, pts, ys));
+            }
+        };
         let ind: Vec<bool> = ys.iter().map(|&y| y > next).collect();
         let above = ind.iter().filter(|&&b| b).count();
         let pj = above as f64 / n as f64;
         let gamma = chain_gamma(&ind, &chains);
         let cj2 = if pj > 0.0 { (1.0 - pj) / (pj * n as f64) * (1.0 + gamma) } else { 0.0 };
-        if nf >= nc {
+        if next >= s.limit {
             prob *= pj;
             cov2 += cj2;
             levels.push(Level {
@@ -393,12 +408,6 @@ where
                 runs: ev.runs,
             });
             return Ok(close(Status::Ok, levels, prob, cov2, ev.runs, pts, ys));
-        }
-        // Nothing lies above the threshold: the top of the level shares one
-        // value, where the response stops rising.
-        if above == 0 {
-            let at = ys[order[0]];
-            return Ok(close(Status::Unreached { at }, levels, prob, cov2, ev.runs, pts, ys));
         }
         if level >= s.max_levels {
             let reached = ys[order[0]];
@@ -516,7 +525,13 @@ where
 /// Central-difference step of FORM's gradient (standard normal units).
 pub const FD_STEP: f64 = 1e-3;
 /// Most HL-RF iterations.
-pub const FORM_ITERATIONS: usize = 60;
+pub const FORM_ITERATIONS: usize = 100;
+/// FORM's convergence: `|g|` below this share of `|g(0)|` ...
+const FORM_G_TOL: f64 = 1e-5;
+/// ... and an HL-RF step below this (standard normal units).
+const FORM_U_TOL: f64 = 1e-4;
+/// Trial step lengths of the line search (1, 1/2, ..., 1/16).
+const FORM_LINE_STEPS: usize = 5;
 /// Longest HL-RF step (standard normal units), so that a poor linearisation
 /// far from the design point cannot throw the iteration out of the region
 /// where the inputs still act.
@@ -526,8 +541,8 @@ const FORM_MAX_STEP: f64 = 3.0;
 /// `g(u) = limit - Y(u) = 0` nearest the origin, by the HL-RF iteration
 /// `u' = ((grad g . u - g) / |grad g|^2) grad g` (Rackwitz and Fiessler
 /// 1978), the gradient by central differences (`2 d + 1` runs per
-/// iteration, one call). Converged when the step is below `1e-4` and `|g|`
-/// below `1e-6` of `|g(0)|` (or 1e-9). `beta = +/-|u*|` (negative when the
+/// iteration, one call), damped by a line search (iHL-RF). Converged when
+/// the step is below `1e-4` and `|g|` below `1e-5` of `|g(0)|` (or 1e-9). `beta = +/-|u*|` (negative when the
 /// origin already exceeds the limit), `P = Phi(-beta)`; FORM has no
 /// sampling error and reports no interval.
 pub fn form<F, E>(s: &Settings, eval: &mut F) -> Result<(Estimate, Option<DesignPoint>), E>
@@ -567,21 +582,39 @@ where
         let norm = norm2.sqrt();
         let dot: f64 = grad.iter().zip(&u).map(|(a, b)| a * b).sum();
         let mut target: Vec<f64> = grad.iter().map(|gk| (dot - g) / norm2 * gk).collect();
-        let step: f64 = target.iter().zip(&u).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+        let mut step: f64 = target.iter().zip(&u).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
         if step > FORM_MAX_STEP {
             for (t, b) in target.iter_mut().zip(&u) {
                 *t = b + (*t - b) * FORM_MAX_STEP / step;
             }
+            step = FORM_MAX_STEP;
         }
-        let g_tol = (1e-6 * g_origin.abs()).max(1e-9);
-        if step < 1e-4 && g.abs() < g_tol {
+        let g_tol = (FORM_G_TOL * g_origin.abs()).max(1e-9);
+        if step < FORM_U_TOL && g.abs() < g_tol {
             let alpha: Vec<f64> = grad.iter().map(|gk| -gk / norm).collect();
             let r: f64 = u.iter().map(|x| x * x).sum::<f64>().sqrt();
             let beta = if g_origin < 0.0 { -r } else { r };
             let dp = DesignPoint { u: u.clone(), alpha, response: y[0], iterations: it + 1 };
             return Ok((est(Status::Ok, beta, ev.runs), Some(dp)));
         }
-        u = target;
+        // iHL-RF (Zhang and Der Kiureghian 1997): along the HL-RF direction,
+        // the one of the steps 1, 1/2, ..., 1/16 (one batch) with the lowest
+        // merit `|u|^2 / 2 + c |g|`, `c = 2 |u| / |grad g| + 10` (as
+        // FERUM); plain HL-RF zigzags on the EHA's curved peak surface.
+        let c = 2.0 * u.iter().map(|x| x * x).sum::<f64>().sqrt() / norm + 10.0;
+        let merit = |v: &[f64], gv: f64| 0.5 * v.iter().map(|x| x * x).sum::<f64>() + c * gv.abs();
+        let m0 = merit(&u, g);
+        let trials: Vec<Point> = (0..FORM_LINE_STEPS)
+            .map(|k| {
+                let lam = 0.5f64.powi(k as i32);
+                u.iter().zip(&target).map(|(a, t)| a + lam * (t - a)).collect()
+            })
+            .collect();
+        let yt = ev.call(&trials)?;
+        let merits: Vec<f64> = (0..FORM_LINE_STEPS).map(|k| merit(&trials[k], s.limit - yt[k])).collect();
+        let best = (0..FORM_LINE_STEPS).min_by(|&a, &b| merits[a].total_cmp(&merits[b])).unwrap_or(0);
+        let pick = if merits[best] < m0 { best } else { FORM_LINE_STEPS - 1 };
+        u = trials[pick].clone();
     }
     Ok((est(Status::NotConverged, f64::NAN, ev.runs), None))
 }

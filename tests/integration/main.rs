@@ -12,5 +12,6 @@ mod fast;
 mod gpu;
 mod paper;
 mod physics;
+mod rare;
 mod reliability;
 mod sweep_cli;

@@ -1,0 +1,227 @@
+//! The exports of a rare-event study, results in and bytes out:
+//! `rare_events.csv` (a row per limit and method), `rare_levels.csv`
+//! (subset simulation's thresholds and conditional probabilities),
+//! `rare_design_points.csv` (FORM's design point), the `rare_levels`
+//! figure and `report.html`.
+
+use crate::engine::plan::Plan;
+use crate::input::sweep::Limit;
+use crate::io::plot::{render, Figure, HLine, Item, Panel, Series};
+use crate::io::report::{html_escape, html_table};
+use crate::io::tables::{num, Table};
+use crate::sampling::Uncertain;
+use crate::stats::rare::{LimitResult, Settings};
+use std::fmt::Write as _;
+
+/// A probability in scientific notation, empty when not finite.
+fn sci(x: f64) -> String {
+    if x.is_finite() {
+        format!("{x:.4e}")
+    } else {
+        String::new()
+    }
+}
+
+fn owned(v: &[&str]) -> Vec<String> {
+    v.iter().map(|s| s.to_string()).collect()
+}
+
+/// `rare_events.csv`: per limit and method the probability, its
+/// coefficient of variation and interval, the runs spent, the reliability
+/// index and how the estimate ended.
+pub fn events_table(results: &[LimitResult], confidence: f64, settings: &dyn Fn(&Limit) -> Settings) -> Table {
+    let mut t = Table {
+        header: owned(&[
+            "node",
+            "limit_c",
+            "method",
+            "probability",
+            "cov",
+            "ci_lo",
+            "ci_hi",
+            "confidence",
+            "runs",
+            "beta",
+            "levels",
+            "status",
+        ]),
+        rows: Vec::new(),
+    };
+    for l in results {
+        let s = settings(&l.limit);
+        for e in &l.estimates {
+            let levels = if e.method == crate::input::rare::RareMethod::Subset {
+                l.levels.len().to_string()
+            } else {
+                String::new()
+            };
+            t.rows.push(vec![
+                l.limit.node.clone(),
+                num(l.limit.limit_c, 4),
+                e.method.name().to_string(),
+                sci(e.probability),
+                num(e.cov, 4),
+                sci(e.ci.0),
+                sci(e.ci.1),
+                num(confidence, 2),
+                e.runs.to_string(),
+                num(e.beta, 4),
+                levels,
+                e.status.describe(&s),
+            ]);
+        }
+    }
+    t
+}
+
+/// `rare_levels.csv`: subset simulation's levels per limit, the last one
+/// at the limit itself.
+pub fn levels_table(results: &[LimitResult]) -> Table {
+    let mut t = Table {
+        header: owned(&[
+            "node",
+            "limit_c",
+            "level",
+            "threshold_c",
+            "conditional_probability",
+            "probability",
+            "gamma",
+            "cov",
+            "runs",
+        ]),
+        rows: Vec::new(),
+    };
+    for l in results {
+        for (j, v) in l.levels.iter().enumerate() {
+            t.rows.push(vec![
+                l.limit.node.clone(),
+                num(l.limit.limit_c, 4),
+                j.to_string(),
+                num(v.threshold, 4),
+                num(v.conditional, 4),
+                sci(v.probability),
+                num(v.gamma, 4),
+                num(v.cov, 4),
+                v.runs.to_string(),
+            ]);
+        }
+    }
+    t
+}
+
+/// `rare_design_points.csv`: FORM's design point per limit, an input per
+/// row: its standard normal coordinate, its value there (file units) and
+/// its importance factor `alpha` (the squares sum to one).
+pub fn design_table(results: &[LimitResult], uncertain: &[Uncertain]) -> Table {
+    let mut t = Table {
+        header: owned(&["node", "limit_c", "parameter", "u", "value", "alpha", "beta", "peak_c", "iterations"]),
+        rows: Vec::new(),
+    };
+    for l in results {
+        let Some((dp, x)) = &l.design else { continue };
+        let beta =
+            l.estimates.iter().find(|e| e.method == crate::input::rare::RareMethod::Form).map_or(f64::NAN, |e| e.beta);
+        for (j, u) in uncertain.iter().enumerate() {
+            t.rows.push(vec![
+                l.limit.node.clone(),
+                num(l.limit.limit_c, 4),
+                u.key.clone(),
+                num(dp.u[j], 6),
+                format!("{}", x[j]),
+                num(dp.alpha[j], 6),
+                num(beta, 4),
+                num(dp.response, 4),
+                dp.iterations.to_string(),
+            ]);
+        }
+    }
+    t
+}
+
+/// The `rare_levels` figure: per limit, subset simulation's
+/// `log10 P(peak > threshold)` over the thresholds, up to the limit, with
+/// every method's estimate at the limit as a horizontal line.
+pub fn levels_figure(results: &[LimitResult]) -> Result<Figure, String> {
+    let panels: Vec<Panel> = results
+        .iter()
+        .map(|l| {
+            let series = if l.levels.is_empty() {
+                Vec::new()
+            } else {
+                vec![Series {
+                    label: "subset levels".to_string(),
+                    points: l.levels.iter().map(|v| (v.threshold, v.probability.log10())).collect(),
+                }]
+            };
+            let hlines = l
+                .estimates
+                .iter()
+                .filter(|e| e.probability.is_finite() && e.probability > 0.0)
+                .map(|e| HLine {
+                    y: e.probability.log10(),
+                    label: format!("{} {:.2e}", e.method.name(), e.probability),
+                })
+                .collect();
+            Panel {
+                title: format!("{} > {} C", l.limit.node, l.limit.limit_c),
+                x_label: "threshold (C)".to_string(),
+                y_label: "log10 P(peak > threshold)".to_string(),
+                series,
+                bands: Vec::new(),
+                hlines,
+            }
+        })
+        .collect();
+    let items: Vec<Item> = panels.iter().map(Item::Lines).collect();
+    render("rare_levels", &items, items.len().clamp(1, 2), 640, 420)
+}
+
+/// `report.html` of a rare-event study: the run, the inputs, the tables
+/// and the figure, on one page.
+pub fn report_html(plan: &Plan, tables: &[(&str, &Table)], fig: &Figure, run_info: &[(String, String)]) -> String {
+    let mut h = String::new();
+    let _ = write!(
+        h,
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>eha-sweep: {name}</title>\n<style>\
+body{{font-family:sans-serif;max-width:1300px;margin:2em auto;color:#222}}table{{border-collapse:collapse;font-size:12px;margin:1em 0}}\
+td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}}th{{background:#eee}}svg{{max-width:100%;height:auto}}\
+.fig{{margin:1em 0}}</style></head><body>\n<h1>Rare-event exceedance: {name}</h1>\n<p>{desc}</p>\n",
+        name = html_escape(&plan.case.name),
+        desc = html_escape(&plan.case.description)
+    );
+    h.push_str("<h2>Run</h2>\n<table>\n");
+    for (k, v) in run_info {
+        let _ = writeln!(h, "<tr><th>{}</th><td>{}</td></tr>", html_escape(k), html_escape(v));
+    }
+    h.push_str("</table>\n<h2>Uncertain parameters</h2>\n<table><tr><th>parameter</th><th>distribution</th></tr>\n");
+    for u in &plan.spec.uncertain {
+        let _ = writeln!(h, "<tr><td>{}</td><td>{}</td></tr>", u.key, html_escape(&u.dist.to_toml()));
+    }
+    h.push_str("</table>\n");
+    for (title, name, note) in [
+        (
+            "Exceedance probabilities",
+            "rare_events.csv",
+            "Subset simulation: Au and Beck (2001) with conditional-sampling chains; its coefficient of variation \
+includes the correlation along the chains but not between levels (a lower bound), its interval is lognormal. \
+Importance sampling around FORM's design point (its runs include FORM's). FORM: Phi(-beta), no sampling error. \
+Plain Monte Carlo: Clopper-Pearson.",
+        ),
+        ("Subset levels", "rare_levels.csv", "The thresholds, each level's conditional probability and P(peak > threshold)."),
+        (
+            "FORM design point",
+            "rare_design_points.csv",
+            "The most probable point of the limit surface: each input's standard normal coordinate, value and importance factor.",
+        ),
+    ] {
+        if let Some((_, table)) = tables.iter().find(|f| f.0 == name) {
+            let _ = writeln!(h, "<h2>{title}</h2>\n<p>From <code>{name}</code>. {}</p>", html_escape(note));
+            h.push_str(&html_table(table, 80));
+        }
+    }
+    let _ = writeln!(h, "<h2>Subset levels and estimates</h2>\n<div class=\"fig\">");
+    let body = fig.svg.find("<svg").map(|i| &fig.svg[i..]).unwrap_or(&fig.svg);
+    h.push_str(body);
+    h.push_str("</div>\n</body></html>\n");
+    h
+}

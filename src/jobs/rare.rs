@@ -1,0 +1,343 @@
+//! The rare-event job behind `run` on a sweep file with a `[rare]`
+//! section: every estimator of `stats::rare` driven through a backend.
+//!
+//! A point `u` of the standard normal space becomes a variant as a sweep's
+//! draw does (`sampling`): `z = L u` with `L` the Cholesky factor of the
+//! copula's normal correlation (none without `[[correlation]]`), then each
+//! input `x_j = F_j^-1(Phi(z_j))` (clamped to `[1e-16, 1 - 1e-16]`, as the
+//! designs are). Each call of an estimator is one batch of variants,
+//! integrated in the backend's chunks; the response is the peak
+//! temperature (C) of the limit's node, as the backend computed it (not
+//! rounded as `variants.csv` is).
+
+use crate::engine::plan::Plan;
+use crate::engine::{Backend, ChunkJob};
+use crate::input::case::validate_variant;
+use crate::input::rare::{RareMethod, RareSpec};
+use crate::input::sweep::Limit;
+use crate::input::InputError;
+use crate::io::folder::OutputDir;
+use crate::io::manifest::{Manifest, UncertainRecord};
+use crate::io::rare as rare_io;
+use crate::model::params::{to_celsius, to_kelvin, Params};
+use crate::sampling::{cholesky, normal_correlation};
+use crate::stats::rare::{self as rare, Estimate, LimitResult, Point, Settings};
+use anyhow::{anyhow, Result};
+use rayon::prelude::*;
+use statrs::distribution::{ContinuousCDF, Normal};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// The files of a rare-event folder.
+pub const RARE_FILES: &[&str] = &[
+    "rare_events.csv",
+    "rare_levels.csv",
+    "rare_design_points.csv",
+    "rare_levels.png",
+    "rare_levels.svg",
+    "report.html",
+    "manifest.json",
+];
+
+/// Points per call of plain Monte Carlo: bounds its memory.
+const MC_BATCH: usize = 1 << 16;
+
+/// What a finished study reports.
+pub struct RareReport {
+    pub out: PathBuf,
+    pub results: Vec<LimitResult>,
+    pub runs: u64,
+    pub wall_s: f64,
+}
+
+/// Standard normal points to variants' parameters and peak temperatures.
+pub struct Evaluator<'a> {
+    plan: &'a Plan,
+    backend: &'a dyn Backend,
+    fallback: Option<&'a dyn Backend>,
+    chol: Option<Vec<Vec<f64>>>,
+    /// The node whose peak is the response.
+    pub node: usize,
+    /// Runs so far.
+    pub runs: u64,
+}
+
+impl<'a> Evaluator<'a> {
+    pub fn new(plan: &'a Plan, backend: &'a dyn Backend, fallback: Option<&'a dyn Backend>, node: usize) -> Self {
+        let chol = plan
+            .spec
+            .rank_corr
+            .as_ref()
+            .map(|r| cholesky(&normal_correlation(r)).expect("checked positive definite by the parser"));
+        Evaluator { plan, backend, fallback, chol, node, runs: 0 }
+    }
+
+    /// The uncertain inputs' values (file units) at `u`.
+    pub fn inputs(&self, u: &[f64]) -> Vec<f64> {
+        let n = Normal::new(0.0, 1.0).expect("a standard normal");
+        let spec = &self.plan.spec;
+        (0..spec.uncertain.len())
+            .map(|j| {
+                let z = match &self.chol {
+                    None => u[j],
+                    Some(l) => (0..=j).map(|c| l[j][c] * u[c]).sum(),
+                };
+                spec.uncertain[j].dist.quantile(n.cdf(z).clamp(1e-16, 1.0 - 1e-16))
+            })
+            .collect()
+    }
+
+    /// The variant's parameters at `u`, checked as a sweep's draws are.
+    fn params(&self, u: &[f64]) -> Result<Params, InputError> {
+        let mut p = self.plan.case.params;
+        for (unc, x) in self.plan.spec.uncertain.iter().zip(self.inputs(u)) {
+            *p.get_mut(&unc.key).expect("checked key") = x;
+        }
+        validate_variant(&p, &self.plan.case.schedule).map_err(|v| {
+            InputError::new(
+                &self.plan.case.file,
+                format!("uncertain.{}", v.key),
+                format!(
+                    "the rare-event study reached {v} in the tail of the inputs; truncate the distribution (truncnormal, or uniform bounds) so that every value is allowed"
+                ),
+            )
+        })?;
+        Ok(p)
+    }
+
+    /// The peak temperature (C) of the node at every point, one batch.
+    pub fn eval(&mut self, pts: &[Point]) -> Result<Vec<f64>> {
+        let plan = self.plan;
+        let sim = &plan.case.simulation;
+        let prepared: Vec<(crate::model::Affine, f64)> = pts
+            .par_iter()
+            .map(|u| -> Result<_> {
+                let p = self.params(u)?;
+                let aff = plan.system(&p);
+                if let Err(stable) = crate::integrate::check_step(&aff, &plan.case.schedule, sim.t_end_s, plan.dt) {
+                    return Err(InputError::new(
+                        &plan.case.file,
+                        "simulation.dt_s",
+                        format!(
+                            "the step {} s is above the stability bound {stable:.4} s of a variant the rare-event study reached; set a smaller simulation.dt_s",
+                            plan.dt
+                        ),
+                    )
+                    .into());
+                }
+                Ok((aff, to_kelvin(p.T_0)))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let chunk = self.backend.chunk_size(plan.band_steps.len()).max(1);
+        let mut out = Vec::with_capacity(pts.len());
+        for part in prepared.chunks(chunk) {
+            let systems: Vec<_> = part.iter().map(|(a, _)| a.clone()).collect();
+            let t0: Vec<f64> = part.iter().map(|(_, t)| *t).collect();
+            let job = ChunkJob {
+                systems: &systems,
+                t0: &t0,
+                schedule: &plan.case.schedule,
+                grid: &plan.grid,
+                band_steps: &plan.band_steps,
+                limits: &plan.limits_k,
+            };
+            let outputs = match self.backend.run(&job) {
+                Ok(o) if o.len() == systems.len() => o,
+                first => match (self.backend.run(&job), self.fallback) {
+                    (Ok(o), _) if o.len() == systems.len() => o,
+                    (_, Some(fb)) => fb.run(&job)?,
+                    (second, None) => {
+                        let why = first.err().or(second.err()).map(|e| e.to_string()).unwrap_or_default();
+                        return Err(anyhow!("the {} backend failed twice on a batch: {why}", self.backend.name()));
+                    }
+                },
+            };
+            for o in outputs {
+                let peak = o.peak[self.node];
+                if let Some(f) = &o.failure {
+                    return Err(anyhow!("a variant of the rare-event study failed: {f}"));
+                }
+                if !peak.is_finite() {
+                    return Err(anyhow!("a variant of the rare-event study has a non-finite peak"));
+                }
+                out.push(to_celsius(peak));
+            }
+        }
+        self.runs += pts.len() as u64;
+        Ok(out)
+    }
+}
+
+/// The estimators' settings for one limit.
+pub fn settings(plan: &Plan, r: &RareSpec, limit: &Limit) -> Settings {
+    Settings {
+        dims: plan.spec.uncertain.len(),
+        limit: limit.limit_c,
+        confidence: plan.spec.confidence,
+        seed: r.seed,
+        p0: r.p0,
+        samples: r.samples,
+        mc_samples: r.mc_samples,
+        budget: r.budget,
+        max_levels: r.max_levels,
+        mc_batch: MC_BATCH,
+    }
+}
+
+/// Every method of the study for one limit.
+pub fn study_limit(
+    plan: &Plan,
+    r: &RareSpec,
+    limit: &Limit,
+    backend: &dyn Backend,
+    fallback: Option<&dyn Backend>,
+) -> Result<LimitResult> {
+    let s = settings(plan, r, limit);
+    let mut ev = Evaluator::new(plan, backend, fallback, limit.index);
+    let mut eval = |pts: &[Point]| ev.eval(pts);
+    let mut estimates = Vec::new();
+    let mut levels = Vec::new();
+    let mut design = None;
+    let mut form_runs = 0;
+    for &m in &r.methods {
+        match m {
+            RareMethod::Subset => {
+                let res = rare::subset(&s, &mut eval)?;
+                levels = res.levels;
+                estimates.push(res.estimate);
+            }
+            RareMethod::Form => {
+                let (e, dp) = rare::form(&s, &mut eval)?;
+                form_runs = e.runs;
+                design = dp;
+                estimates.push(e);
+            }
+            RareMethod::Importance => {}
+            RareMethod::Mc => estimates.push(rare::monte_carlo(&s, &mut eval)?),
+        }
+    }
+    // Importance sampling after FORM (methods are sorted, FORM comes later).
+    if let Some(pos) = r.methods.iter().position(|&m| m == RareMethod::Importance) {
+        let e = match &design {
+            Some(dp) => rare::importance(&s, dp, form_runs, &mut eval)?,
+            None => Estimate {
+                method: RareMethod::Importance,
+                probability: f64::NAN,
+                cov: f64::NAN,
+                ci: (f64::NAN, f64::NAN),
+                runs: form_runs,
+                beta: f64::NAN,
+                status: estimates
+                    .iter()
+                    .find(|e| e.method == RareMethod::Form)
+                    .map(|e| e.status.clone())
+                    .unwrap_or(rare::Status::NotConverged),
+            },
+        };
+        estimates.insert(pos, e);
+    }
+    let design = design.map(|dp| {
+        let x = Evaluator::new(plan, backend, fallback, limit.index).inputs(&dp.u);
+        (dp, x)
+    });
+    Ok(LimitResult { limit: limit.clone(), estimates, levels, design })
+}
+
+/// Run the study of `plan.spec.rare` into `out`.
+pub fn run_rare(
+    plan: &Plan,
+    backend: &dyn Backend,
+    fallback: Option<&dyn Backend>,
+    out: &Path,
+    force: bool,
+) -> Result<RareReport> {
+    let r = plan.spec.rare.as_ref().ok_or_else(|| anyhow!("the sweep has no [rare] section"))?;
+    backend
+        .supports(&plan.grid, plan.limits_k.len())
+        .map_err(|why| anyhow!("the {} backend cannot run this sweep: {why}", backend.name()))?;
+    let dir = OutputDir::create(out, force)?;
+    let start = Instant::now();
+    let mut results = Vec::new();
+    for limit in &r.limits {
+        results.push(study_limit(plan, r, limit, backend, fallback)?);
+    }
+    let wall_s = start.elapsed().as_secs_f64();
+    let runs: u64 = results.iter().map(LimitResult::runs).sum();
+    let settings_of = |l: &Limit| settings(plan, r, l);
+    let events = rare_io::events_table(&results, plan.spec.confidence, &settings_of);
+    let levels = rare_io::levels_table(&results);
+    let design = rare_io::design_table(&results, &plan.spec.uncertain);
+    dir.write("rare_events.csv", events.to_csv())?;
+    dir.write("rare_levels.csv", levels.to_csv())?;
+    dir.write("rare_design_points.csv", design.to_csv())?;
+    let fig = rare_io::levels_figure(&results).map_err(anyhow::Error::msg)?;
+    dir.write("rare_levels.png", &fig.png)?;
+    dir.write("rare_levels.svg", &fig.svg)?;
+    let adapter = backend.adapter();
+    let info = vec![
+        ("sweep file".to_string(), plan.case.file.clone()),
+        ("model".to_string(), format!("{} ({} nodes)", plan.model().name(), plan.model().node_count())),
+        (
+            "methods, seed".to_string(),
+            format!("{}, {}", r.methods.iter().map(|m| m.name()).collect::<Vec<_>>().join(", "), r.seed),
+        ),
+        (
+            "p0, level population, budget".to_string(),
+            format!("{}, {}, {} runs per method and limit", r.p0, r.samples, r.budget),
+        ),
+        ("backend".to_string(), format!("{} ({adapter})", backend.name())),
+        (
+            "integrator".to_string(),
+            format!("{}, dt = {} s, {} steps", plan.case.simulation.integrator.name(), plan.dt, plan.steps()),
+        ),
+        ("wall time".to_string(), format!("{wall_s:.2} s for {runs} runs")),
+    ];
+    let tables = [("rare_events.csv", &events), ("rare_levels.csv", &levels), ("rare_design_points.csv", &design)];
+    dir.write("report.html", rare_io::report_html(plan, &tables, &fig, &info))?;
+    let mut m = Manifest::base(&plan.case, "run", backend.name(), plan.dt, plan.steps());
+    m.adapter = Some(adapter);
+    m.confidence = Some(plan.spec.confidence);
+    m.files = RARE_FILES.iter().map(|f| f.to_string()).collect();
+    m.limits_c = Some(r.limits.iter().map(|l| (l.node.clone(), l.limit_c)).collect());
+    m.method = Some(format!("rare: {}", r.methods.iter().map(|m| m.name()).collect::<Vec<_>>().join(", ")));
+    m.model = Some(plan.model().name().to_string());
+    m.runs = Some(runs as usize);
+    m.seed = Some(r.seed);
+    m.uncertain = Some(
+        plan.spec
+            .uncertain
+            .iter()
+            .map(|u| UncertainRecord { distribution: u.dist.clone(), parameter: u.key.clone() })
+            .collect(),
+    );
+    m.wall_time_s = wall_s;
+    dir.write("manifest.json", m.to_json())?;
+    let out = dir.commit()?;
+    Ok(RareReport { out, results, runs, wall_s })
+}
+
+/// The table printed at the end of a study.
+pub fn print_table(results: &[LimitResult], s_of: &dyn Fn(&Limit) -> Settings) {
+    println!(
+        "{:<16} {:>8} {:<11} {:>11} {:>7} {:>23} {:>9}  status",
+        "node", "limit C", "method", "P(exceed)", "cov", "95 % interval", "runs"
+    );
+    for l in results {
+        let s = s_of(&l.limit);
+        for e in &l.estimates {
+            let f = |x: f64| if x.is_finite() { format!("{x:.3e}") } else { "-".to_string() };
+            let cov = if e.cov.is_finite() { format!("{:.3}", e.cov) } else { "-".to_string() };
+            println!(
+                "{:<16} {:>8.2} {:<11} {:>11} {:>7} {:>23} {:>9}  {}",
+                l.limit.node,
+                l.limit.limit_c,
+                e.method.name(),
+                f(e.probability),
+                cov,
+                format!("[{}, {}]", f(e.ci.0), f(e.ci.1)),
+                e.runs,
+                e.status.describe(&s)
+            );
+        }
+    }
+}
