@@ -11,6 +11,7 @@ const SWEEPS: &[(&str, &str)] = &[
     ("sweeps/certification-hot-day.toml", "results/certification-hot-day"),
     ("sweeps/sensitivity.toml", "results/sensitivity"),
     ("sweeps/conventional-pump.toml", "results/conventional-pump"),
+    ("sweeps/rare-hot-day.toml", "results/rare-hot-day"),
 ];
 
 /// The manifest with its machine-dependent fields removed.
