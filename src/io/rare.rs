@@ -225,3 +225,86 @@ Plain Monte Carlo: Clopper-Pearson.",
     h.push_str("</div>\n</body></html>\n");
     h
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::stats::rare::{DesignPoint, Estimate, Level, RareMethod, Status};
+
+    fn fixture() -> Vec<LimitResult> {
+        let limit = Limit { index: 1, node: "pump_outlet".to_string(), limit_c: 92.0 };
+        let est = |method, probability, cov, ci, runs, beta, status| Estimate {
+            method,
+            probability,
+            cov,
+            ci,
+            runs,
+            beta,
+            status,
+        };
+        vec![LimitResult {
+            limit,
+            estimates: vec![
+                est(RareMethod::Subset, 2.2107e-7, 0.3071, (1.2e-7, 4.0e-7), 12789, 5.05, Status::Ok),
+                est(RareMethod::Form, 4.4e-7, f64::NAN, (f64::NAN, f64::NAN), 475, 4.9166, Status::Ok),
+                est(RareMethod::Mc, 0.0, f64::NAN, (0.0, 3.688e-4), 10000, f64::INFINITY, Status::Ok),
+            ],
+            levels: vec![
+                Level { threshold: 79.085, conditional: 0.1, probability: 0.1, gamma: 0.0, cov: 0.0671, runs: 2000 },
+                Level { threshold: 92.0, conditional: 0.2095, probability: 0.02095, gamma: 1.5, cov: 0.1, runs: 3800 },
+            ],
+            design: Some((
+                DesignPoint { u: vec![-1.5, 0.0], alpha: vec![-1.0, 0.0], response: 92.0, iterations: 7 },
+                vec![0.8907, 40.0],
+            )),
+        }]
+    }
+
+    fn settings(_: &Limit) -> Settings {
+        Settings {
+            dims: 2,
+            limit: 92.0,
+            confidence: 0.95,
+            seed: 1,
+            p0: 0.1,
+            samples: 2000,
+            mc_samples: 10000,
+            budget: 100000,
+            max_levels: 20,
+            mc_batch: 1,
+        }
+    }
+
+    #[test]
+    fn rare_tables_snapshot() {
+        let r = fixture();
+        let events = String::from_utf8(events_table(&r, 0.95, &settings).to_csv()).unwrap();
+        assert_eq!(
+            events,
+            "node,limit_c,method,probability,cov,ci_lo,ci_hi,confidence,runs,beta,levels,status\n\
+pump_outlet,92.0000,subset,2.2107e-7,0.3071,1.2000e-7,4.0000e-7,0.95,12789,5.0500,2,ok\n\
+pump_outlet,92.0000,form,4.4000e-7,,,,0.95,475,4.9166,,ok\n\
+pump_outlet,92.0000,mc,0.0000e0,,0.0000e0,3.6880e-4,0.95,10000,,,ok\n"
+        );
+        let levels = String::from_utf8(levels_table(&r).to_csv()).unwrap();
+        assert_eq!(
+            levels,
+            "node,limit_c,level,threshold_c,conditional_probability,probability,gamma,cov,runs\n\
+pump_outlet,92.0000,0,79.0850,0.1000,1.0000e-1,0.0000,0.0671,2000\n\
+pump_outlet,92.0000,1,92.0000,0.2095,2.0950e-2,1.5000,0.1000,3800\n"
+        );
+        let unc = vec![
+            Uncertain { key: "eta_v".to_string(), dist: crate::sampling::Dist::Uniform { min: 0.88, max: 0.96 } },
+            Uncertain { key: "T_a".to_string(), dist: crate::sampling::Dist::Uniform { min: 35.0, max: 45.0 } },
+        ];
+        let design = String::from_utf8(design_table(&r, &unc).to_csv()).unwrap();
+        assert_eq!(
+            design,
+            "node,limit_c,parameter,u,value,alpha,beta,peak_c,iterations\n\
+pump_outlet,92.0000,eta_v,-1.500000,0.8907,-1.000000,4.9166,92.0000,7\n\
+pump_outlet,92.0000,T_a,0.000000,40,0.000000,4.9166,92.0000,7\n"
+        );
+        let fig = levels_figure(&r).unwrap();
+        assert!(fig.svg.contains("pump_outlet") && fig.png.starts_with(b"\x89PNG"));
+    }
+}

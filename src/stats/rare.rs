@@ -99,8 +99,10 @@ impl LimitResult {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Status {
     Ok,
-    /// The budget ran out before the limit was reached; `need` runs in all
-    /// would reach it (extrapolated from the levels done).
+    /// The budget ran out before the limit was reached (`reached`, NaN
+    /// where the method has no such value); `need` runs in all would reach
+    /// it (subset: extrapolated from the levels done; FORM: its most
+    /// iterations; importance sampling: FORM's runs and its samples).
     Budget {
         need: Option<u64>,
         reached: f64,
@@ -129,15 +131,19 @@ impl Status {
     pub fn describe(&self, s: &Settings) -> String {
         match self {
             Status::Ok => "ok".to_string(),
-            Status::Budget { need: Some(n), reached } => format!(
-                "budget: {} runs reached {reached:.4} C below the limit; about {n} runs would reach it: raise rare.budget",
-                s.budget
-            ),
-            Status::Budget { need: None, reached } => format!(
-                "budget: {} runs reached {reached:.4} C below the limit; each further level costs {} runs: raise rare.budget",
-                s.budget,
-                s.level_runs()
-            ),
+            Status::Budget { need, reached } => {
+                let got = if reached.is_finite() {
+                    format!("{} runs reached {reached:.4} C below the limit", s.budget)
+                } else {
+                    format!("{} runs are not enough", s.budget)
+                };
+                match need {
+                    Some(n) => format!("budget: {got}; about {n} runs would reach it: raise rare.budget"),
+                    None => {
+                        format!("budget: {got}; each further level costs {} runs: raise rare.budget", s.level_runs())
+                    }
+                }
+            }
             Status::Unreached { at } => {
                 format!("unreached: the peak stops rising at {at:.4} C (the inputs' support ends or nothing depends on them)")
             }
@@ -563,6 +569,11 @@ where
         status,
     };
     for it in 0..FORM_ITERATIONS {
+        // An iteration is the stencil and the line search.
+        if ev.runs + (2 * d + 1 + FORM_LINE_STEPS) as u64 > s.budget {
+            let need = Some(ev.runs + (2 * d + 1 + FORM_LINE_STEPS) as u64 * (FORM_ITERATIONS - it) as u64);
+            return Ok((est(Status::Budget { need, reached: f64::NAN }, f64::NAN, ev.runs), None));
+        }
         let mut stencil = vec![u.clone()];
         for k in 0..d {
             for sign in [1.0, -1.0] {
@@ -631,6 +642,17 @@ where
     let d = s.dims;
     let n = s.samples;
     let mut ev = Counter { eval, runs: 0 };
+    if form_runs + n as u64 > s.budget {
+        return Ok(Estimate {
+            method: RareMethod::Importance,
+            probability: f64::NAN,
+            cov: f64::NAN,
+            ci: (f64::NAN, f64::NAN),
+            runs: form_runs,
+            beta: f64::NAN,
+            status: Status::Budget { need: Some(form_runs + n as u64), reached: f64::NAN },
+        });
+    }
     let shift2: f64 = dp.u.iter().map(|x| x * x).sum();
     let pts: Vec<Point> =
         (0..n).map(|i| (0..d).map(|k| dp.u[k] + gauss(s.seed, STREAM_IS + k as u64, i as u64)).collect()).collect();
@@ -844,6 +866,17 @@ mod tests {
         // beta 6 is P ~ 1e-9: about nine levels of 1800 runs after the first.
         assert!((12_000..25_000).contains(&need), "need {need}");
         assert!(r.estimate.ci.1 <= 0.1 + 1e-12);
+        // FORM and importance sampling stop at the budget too, saying so.
+        s.budget = 20;
+        let (f, dp) = form(&s, &mut linear(4)).unwrap();
+        assert!(matches!(f.status, Status::Budget { need: Some(_), .. }) && dp.is_none(), "{f:?}");
+        assert!(f.runs <= 20 && f.status.describe(&s).contains("raise rare.budget"));
+        s.budget = 1_000_000;
+        let (f, dp) = form(&s, &mut linear(4)).unwrap();
+        s.budget = f.runs + 10;
+        let i = importance(&s, &dp.unwrap(), f.runs, &mut linear(4)).unwrap();
+        assert!(matches!(i.status, Status::Budget { need: Some(n), .. } if n == f.runs + 2000), "{i:?}");
+        assert_eq!(i.runs, f.runs);
     }
 
     #[test]
