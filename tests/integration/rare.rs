@@ -193,3 +193,39 @@ fn issue_12_edge_cases_are_answered() {
     let alpha: f64 = t_in.split(',').nth(5).unwrap().parse().unwrap();
     assert_eq!(alpha, 0.0, "{t_in}");
 }
+
+/// The study on the GPU backend (llvmpipe in CI): the same standard normal
+/// points give the CPU's peaks within the `verify` tolerance, and a whole
+/// subset study runs there.
+#[test]
+fn issue_12_rare_study_runs_on_the_gpu() {
+    use eha_sweep::engine::cpu::CpuBackend;
+    use eha_sweep::engine::plan::{Plan, Shard};
+    use eha_sweep::engine::Backend;
+    use eha_sweep::jobs::rare::{study_limit, Evaluator};
+    use eha_sweep::jobs::sweep::{load_sweep, Overrides};
+    let Some(gpu) = crate::common::shared_gpu() else { return };
+    let dir = scratch();
+    let file =
+        sweep(dir.path(), "gpu", "", "pump_outlet = 110.0", "method = [\"subset\"]\nsamples = 100\nbudget = 2000");
+    // RK4 over ten minutes (the GPU has no exact integrator).
+    let text = std::fs::read_to_string(&file)
+        .unwrap()
+        .replace("integrator = \"exact\"", "integrator = \"rk4\"")
+        .replace("t_end_s = 3600.0", "t_end_s = 600.0");
+    std::fs::write(&file, text).unwrap();
+    let (case, spec) = load_sweep(Path::new(&file), &Overrides::default()).unwrap();
+    let plan = Plan::new(case, spec, Shard::WHOLE).unwrap();
+    let pts: Vec<Vec<f64>> =
+        (0..64).map(|i| (0..8).map(|k| ((i * 8 + k) as f64 * 0.37).sin() * 2.5).collect()).collect();
+    let a = Evaluator::new(&plan, gpu, None, 0).eval(&pts).unwrap();
+    let b = Evaluator::new(&plan, &CpuBackend, None, 0).eval(&pts).unwrap();
+    for (x, y) in a.iter().zip(&b) {
+        assert!((x - y).abs() < 0.05, "gpu {x} cpu {y}");
+    }
+    let r = plan.spec.rare.as_ref().unwrap();
+    let res = study_limit(&plan, r, &r.limits[0], gpu, None).unwrap();
+    assert_eq!(res.estimates[0].status, eha_sweep::stats::rare::Status::Ok, "{:?}", res.estimates[0]);
+    assert!(res.estimates[0].probability > 0.0 && res.estimates[0].probability < 0.1);
+    assert!(res.levels.len() >= 2, "{:?}", res.levels);
+}
