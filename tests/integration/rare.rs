@@ -201,7 +201,6 @@ fn issue_12_edge_cases_are_answered() {
 fn issue_12_rare_study_runs_on_the_gpu() {
     use eha_sweep::engine::cpu::CpuBackend;
     use eha_sweep::engine::plan::{Plan, Shard};
-    use eha_sweep::engine::Backend;
     use eha_sweep::jobs::rare::{study_limit, Evaluator};
     use eha_sweep::jobs::sweep::{load_sweep, Overrides};
     let Some(gpu) = crate::common::shared_gpu() else { return };
