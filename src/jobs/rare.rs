@@ -98,7 +98,7 @@ impl<'a> Evaluator<'a> {
                 &self.plan.case.file,
                 format!("uncertain.{}", v.key),
                 format!(
-                    "the rare-event study reached {v} in the tail of the inputs; truncate the distribution (truncnormal, or uniform bounds) so that every value is allowed"
+                    "in the tail of the inputs the rare-event study reached {v}; truncate the distribution (truncnormal, or uniform bounds) so that every value is allowed"
                 ),
             )
         })?;

@@ -76,6 +76,20 @@ fn issue_12_bad_rare_input_exits_2_naming_the_key_and_writes_nothing() {
         assert!(!err.contains("panicked"), "{err}");
         assert!(!out.exists(), "{rare}: a results folder was written");
     }
+    // A tail the design's draws did not reach leaves a parameter's range
+    // mid-study: exit 2 naming the input, and no results folder.
+    let file = sweep(
+        dir.path(),
+        "tail",
+        "A_wpa = { dist = \"normal\", mean = 0.129, std = 0.03 }\n",
+        "pump_outlet = 260.0",
+        "samples = 200",
+    );
+    let out = dir.path().join("tail-out");
+    let o = run_in(dir.path(), &["run", &file, "--out", out.to_str().unwrap(), "--backend", "cpu", "-q"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("`uncertain.A_wpa`") && stderr(&o).contains("truncate"), "{}", stderr(&o));
+    assert!(!out.exists() && !dir.path().join(".tail-out.incomplete").exists());
     // A study runs whole: flags of the sweep's chunked run are refused.
     let file = sweep(dir.path(), "flags", "", "pump_outlet = 160.0", "");
     for args in [["--shard", "1/2"], ["--chunk", "64"]] {
