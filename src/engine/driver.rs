@@ -195,7 +195,7 @@ impl Done {
 
 /// The first band sample of `o` at whose state the plan's step is not a
 /// stable RK4 step of `aff`'s Jacobian, as a failure.
-fn visited_unstable(plan: &Plan, n: usize, aff: &Affine, o: &VariantOutput) -> Option<Failure> {
+pub fn visited_unstable(plan: &Plan, n: usize, aff: &Affine, o: &VariantOutput) -> Option<Failure> {
     for (i, sample) in o.bands.chunks(n).enumerate() {
         let t = plan.band_times[i];
         let mut y = [0.0; MAX_NODES];

@@ -35,6 +35,7 @@ pub const TOP_KEYS: &[&str] = &[
     "correlation",
     "limits",
     "fluid",
+    "rare",
 ];
 
 const SIM_KEYS: &[&str] = &["t_end_s", "dt_s", "output_interval_s", "conventional", "integrator"];

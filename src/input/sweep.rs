@@ -76,6 +76,8 @@ pub struct SweepSpec {
     /// Full Spearman matrix over `uncertain`, if any pair is correlated.
     pub rank_corr: Option<Vec<Vec<f64>>>,
     pub limits: Vec<Limit>,
+    /// The `[rare]` study, if the file asks for one.
+    pub rare: Option<crate::input::rare::RareSpec>,
 }
 
 /// A temperature limit on one node of the model.
@@ -159,6 +161,7 @@ impl SweepSpec {
             Some(l) => parse_limits(&l, case)?,
             None => Vec::new(),
         };
+        let rare = crate::input::rare::RareSpec::parse(&top, case.model, &limits, seed)?;
         let spec = SweepSpec {
             samples,
             seed,
@@ -173,6 +176,7 @@ impl SweepSpec {
             uncertain,
             rank_corr,
             limits,
+            rare,
         };
         spec.check_samples(file, "sweep.samples")?;
         Ok(spec)

@@ -3,6 +3,7 @@
 
 pub mod calibrate;
 pub mod converge;
+pub mod rare;
 pub mod simulate;
 pub mod sweep;
 pub mod time_sensitivity;

@@ -13,6 +13,7 @@ const SWEEPS: &[(&str, &str)] = &[
     ("sweeps/sensitivity-correlated.toml", "results/sensitivity-correlated"),
     ("sweeps/conventional-pump.toml", "results/conventional-pump"),
     ("sweeps/fluid-comparison.toml", "results/fluid-comparison"),
+    ("sweeps/rare-hot-day.toml", "results/rare-hot-day"),
 ];
 
 /// The manifest with its machine-dependent fields removed.

@@ -13,5 +13,6 @@ mod gpu;
 mod oil;
 mod paper;
 mod physics;
+mod rare;
 mod reliability;
 mod sweep_cli;
