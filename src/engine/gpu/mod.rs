@@ -379,7 +379,7 @@ pub struct VState {
 
 /// One variant's viscosity law (WGSL `OilLaw`), on the rise `u = T - t_ref`.
 /// The group nodes and scales are those of every variant of a job (the
-/// union of their groups, by node, in the order of [`Pack`]'s pattern).
+/// union of their groups, by node, in the order of the packed pattern).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct OilLaw {
