@@ -469,14 +469,22 @@ pub fn oil_probe_temperatures(oil: &crate::model::oil::OilTerms) -> Vec<f64> {
 pub fn check_state_step(aff: &Affine, s: &crate::model::schedule::Signals, y: &[f64], h: f64) -> Result<(), f64> {
     let j = aff.jacobian(s, y);
     let (g, x) = gershgorin(&j, aff.n);
-    if g >= h || x.is_some_and(|x| step_map_contracts(&j, aff.n, h, &x)) {
-        return Ok(());
+    if matrix_step_stable(&j, aff.n, h, g, x) {
+        Ok(())
+    } else {
+        Err(stable_step_matrix(&j, aff.n))
     }
-    let ev = eigenvalues(&j, aff.n);
-    if ev.iter().any(|&l| l.re < 0.0 && rk4_amplification_sq(l * h) > 1.0 + 1e-12) {
-        return Err(stable_step_matrix(&j, aff.n));
+}
+
+/// Whether `h` is a stable RK4 step of matrix `a`, given its Gershgorin
+/// bound `g` and scaling `x`: the bound first, then the contraction of the
+/// step map in the scaled norm, the eigenvalues only where both fail.
+fn matrix_step_stable(a: &Matrix, n: usize, h: f64, g: f64, x: Option<[f64; MAX_NODES]>) -> bool {
+    if g >= h || x.is_some_and(|x| step_map_contracts(a, n, h, &x)) {
+        return true;
     }
-    Ok(())
+    let ev = eigenvalues(a, n);
+    !ev.iter().any(|&l| l.re < 0.0 && rk4_amplification_sq(l * h) > 1.0 + 1e-12)
 }
 
 /// The radius of a disk `|z + c| <= c` inside RK4's stability region: the
@@ -670,11 +678,7 @@ pub fn is_stable_step(aff: &Affine, schedule: &Schedule, t_end: f64, dt: f64) ->
         if g >= dt {
             return true; // and so are the rest, whose bounds are larger
         }
-        if x.is_some_and(|x| step_map_contracts(&a, aff.n, dt, &x)) {
-            continue;
-        }
-        let ev = eigenvalues(&a, aff.n);
-        if ev.iter().any(|&l| l.re < 0.0 && rk4_amplification_sq(l * dt) > 1.0 + 1e-12) {
+        if !matrix_step_stable(&a, aff.n, dt, g, x) {
             return false;
         }
     }
