@@ -311,7 +311,8 @@ impl<'a> OilLanes<'a> {
                 AffineLanes::new(&sys, signals)
             })
             .collect();
-        let (nodes, slot) = oils[0].slots();
+        let slots = oils[0].slots();
+        let (nodes, slot) = (slots.nodes().to_vec(), slots.slot[..count].to_vec());
         let no_film = oils.iter().all(|o| o.n_film == 0.0);
         let needed = (0..nodes.len())
             .map(|i| oils[0].groups.iter().zip(&slot).any(|(g, &s)| s == i && !(no_film && g.scale == Scale::Film)))

@@ -209,6 +209,22 @@ pub struct OilGroup {
 /// Most groups of any model.
 pub const MAX_GROUPS: usize = 5;
 
+/// The distinct nodes of a variant's groups and each group's index into them.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Slots {
+    nodes: [usize; MAX_GROUPS],
+    count: usize,
+    /// Group `g`'s index into [`Slots::nodes`].
+    pub slot: [usize; MAX_GROUPS],
+}
+
+impl Slots {
+    /// The distinct nodes, in group order.
+    pub fn nodes(&self) -> &[usize] {
+        &self.nodes[..self.count]
+    }
+}
+
 /// The temperature-dependent terms of one variant.
 #[derive(Clone, Debug, PartialEq)]
 pub struct OilTerms {
@@ -226,34 +242,35 @@ pub struct OilTerms {
 
 impl OilTerms {
     /// The distinct nodes whose ratio the groups use, in group order, and
-    /// each group's index into them.
-    pub fn slots(&self) -> (Vec<usize>, Vec<usize>) {
-        let mut nodes: Vec<usize> = Vec::new();
-        let mut slot = Vec::with_capacity(self.groups.len());
-        for g in &self.groups {
-            match nodes.iter().position(|&n| n == g.node) {
-                Some(i) => slot.push(i),
+    /// each group's index into them (no allocation: it is on the path of
+    /// every right-hand side).
+    pub fn slots(&self) -> Slots {
+        let mut out = Slots { nodes: [0; MAX_GROUPS], count: 0, slot: [0; MAX_GROUPS] };
+        for (g, grp) in self.groups.iter().enumerate() {
+            out.slot[g] = match out.nodes[..out.count].iter().position(|&n| n == grp.node) {
+                Some(i) => i,
                 None => {
-                    slot.push(nodes.len());
-                    nodes.push(g.node);
+                    out.nodes[out.count] = grp.node;
+                    out.count += 1;
+                    out.count - 1
                 }
-            }
+            };
         }
-        (nodes, slot)
+        out
     }
 
     /// Each group's factor at state `t` (K), in group order; the ratio is
     /// computed once per node. The one form of the factors: the CPU
     /// kernel does these operations lane by lane.
     pub fn factors(&self, t: &[f64]) -> [f64; MAX_GROUPS] {
-        let (nodes, slot) = self.slots();
+        let sl = self.slots();
         let mut r = [0.0; MAX_GROUPS];
-        for (i, &node) in nodes.iter().enumerate() {
+        for (i, &node) in sl.nodes().iter().enumerate() {
             r[i] = self.law.ratio(t[node]);
         }
         let mut out = [0.0; MAX_GROUPS];
         for (g, grp) in self.groups.iter().enumerate() {
-            out[g] = scale(grp.scale, r[slot[g]], self.n_film);
+            out[g] = scale(grp.scale, r[sl.slot[g]], self.n_film);
         }
         out
     }
@@ -290,25 +307,10 @@ pub fn rhs(aff: &Affine, oil: &OilTerms, s: &Signals, t: &[f64]) -> [f64; MAX_NO
     d
 }
 
-/// The effective matrix at state `t`: every group's matrix times its
-/// factor there (the frozen-coefficient system, `rhs = apply(this, t)`).
-pub fn effective(aff: &Affine, oil: &OilTerms, s: &Signals, t: &[f64]) -> Matrix {
-    let mut m = aff.eval(s);
-    let f = oil.factors(t);
-    for (g, grp) in oil.groups.iter().enumerate() {
-        let mg = grp.sys.eval(s);
-        for k in 0..aff.n {
-            for j in 0..COLS {
-                m[k][j] += f[g] * mg[k][j];
-            }
-        }
-    }
-    m
-}
-
-/// The Jacobian `d(dT/dt)/dT` at state `t` (its constant column zero): the
-/// effective matrix plus, for each group, the derivative of its factor
-/// times its part, in its node's column.
+/// The Jacobian `d(dT/dt)/dT` at state `t` (its constant column zero):
+/// the frozen-coefficient matrix (every group's matrix times its factor
+/// there) plus, for each group, the derivative of its factor times its
+/// part, in its node's column.
 pub fn jacobian(aff: &Affine, oil: &OilTerms, s: &Signals, t: &[f64]) -> Matrix {
     let mut m = aff.eval(s);
     let f = oil.factors(t);
