@@ -242,19 +242,18 @@ impl Case {
             None => None,
         };
         let params = parse_params(&Section::new(file, "parameters", &merged))?;
-        if params.has_oil_law() && simulation_integrator(&top)? == Some(Integrator::Exact) {
-            return Err(InputError::new(
-                file,
-                "simulation.integrator",
-                "\"exact\": the exponential map needs a constant Jacobian, and with a viscosity law the \
-                 Jacobian follows the temperatures; use \"rk4\"",
-            ));
-        }
 
         let sim_sec = top.table_opt("simulation")?.ok_or_else(|| {
             InputError::new(file, "simulation", "missing; the case needs a [simulation] table with t_end_s")
         })?;
         let simulation = parse_simulation(&sim_sec)?;
+        if params.has_oil_law() && simulation.integrator == Integrator::Exact {
+            return Err(sim_sec.err(
+                "integrator",
+                "\"exact\": the exponential map needs a constant Jacobian, and with a viscosity law the \
+                 Jacobian follows the temperatures; use \"rk4\"",
+            ));
+        }
 
         let schedule = match top.table_opt("schedule")? {
             Some(s) => parse_schedule(&s)?,
@@ -442,18 +441,6 @@ fn parse_params(sec: &Section) -> Result<Params, InputError> {
     }
     p.validate().map_err(|v| sec.err(v.key, format!("{}: must be {}", v.value, v.allowed)))?;
     Ok(p)
-}
-
-/// The `simulation.integrator` a table names, if it names a known one.
-fn simulation_integrator(top: &Section) -> Result<Option<Integrator>, InputError> {
-    Ok(match top.table_opt("simulation")? {
-        Some(sim) => match sim.str_opt("integrator")? {
-            Some("exact") => Some(Integrator::Exact),
-            Some("rk4") => Some(Integrator::Rk4),
-            _ => None,
-        },
-        None => None,
-    })
 }
 
 fn parse_simulation(sec: &Section) -> Result<Simulation, InputError> {
