@@ -74,12 +74,7 @@ pub fn run_plan_from(
         None => (Vec::with_capacity(plan.range.len()), Bands::new(plan.band_times.len(), n)),
     };
     let mut done = Done { rows: rows_all, bands, fallback_chunks: Vec::new() };
-    let mut chunk = chunk.unwrap_or_else(|| backend.chunk_size(plan.band_steps.len())).max(1);
-    if plan.case.params.has_oil_law() {
-        // A system with the oil law carries its groups (about 24 KiB): keep
-        // a chunk's systems to about 100 MB whatever the backend asks.
-        chunk = chunk.min(OIL_CHUNK);
-    }
+    let chunk = chunk_size(plan, backend, chunk);
     let mut lo = plan.range.start + done.rows.len();
     progress(done.rows.len() as u64);
     let mut next = (lo < plan.range.end).then(|| prepare(plan, lo, (lo + chunk).min(plan.range.end)));
@@ -115,6 +110,19 @@ pub fn run_plan_from(
     }
     let Done { rows, bands, fallback_chunks } = done;
     Ok(Outcome { rows, bands, fallback_chunks, wall_s: start.elapsed().as_secs_f64() })
+}
+
+/// Variants per chunk of `plan` on `backend`: `chunk` if given, else the
+/// backend's choice, at most [`OIL_CHUNK`] where the oil follows a law.
+pub fn chunk_size(plan: &Plan, backend: &dyn Backend, chunk: Option<usize>) -> usize {
+    let chunk = chunk.unwrap_or_else(|| backend.chunk_size(plan.band_steps.len())).max(1);
+    if plan.case.params.has_oil_law() {
+        // A system with the oil law carries its groups (about 24 KiB): keep
+        // a chunk's systems to about 100 MB whatever the backend asks.
+        chunk.min(OIL_CHUNK)
+    } else {
+        chunk
+    }
 }
 
 /// Most variants per chunk where the oil follows a law.
@@ -251,7 +259,7 @@ fn prepare(plan: &Plan, lo: usize, hi: usize) -> Prepared {
 /// Run a chunk on `backend`; on failure (an error, or a wrong number of
 /// results) retry once, then compute it on `fallback`. Returns the outputs
 /// and, for a fallback, the note the manifest records.
-fn run_with_fallback(
+pub fn run_with_fallback(
     backend: &dyn Backend,
     fallback: Option<&dyn Backend>,
     job: &ChunkJob,

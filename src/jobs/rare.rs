@@ -128,31 +128,24 @@ impl<'a> Evaluator<'a> {
                 Ok((aff, to_kelvin(p.T_0)))
             })
             .collect::<Result<Vec<_>>>()?;
-        let chunk = self.backend.chunk_size(plan.band_steps.len()).max(1);
+        let (systems, t0): (Vec<crate::model::Affine>, Vec<f64>) = prepared.into_iter().unzip();
+        let chunk = crate::engine::driver::chunk_size(plan, self.backend, None);
+        let n = plan.model().node_count();
         let mut out = Vec::with_capacity(pts.len());
-        for part in prepared.chunks(chunk) {
-            let systems: Vec<_> = part.iter().map(|(a, _)| a.clone()).collect();
-            let t0: Vec<f64> = part.iter().map(|(_, t)| *t).collect();
+        for (i, (systems, t0)) in systems.chunks(chunk).zip(t0.chunks(chunk)).enumerate() {
             let job = ChunkJob {
-                systems: &systems,
-                t0: &t0,
+                systems,
+                t0,
                 schedule: &plan.case.schedule,
                 grid: &plan.grid,
                 band_steps: &plan.band_steps,
                 limits: &plan.limits_k,
             };
-            let outputs = match self.backend.run(&job) {
-                Ok(o) if o.len() == systems.len() => o,
-                first => match (self.backend.run(&job), self.fallback) {
-                    (Ok(o), _) if o.len() == systems.len() => o,
-                    (_, Some(fb)) => fb.run(&job)?,
-                    (second, None) => {
-                        let why = first.err().or(second.err()).map(|e| e.to_string()).unwrap_or_default();
-                        return Err(anyhow!("the {} backend failed twice on a batch: {why}", self.backend.name()));
-                    }
-                },
-            };
-            let n = plan.model().node_count();
+            // Retried once, then the fallback, as a sweep's chunks are; the
+            // runs are numbered within the study.
+            let lo = self.runs as usize + i * chunk;
+            let (outputs, _) =
+                crate::engine::driver::run_with_fallback(self.backend, self.fallback, &job, lo, lo + systems.len())?;
             for (aff, mut o) in systems.iter().zip(outputs) {
                 // The oil law's Jacobian follows the state: the step is
                 // re-checked at the states the variant visited, as in a sweep.
