@@ -218,25 +218,33 @@ impl AffineLanes<'_> {
     #[inline(always)]
     fn eval_add(&self, stage: usize, n: usize, y: &[Lanes; MAX_NODES], f: &Lanes, dy: &mut [Lanes; MAX_NODES]) {
         let vals = &self.stage[stage];
-        for (k, (constant, cols)) in self.rows.iter().enumerate().take(n) {
-            if constant.is_none() && cols.is_empty() {
+        for (k, row) in self.rows.iter().enumerate().take(n) {
+            if row.0.is_none() && row.1.is_empty() {
                 continue;
             }
-            let mut acc = match constant {
-                Some(e) => vals[*e],
-                None => [0.0; LANES],
-            };
-            for &(j, e) in cols {
-                let (v, yj) = (&vals[e], &y[j.min(MAX_NODES - 1)]);
-                for l in 0..LANES {
-                    acc[l] += v[l] * yj[l];
-                }
-            }
+            let acc = row_value(vals, row, y);
             for l in 0..LANES {
                 dy[k][l] += f[l] * acc[l];
             }
         }
     }
+}
+
+/// One row of `apply` for every lane: the constant term, then the columns
+/// in order (the entries' values at the stage are `vals`).
+#[inline(always)]
+fn row_value(vals: &[Lanes], (constant, cols): &LaneRow, y: &[Lanes; MAX_NODES]) -> Lanes {
+    let mut acc = match constant {
+        Some(e) => vals[*e],
+        None => [0.0; LANES],
+    };
+    for &(j, e) in cols {
+        let (v, yj) = (&vals[e], &y[j.min(MAX_NODES - 1)]);
+        for l in 0..LANES {
+            acc[l] += v[l] * yj[l];
+        }
+    }
+    acc
 }
 
 impl LaneRhs for AffineLanes<'_> {
@@ -251,19 +259,8 @@ impl LaneRhs for AffineLanes<'_> {
     #[inline(always)]
     fn eval(&self, stage: usize, n: usize, y: &[Lanes; MAX_NODES], dy: &mut [Lanes; MAX_NODES]) {
         let vals = &self.stage[stage];
-        for (k, (constant, cols)) in self.rows.iter().enumerate().take(n) {
-            // `apply`: the constant term, then the columns in order.
-            let mut acc = match constant {
-                Some(e) => vals[*e],
-                None => [0.0; LANES],
-            };
-            for &(j, e) in cols {
-                let (v, yj) = (&vals[e], &y[j.min(MAX_NODES - 1)]);
-                for l in 0..LANES {
-                    acc[l] += v[l] * yj[l];
-                }
-            }
-            dy[k] = acc;
+        for (k, row) in self.rows.iter().enumerate().take(n) {
+            dy[k] = row_value(vals, row, y);
         }
     }
 }
