@@ -221,19 +221,15 @@ pub fn study_limit(
     if let Some(pos) = r.methods.iter().position(|&m| m == RareMethod::Importance) {
         let e = match &design {
             Some(dp) => rare::importance(&s, dp, form_runs, &mut eval)?,
-            None => Estimate {
-                method: RareMethod::Importance,
-                probability: f64::NAN,
-                cov: f64::NAN,
-                ci: (f64::NAN, f64::NAN),
-                runs: form_runs,
-                beta: f64::NAN,
-                status: estimates
+            None => Estimate::none(
+                RareMethod::Importance,
+                form_runs,
+                estimates
                     .iter()
                     .find(|e| e.method == RareMethod::Form)
                     .map(|e| e.status.clone())
                     .unwrap_or(rare::Status::NotConverged),
-            },
+            ),
         };
         estimates.insert(pos, e);
     }

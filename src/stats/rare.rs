@@ -174,6 +174,21 @@ pub struct Estimate {
     pub status: Status,
 }
 
+impl Estimate {
+    /// No estimate from `method` after `runs` runs, and why.
+    pub fn none(method: RareMethod, runs: u64, status: Status) -> Estimate {
+        Estimate {
+            method,
+            probability: f64::NAN,
+            cov: f64::NAN,
+            ci: (f64::NAN, f64::NAN),
+            runs,
+            beta: f64::NAN,
+            status,
+        }
+    }
+}
+
 /// One subset level: its threshold (the last level's is the limit), its
 /// conditional probability, and the cumulative probability of exceeding
 /// the threshold.
@@ -643,15 +658,11 @@ where
     let n = s.samples;
     let mut ev = Counter { eval, runs: 0 };
     if form_runs + n as u64 > s.budget {
-        return Ok(Estimate {
-            method: RareMethod::Importance,
-            probability: f64::NAN,
-            cov: f64::NAN,
-            ci: (f64::NAN, f64::NAN),
-            runs: form_runs,
-            beta: f64::NAN,
-            status: Status::Budget { need: Some(form_runs + n as u64), reached: f64::NAN },
-        });
+        return Ok(Estimate::none(
+            RareMethod::Importance,
+            form_runs,
+            Status::Budget { need: Some(form_runs + n as u64), reached: f64::NAN },
+        ));
     }
     let shift2: f64 = dp.u.iter().map(|x| x * x).sum();
     let pts: Vec<Point> =
