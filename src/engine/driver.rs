@@ -82,14 +82,7 @@ pub fn run_plan_from(
     let mut pending: Option<(Prepared, Vec<VariantOutput>, usize)> = None;
     while let Some(prep) = next.take() {
         let hi = (lo + chunk).min(plan.range.end);
-        let job = ChunkJob {
-            systems: &prep.systems,
-            t0: &prep.t0,
-            schedule: &plan.case.schedule,
-            grid: &plan.grid,
-            band_steps: &plan.band_steps,
-            limits: &plan.limits_k,
-        };
+        let job = plan.job(&prep.systems, &prep.t0);
         let (result, (following, posted)) = rayon::join(
             || run_with_fallback(backend, fallback, &job, lo, hi),
             || {

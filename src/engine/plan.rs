@@ -119,6 +119,19 @@ impl Plan {
         Ok(Plan { case, spec, design, shard, range, dt, grid, band_steps, band_times, limits_k })
     }
 
+    /// The job of integrating `systems` from `t0` on this plan's
+    /// schedule, grid, band samples and limits.
+    pub fn job<'a>(&'a self, systems: &'a [Affine], t0: &'a [f64]) -> super::ChunkJob<'a> {
+        super::ChunkJob {
+            systems,
+            t0,
+            schedule: &self.case.schedule,
+            grid: &self.grid,
+            band_steps: &self.band_steps,
+            limits: &self.limits_k,
+        }
+    }
+
     /// Total runs of the design (all shards).
     pub fn total_runs(&self) -> usize {
         self.design.runs()

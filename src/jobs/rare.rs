@@ -11,7 +11,7 @@
 //! rounded as `variants.csv` is).
 
 use crate::engine::plan::Plan;
-use crate::engine::{Backend, ChunkJob};
+use crate::engine::Backend;
 use crate::input::case::validate_variant;
 use crate::input::rare::{RareMethod, RareSpec};
 use crate::input::sweep::Limit;
@@ -133,14 +133,7 @@ impl<'a> Evaluator<'a> {
         let n = plan.model().node_count();
         let mut out = Vec::with_capacity(pts.len());
         for (i, (systems, t0)) in systems.chunks(chunk).zip(t0.chunks(chunk)).enumerate() {
-            let job = ChunkJob {
-                systems,
-                t0,
-                schedule: &plan.case.schedule,
-                grid: &plan.grid,
-                band_steps: &plan.band_steps,
-                limits: &plan.limits_k,
-            };
+            let job = plan.job(systems, t0);
             // Retried once, then the fallback, as a sweep's chunks are; the
             // runs are numbered within the study.
             let lo = self.runs as usize + i * chunk;

@@ -11,7 +11,7 @@
 use crate::engine::cpu::CpuBackend;
 use crate::engine::plan::Plan;
 use crate::engine::row::Row;
-use crate::engine::{Backend, ChunkJob, CHUNK};
+use crate::engine::{Backend, CHUNK};
 use crate::model::params::{to_kelvin, KELVIN_OFFSET};
 use crate::sampling::Method;
 use crate::stats::time_indices::{TimeAccumulator, TimeIndices};
@@ -34,14 +34,7 @@ pub fn time_indices(plan: &Plan, rows: &[Row]) -> Result<TimeIndices> {
         let params: Vec<_> = ok.iter().map(|&i| plan.params(rows[i].index as usize)).collect();
         let systems: Vec<_> = params.iter().map(|p| plan.system(p)).collect();
         let t0: Vec<f64> = params.iter().map(|p| to_kelvin(p.T_0)).collect();
-        let job = ChunkJob {
-            systems: &systems,
-            t0: &t0,
-            schedule: &plan.case.schedule,
-            grid: &plan.grid,
-            band_steps: &plan.band_steps,
-            limits: &plan.limits_k,
-        };
+        let job = plan.job(&systems, &t0);
         let out = CpuBackend.run(&job)?;
         // Band samples in C, by row index; None for a failed run.
         let mut band: Vec<Option<Vec<f32>>> = vec![None; hi - lo];

@@ -66,15 +66,7 @@ pub fn outputs(
     let n = plan.total_runs();
     let systems: Vec<Affine> = (0..n).map(|i| Affine::eha(&plan.params(i))).collect();
     let t0: Vec<f64> = (0..n).map(|i| eha_sweep::model::params::to_kelvin(plan.params(i).T_0)).collect();
-    let job = eha_sweep::engine::ChunkJob {
-        systems: &systems,
-        t0: &t0,
-        schedule: &plan.case.schedule,
-        grid: &plan.grid,
-        band_steps: &plan.band_steps,
-        limits: &plan.limits_k,
-    };
-    backend.run(&job).unwrap()
+    backend.run(&plan.job(&systems, &t0)).unwrap()
 }
 
 /// A 600 s schedule on which every channel moves all the time: every step
