@@ -312,15 +312,7 @@ fn cmd_run(
             PathBuf::from(format!("{}.shard-{}-of-{}", base.display(), shard.k, shard.n))
         }
     });
-    if target.is_file() {
-        return Err(OutputError::NotAFolder(target).into());
-    }
-    if target.exists() && !opts.force {
-        return Err(OutputError::Exists(target).into());
-    }
-    if opts.force && !crate::io::folder::is_replaceable(&target) {
-        return Err(OutputError::NotResults(target).into());
-    }
+    check_target(&target, opts.force)?;
     let planning = std::time::Instant::now();
     let plan = Plan::new(case, spec, shard)?;
     let plan_s = planning.elapsed().as_secs_f64();
@@ -439,6 +431,21 @@ fn time_pipeline(path: &Path, ov: &Overrides, backend: &dyn Backend) -> Result<(
     let stats = crate::stats::sweep::compute(&plan, &out.rows);
     std::hint::black_box(&stats);
     Ok((start.elapsed().as_secs_f64(), stats.failed))
+}
+
+/// Refuse, before any work, a results folder that is a file, exists
+/// without `--force`, or is not a results folder to replace.
+fn check_target(target: &Path, force: bool) -> Result<()> {
+    if target.is_file() {
+        return Err(OutputError::NotAFolder(target.to_path_buf()).into());
+    }
+    if target.exists() && !force {
+        return Err(OutputError::Exists(target.to_path_buf()).into());
+    }
+    if force && !crate::io::folder::is_replaceable(target) {
+        return Err(OutputError::NotResults(target.to_path_buf()).into());
+    }
+    Ok(())
 }
 
 fn cmd_bench(path: &Path, choice: BackendChoice, ov: &Overrides, baseline: u64, pipeline: bool) -> Result<()> {

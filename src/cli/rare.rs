@@ -6,7 +6,6 @@ use crate::engine::plan::{Plan, Shard};
 use crate::input::case::Case;
 use crate::input::sweep::SweepSpec;
 use crate::input::InputError;
-use crate::io::folder::OutputError;
 use crate::jobs::rare::{print_table, run_rare, settings};
 use crate::jobs::sweep::RunOptions;
 use anyhow::Result;
@@ -34,15 +33,7 @@ pub fn cmd_rare(
         return Err(refuse("--chunk"));
     }
     let target = out.unwrap_or_else(|| case.default_out());
-    if target.is_file() {
-        return Err(OutputError::NotAFolder(target).into());
-    }
-    if target.exists() && !opts.force {
-        return Err(OutputError::Exists(target).into());
-    }
-    if opts.force && !crate::io::folder::is_replaceable(&target) {
-        return Err(OutputError::NotResults(target).into());
-    }
+    super::check_target(&target, opts.force)?;
     let plan = Plan::new(case, spec, Shard::WHOLE)?;
     let backend = select_backend(backend, &plan, opts.quiet)?;
     let r = plan.spec.rare.as_ref().expect("a [rare] section");
