@@ -42,7 +42,9 @@ struct Block {
     cross: [Lanes; MAX_NODES],
 }
 
-/// A block's step maps on one stretch, structure of arrays.
+/// A block's step maps on one stretch, structure of arrays, each lane
+/// array on a cache line of its own.
+#[repr(C, align(64))]
 struct Maps {
     m: [[Lanes; MAX_NODES]; MAX_NODES],
     c0: [Lanes; MAX_NODES],
@@ -154,6 +156,16 @@ unsafe fn affine_steps_avx512(b: &mut Block, maps: &Maps, span: &Span) {
             pstep[k] = ld(&b.peak_step[k]);
         }
         for s in 0..span.steps {
+            // Read the maps from `maps` itself at every step: without the
+            // barrier the compiler hoists the 80 loads out of the loop and,
+            // short of registers, spills them to a stack frame that is only
+            // 16-byte aligned, where most loads straddle two cache lines.
+            // SAFETY: an empty asm block that only passes the pointer through.
+            let maps: &Maps = {
+                let mut p = maps as *const Maps;
+                std::arch::asm!("/* {0} */", inout(reg) p, options(nomem, nostack, preserves_flags));
+                &*p
+            };
             let nl = _mm512_set1_pd(span.n_local0 + s as f64);
             let idx = _mm512_set1_pd((span.first + s + 1) as f64);
             let mut acc = [_mm512_setzero_pd(); MAX_NODES];
