@@ -160,7 +160,9 @@ unsafe fn affine_steps_avx512(b: &mut Block, maps: &Maps, span: &Span) {
             // barrier the compiler hoists the 80 loads out of the loop and,
             // short of registers, spills them to a stack frame that is only
             // 16-byte aligned, where most loads straddle two cache lines.
-            // SAFETY: an empty asm block that only passes the pointer through.
+            // SAFETY: an empty asm block that only passes the pointer through
+            // (it reads no memory: `nomem` is true, hence the allow).
+            #[allow(clippy::pointers_in_nomem_asm_block)]
             let maps: &Maps = {
                 let mut p = maps as *const Maps;
                 std::arch::asm!("/* {0} */", inout(reg) p, options(nomem, nostack, preserves_flags));
