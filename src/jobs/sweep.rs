@@ -225,13 +225,17 @@ fn fnv1a(s: &str) -> u64 {
     s.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
 }
 
-/// What must not change between an interrupted run and its resumption.
+/// What must not change between an interrupted run and its resumption:
+/// the case as resolved (the sweep file with every base it inherits and
+/// the command line's values, so an edit of a base file counts and a
+/// comment does not), the design, the step, the shard and the backend.
 fn fingerprint(plan: &Plan, backend: &dyn Backend) -> String {
+    let resolved = toml::to_string(&plan.case.table).unwrap_or_else(|_| plan.case.text.clone());
     format!(
         "{:016x}",
         fnv1a(&format!(
             "{}|{}|{}|{}|{}|{}/{}|{}|{}",
-            plan.case.text,
+            resolved,
             plan.spec.seed,
             plan.spec.samples,
             plan.spec.method.name(),
@@ -251,7 +255,8 @@ fn read_checkpoint(dir: &OutputDir, plan: &Plan, print: &str) -> Result<(Checkpo
         bail!(InputError::flag(
             "--resume",
             format!(
-                "the checkpoint in {} is of another sweep, seed, sample count, shard or backend",
+                "the checkpoint in {} is of another sweep (the file or a base case it inherits changed), \
+                 seed, sample count, shard or backend",
                 dir.path().display()
             )
         ));
@@ -307,7 +312,10 @@ pub fn run_sweep(
         |rows, bands, fallback| {
             csv.write(rows)?;
             rows_done += rows.len();
-            if last_cp.elapsed().as_secs_f64() >= opts.checkpoint_every_s && rows_done < plan.range.len() {
+            // The last chunk always checkpoints: a run stopped while it
+            // writes the statistics resumes there, not from the start.
+            let last = rows_done == plan.range.len();
+            if last || last_cp.elapsed().as_secs_f64() >= opts.checkpoint_every_s {
                 csv.flush()?;
                 let csv_bytes = std::fs::metadata(&csv_path)?.len();
                 // The bands of this checkpoint go to a file of their own, named
@@ -339,10 +347,6 @@ pub fn run_sweep(
     let mut outcome = outcome;
     earlier_fallback.append(&mut outcome.fallback_chunks);
     outcome.fallback_chunks = earlier_fallback;
-    let _ = std::fs::remove_file(dir.path().join("checkpoint.json"));
-    if let Some(b) = last_bands {
-        let _ = std::fs::remove_file(dir.path().join(b));
-    }
     let failed = outcome.rows.iter().filter(|r| r.failure.is_some()).count();
     let steps = plan.steps() as f64 * (outcome.rows.len() - resumed_rows) as f64;
     let vsps = steps / outcome.wall_s.max(1e-9);
@@ -370,6 +374,11 @@ pub fn run_sweep(
         None
     };
     dir.write("manifest.json", m.to_json())?;
+    // Every file is written: the checkpoint and its bands go only now.
+    let _ = std::fs::remove_file(dir.path().join("checkpoint.json"));
+    if let Some(b) = last_bands {
+        let _ = std::fs::remove_file(dir.path().join(b));
+    }
     let out = dir.commit()?;
     Ok(RunReport {
         out,
@@ -381,6 +390,50 @@ pub fn run_sweep(
         fallback_chunks: outcome.fallback_chunks,
         tail_s: tail.elapsed().as_secs_f64(),
     })
+}
+
+/// What the resolved case (the sweep file with every base it inherits)
+/// puts in a manifest, field by field, as JSON values.
+fn resolved(m: &Manifest) -> Vec<(&'static str, serde_json::Value)> {
+    use serde_json::to_value;
+    let v = |x: Result<serde_json::Value, serde_json::Error>| x.unwrap_or(serde_json::Value::Null);
+    vec![
+        ("model", v(to_value(&m.model))),
+        ("parameters", v(to_value(&m.parameters))),
+        ("fluid", v(to_value(&m.fluid))),
+        ("schedule", v(to_value(&m.schedule))),
+        ("t_end_s", v(to_value(m.t_end_s))),
+        ("integrator", v(to_value(&m.integrator))),
+        ("steps", v(to_value(m.steps))),
+        ("uncertain", v(to_value(&m.uncertain))),
+        ("limits_c", v(to_value(&m.limits_c))),
+        ("band_interval_s", v(to_value(m.band_interval_s))),
+    ]
+}
+
+/// The first field where `a` and `b` differ (an object's first differing
+/// key, `parameters.k_fwp`), with both values.
+fn first_difference(
+    a: &[(&'static str, serde_json::Value)],
+    b: &[(&'static str, serde_json::Value)],
+) -> Option<(String, String)> {
+    for ((key, x), (_, y)) in a.iter().zip(b) {
+        if x == y {
+            continue;
+        }
+        if let (Some(xo), Some(yo)) = (x.as_object(), y.as_object()) {
+            let keys: std::collections::BTreeSet<&String> = xo.keys().chain(yo.keys()).collect();
+            for k in keys {
+                let (xv, yv) = (xo.get(k), yo.get(k));
+                if xv != yv {
+                    let show = |v: Option<&serde_json::Value>| v.map_or("absent".to_string(), |v| v.to_string());
+                    return Some((format!("{key}.{k}"), format!("{} in the shard, {} now", show(xv), show(yv))));
+                }
+            }
+        }
+        return Some((key.to_string(), format!("{x} in the shard, {y} now")));
+    }
+    None
 }
 
 /// The "Run" table of `report.html`.
@@ -462,6 +515,21 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
     let ov = Overrides { samples: first.samples, seed: first.seed, dt_s: Some(first.dt_s), ..Overrides::default() };
     let (case, spec) = parse_sweep(&first.sweep_file, &first.sweep_file_text, &ov)?;
     let plan = Plan::new(case, spec, Shard::WHOLE)?;
+    // The sweep file's text is the shards', but a base case it inherits is
+    // read again now: every shard must have run the case as resolved now.
+    let now = resolved(&manifest(&plan, "merge", "", "", &[]));
+    for (d, m, _) in &shards {
+        if let Some((key, why)) = first_difference(&resolved(m), &now) {
+            bail!(InputError::new(
+                &d.join("manifest.json").display().to_string(),
+                &key,
+                format!(
+                    "{why}: the shard ran another case than {} resolves to now (a base case it inherits changed)",
+                    first.sweep_file
+                )
+            ));
+        }
+    }
     let dir = OutputDir::create(out, force)?;
     let mut rows = Vec::with_capacity(plan.total_runs());
     let mut bands: Option<Bands> = None;
@@ -487,8 +555,18 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
     let bands = bands.expect("at least one shard");
     dir.write("variants.csv", variants_csv(plan.model(), &plan.spec, &rows))?;
     let wall: f64 = shards.iter().map(|s| s.1.wall_time_s).sum();
-    let backend = first.backend.clone();
-    let adapter = first.adapter.clone().unwrap_or_default();
+    // Shards may have run on different backends (GPU f32 and CPU f64 agree
+    // within `verify`'s tolerance, not to the bit): the manifest names each.
+    let distinct = |v: Vec<String>| {
+        v.iter().fold(Vec::<String>::new(), |mut acc, x| {
+            if !acc.contains(x) {
+                acc.push(x.clone());
+            }
+            acc
+        })
+    };
+    let backend = distinct(shards.iter().map(|s| s.1.backend.clone()).collect()).join("+");
+    let adapter = distinct(shards.iter().map(|s| s.1.adapter.clone().unwrap_or_default()).collect()).join("; ");
     let failed = rows.iter().filter(|r| r.failure.is_some()).count();
     let vsps = plan.steps() as f64 * rows.len() as f64 / wall.max(1e-9);
     let info = run_info(&plan, &format!("{backend} ({adapter})"), format!("{wall:.2} s summed over {n} shards"));

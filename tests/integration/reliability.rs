@@ -24,13 +24,13 @@ fn same_files(a: &Path, b: &Path) {
     }
 }
 
-#[test]
-fn interrupted_run_resumes_to_identical_files() {
-    let dir = scratch();
-    let sweep = fixture("resume-sweep.toml");
-    let args = ["run", sweep.as_str(), "--out", "r", "-q", "--chunk", "32", "--checkpoint-every", "0"];
-    let mut child = crate::common::bin().current_dir(dir.path()).args(args).spawn().unwrap();
-    let cp = dir.path().join(".r.incomplete/checkpoint.json");
+/// Start `run sweep --out r` in `dir` (chunks of 32, a checkpoint after
+/// each) and interrupt it a few chunks after its first checkpoint; returns
+/// the checkpoint's path.
+fn interrupted_run(dir: &Path, sweep: &str) -> std::path::PathBuf {
+    let args = ["run", sweep, "--out", "r", "-q", "--chunk", "32", "--checkpoint-every", "0"];
+    let mut child = crate::common::bin().current_dir(dir).args(args).spawn().unwrap();
+    let cp = dir.join(".r.incomplete/checkpoint.json");
     let t = std::time::Instant::now();
     while !cp.exists() {
         assert!(t.elapsed().as_secs() < 60, "no checkpoint appeared");
@@ -43,8 +43,16 @@ fn interrupted_run_resumes_to_identical_files() {
     let status = child.wait().unwrap();
     assert!(!status.success(), "the run finished before it was interrupted; make the fixture longer");
     // No folder that looks complete; a marked incomplete one with a checkpoint.
-    assert!(!dir.path().join("r").exists());
+    assert!(!dir.join("r").exists());
     assert!(cp.exists());
+    cp
+}
+
+#[test]
+fn interrupted_run_resumes_to_identical_files() {
+    let dir = scratch();
+    let sweep = fixture("resume-sweep.toml");
+    interrupted_run(dir.path(), &sweep);
     let o = run_in(dir.path(), &["run", &sweep, "--out", "r", "-q", "--chunk", "32", "--resume"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(!dir.path().join(".r.incomplete").exists());
@@ -55,6 +63,55 @@ fn interrupted_run_resumes_to_identical_files() {
     let o = run_in(dir.path(), &["run", &sweep, "--out", "r2", "-q", "--resume"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("nothing to resume"), "{}", stderr(&o));
+}
+
+#[test]
+fn a_run_stopped_while_writing_its_statistics_resumes_there() {
+    let dir = scratch();
+    let sweep = fixture("resume-sweep.toml");
+    let cp = interrupted_run(dir.path(), &sweep);
+    // The report cannot be written (a folder where the file goes): the
+    // resumed run integrates every variant, then fails in the tail.
+    let blocker = dir.path().join(".r.incomplete/report.html");
+    std::fs::create_dir(&blocker).unwrap();
+    let o = run_in(dir.path(), &["run", &sweep, "--out", "r", "-q", "--chunk", "32", "--resume"]);
+    assert!(!o.status.success(), "the report should not have been written");
+    assert!(stderr(&o).contains("report.html"), "{}", stderr(&o));
+    assert!(!dir.path().join("r").exists());
+    // The checkpoint now holds every run, so the next resume only writes.
+    let c: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&cp).unwrap()).unwrap();
+    assert_eq!(c["rows"], 3000, "{c}");
+    std::fs::remove_dir(&blocker).unwrap();
+    let o = run_in(dir.path(), &["run", &sweep, "--out", "r", "-q", "--chunk", "32", "--resume"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!dir.path().join(".r.incomplete").exists());
+    let o = run_in(dir.path(), &["run", &sweep, "--out", "whole", "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    same_files(&dir.path().join("r"), &dir.path().join("whole"));
+}
+
+#[test]
+fn a_base_case_edited_before_the_resume_is_refused() {
+    let dir = scratch();
+    // The resume fixture, on a base case in the scratch folder.
+    let hot_day = root().join("sweeps/certification-hot-day.toml");
+    let base = dir.path().join("base.toml");
+    let base_text = |t0: f64| format!("base = {:?}\n\n[parameters]\nT_0 = {t0:?}\n", hot_day.display().to_string());
+    std::fs::write(&base, base_text(40.0)).unwrap();
+    let fixture_text = std::fs::read_to_string(fixture("resume-sweep.toml")).unwrap();
+    let sweep_text = fixture_text.replace("base = \"../../sweeps/certification-hot-day.toml\"", "base = \"base.toml\"");
+    assert_ne!(sweep_text, fixture_text);
+    let sweep = dir.path().join("sweep.toml").display().to_string();
+    std::fs::write(&sweep, sweep_text).unwrap();
+    interrupted_run(dir.path(), &sweep);
+    std::fs::write(&base, base_text(41.0)).unwrap();
+    let o = run_in(dir.path(), &["run", &sweep, "--out", "r", "-q", "--chunk", "32", "--resume"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--resume") && stderr(&o).contains("base case"), "{}", stderr(&o));
+    // A comment is not an edit of the case; the original value resumes.
+    std::fs::write(&base, format!("# the same case\n{}", base_text(40.0))).unwrap();
+    let o = run_in(dir.path(), &["run", &sweep, "--out", "r", "-q", "--chunk", "32", "--resume"]);
+    assert!(o.status.success(), "{}", stderr(&o));
 }
 
 /// A backend that fails its first `fail` calls, then computes on the CPU.

@@ -64,6 +64,46 @@ fn sharded_then_merged_equals_unsharded() {
 }
 
 #[test]
+fn merge_refuses_shards_of_a_base_case_edited_since() {
+    let dir = scratch();
+    let base = dir.path().join("base.toml");
+    let small = root().join("tests/fixtures/small-sweep.toml");
+    let base_text = |t0: f64| format!("base = {:?}\n\n[parameters]\nT_0 = {t0:?}\n", small.display().to_string());
+    std::fs::write(&base, base_text(20.0)).unwrap();
+    std::fs::write(dir.path().join("sweep.toml"), "name = \"edited\"\nbase = \"base.toml\"\n").unwrap();
+    run_ok(dir.path(), &["run", "sweep.toml", "--shard", "1/2", "--out", "s1", "-q"]);
+    run_ok(dir.path(), &["run", "sweep.toml", "--shard", "2/2", "--out", "s2", "-q"]);
+    std::fs::write(&base, base_text(25.0)).unwrap();
+    let o = run_in(dir.path(), &["merge", "s1", "s2", "--out", "m"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("parameters.T_0") && stderr(&o).contains("base case"), "{}", stderr(&o));
+    assert!(!dir.path().join("m").exists());
+    std::fs::write(&base, base_text(20.0)).unwrap();
+    run_ok(dir.path(), &["merge", "s1", "s2", "--out", "m"]);
+}
+
+#[test]
+fn a_merge_names_every_backend_its_shards_ran_on() {
+    let dir = scratch();
+    let sweep = fixture("small-sweep.toml");
+    for k in 1..=2 {
+        run_ok(dir.path(), &["run", &sweep, "--shard", &format!("{k}/2"), "--out", &format!("s{k}"), "-q"]);
+    }
+    // As if the second shard had run on a GPU.
+    let path = dir.path().join("s2/manifest.json");
+    let mut m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    m["backend"] = "gpu".into();
+    m["adapter"] = "a GPU adapter".into();
+    std::fs::write(&path, serde_json::to_string_pretty(&m).unwrap()).unwrap();
+    run_ok(dir.path(), &["merge", "s1", "s2", "--out", "m"]);
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("m/manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["backend"], "cpu+gpu");
+    let adapter = m["adapter"].as_str().unwrap();
+    assert!(adapter.contains("rayon") && adapter.contains("a GPU adapter"), "{adapter}");
+}
+
+#[test]
 fn merge_refuses_an_incomplete_set() {
     let dir = scratch();
     let sweep = fixture("small-sweep.toml");
