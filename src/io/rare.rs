@@ -26,6 +26,19 @@ fn owned(v: &[&str]) -> Vec<String> {
     v.iter().map(|s| s.to_string()).collect()
 }
 
+/// How estimate `i` of `l` ended, with the count of its runs that ran away
+/// where there are any: the `status` column and the terminal table.
+pub fn status_text(l: &LimitResult, i: usize, s: &Settings) -> String {
+    let mut status = l.estimates[i].status.describe(s);
+    if let Some(&k) = l.runaways.get(i).filter(|&&k| k > 0) {
+        let _ = write!(
+            status,
+            "; {k} of the runs ran away thermally (leakage reached the pump flow), counted above the limit"
+        );
+    }
+    status
+}
+
 /// `rare_events.csv`: per limit and method the probability, its
 /// coefficient of variation and interval, the runs spent, the reliability
 /// index and how the estimate ended.
@@ -49,7 +62,8 @@ pub fn events_table(results: &[LimitResult], confidence: f64, settings: &dyn Fn(
     };
     for l in results {
         let s = settings(&l.limit);
-        for e in &l.estimates {
+        for (i, e) in l.estimates.iter().enumerate() {
+            let status = status_text(l, i, &s);
             let levels = if e.method == crate::input::rare::RareMethod::Subset {
                 l.levels.len().to_string()
             } else {
@@ -67,7 +81,7 @@ pub fn events_table(results: &[LimitResult], confidence: f64, settings: &dyn Fn(
                 e.runs.to_string(),
                 num(e.beta, 4),
                 levels,
-                e.status.describe(&s),
+                status,
             ]);
         }
     }
@@ -257,6 +271,7 @@ mod tests {
                 DesignPoint { u: vec![-1.5, 0.0], alpha: vec![-1.0, 0.0], response: 92.0, iterations: 7 },
                 vec![0.8907, 40.0],
             )),
+            runaways: vec![0, 0, 0],
         }]
     }
 

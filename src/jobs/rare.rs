@@ -8,7 +8,9 @@
 //! designs are). Each call of an estimator is one batch of variants,
 //! integrated in the backend's chunks; the response is the peak
 //! temperature (C) of the limit's node, as the backend computed it (not
-//! rounded as `variants.csv` is).
+//! rounded as `variants.csv` is), and `+inf` for a run that ran away
+//! thermally (the oil law's leakage reached the pump flow: the temperatures
+//! would climb without bound, an exceedance of every limit).
 
 use crate::engine::plan::Plan;
 use crate::engine::Backend;
@@ -60,6 +62,8 @@ pub struct Evaluator<'a> {
     pub node: usize,
     /// Runs so far.
     pub runs: u64,
+    /// Of them, the runs that ran away (response `+inf`).
+    pub runaways: u64,
 }
 
 impl<'a> Evaluator<'a> {
@@ -69,7 +73,7 @@ impl<'a> Evaluator<'a> {
             .rank_corr
             .as_ref()
             .map(|r| cholesky(&normal_correlation(r)).expect("checked positive definite by the parser"));
-        Evaluator { plan, backend, fallback, chol, node, runs: 0 }
+        Evaluator { plan, backend, fallback, chol, node, runs: 0, runaways: 0 }
     }
 
     /// The uncertain inputs' values (file units) at `u`.
@@ -148,6 +152,11 @@ impl<'a> Evaluator<'a> {
                     }
                 }
                 let peak = o.peak[self.node];
+                if let Some(crate::engine::Failure::Runaway { .. }) = o.failure {
+                    self.runaways += 1;
+                    out.push(f64::INFINITY);
+                    continue;
+                }
                 if let Some(f) = &o.failure {
                     return Err(anyhow!("a variant of the rare-event study failed: {f}"));
                 }
@@ -188,12 +197,14 @@ pub fn study_limit(
 ) -> Result<LimitResult> {
     let s = settings(plan, r, limit);
     let mut ev = Evaluator::new(plan, backend, fallback, limit.index);
-    let mut eval = |pts: &[Point]| ev.eval(pts);
     let mut estimates = Vec::new();
+    let mut runaways = Vec::new();
     let mut levels = Vec::new();
     let mut design = None;
-    let mut form_runs = 0;
+    let (mut form_runs, mut form_runaways) = (0, 0);
     for &m in &r.methods {
+        let before = ev.runaways;
+        let mut eval = |pts: &[Point]| ev.eval(pts);
         match m {
             RareMethod::Subset => {
                 let res = rare::subset(&s, &mut eval)?;
@@ -206,12 +217,19 @@ pub fn study_limit(
                 design = dp;
                 estimates.push(e);
             }
-            RareMethod::Importance => {}
+            RareMethod::Importance => continue,
             RareMethod::Mc => estimates.push(rare::monte_carlo(&s, &mut eval)?),
         }
+        runaways.push(ev.runaways - before);
+        if m == RareMethod::Form {
+            form_runaways = ev.runaways - before;
+        }
     }
-    // Importance sampling after FORM (methods are sorted, FORM comes later).
+    // Importance sampling after FORM (methods are sorted, FORM comes later);
+    // its runs, and so its runaways, include FORM's.
     if let Some(pos) = r.methods.iter().position(|&m| m == RareMethod::Importance) {
+        let before = ev.runaways;
+        let mut eval = |pts: &[Point]| ev.eval(pts);
         let e = match &design {
             Some(dp) => rare::importance(&s, dp, form_runs, &mut eval)?,
             None => Estimate::none(
@@ -225,12 +243,13 @@ pub fn study_limit(
             ),
         };
         estimates.insert(pos, e);
+        runaways.insert(pos, form_runaways + ev.runaways - before);
     }
     let design = design.map(|dp| {
         let x = Evaluator::new(plan, backend, fallback, limit.index).inputs(&dp.u);
         (dp, x)
     });
-    Ok(LimitResult { limit: limit.clone(), estimates, levels, design })
+    Ok(LimitResult { limit: limit.clone(), estimates, levels, design, runaways })
 }
 
 /// Run the study of `plan.spec.rare` into `out`.
@@ -314,7 +333,7 @@ pub fn print_table(results: &[LimitResult], s_of: &dyn Fn(&Limit) -> Settings) {
     );
     for l in results {
         let s = s_of(&l.limit);
-        for e in &l.estimates {
+        for (i, e) in l.estimates.iter().enumerate() {
             let f = |x: f64| if x.is_finite() { format!("{x:.3e}") } else { "-".to_string() };
             let cov = if e.cov.is_finite() { format!("{:.3}", e.cov) } else { "-".to_string() };
             println!(
@@ -326,7 +345,7 @@ pub fn print_table(results: &[LimitResult], s_of: &dyn Fn(&Limit) -> Settings) {
                 cov,
                 format!("[{}, {}]", f(e.ci.0), f(e.ci.1)),
                 e.runs,
-                e.status.describe(&s)
+                rare_io::status_text(l, i, &s)
             );
         }
     }

@@ -78,6 +78,10 @@ pub struct LimitResult {
     pub levels: Vec<Level>,
     /// FORM's design point and the parameter values there (file units).
     pub design: Option<(DesignPoint, Vec<f64>)>,
+    /// Per estimate (in `estimates`' order): its runs that ran away
+    /// thermally (the oil law's leakage reached the pump flow), counted
+    /// above the limit (their response is `+inf`).
+    pub runaways: Vec<u64>,
 }
 
 impl LimitResult {
@@ -122,6 +126,10 @@ pub enum Status {
     NoGradient,
     /// FORM did not converge in its iterations.
     NotConverged,
+    /// A point of FORM's gradient stencil ran away thermally (response
+    /// `+inf`): the limit-state surface there is the runaway's edge, with
+    /// no gradient to follow.
+    Runaway,
     /// No importance sample exceeded the limit.
     NoHits,
 }
@@ -152,6 +160,9 @@ impl Status {
             }
             Status::NoGradient => "no gradient: the peak does not depend on the inputs at the FORM point".to_string(),
             Status::NotConverged => "FORM did not converge".to_string(),
+            Status::Runaway => "runaway: a point of FORM's gradient stencil ran away thermally (leakage reached the \
+                                pump flow), so there is no gradient to follow; use subset simulation or plain MC"
+                .to_string(),
             Status::NoHits => "no importance sample exceeded the limit".to_string(),
         }
     }
@@ -598,6 +609,9 @@ where
             }
         }
         let y = ev.call(&stencil)?;
+        if y.iter().any(|v| v.is_infinite()) {
+            return Ok((est(Status::Runaway, f64::NAN, ev.runs), None));
+        }
         let g = s.limit - y[0];
         let g_origin = *g0.get_or_insert(g);
         let grad: Vec<f64> = (0..d).map(|k| -(y[1 + 2 * k] - y[2 + 2 * k]) / (2.0 * FD_STEP)).collect();
@@ -865,6 +879,34 @@ mod tests {
         let r = subset(&s, &mut flat).unwrap();
         assert_eq!(r.estimate.status, Status::Unreached { at: 0.0 });
         assert_eq!(r.estimate.runs, 500);
+    }
+
+    #[test]
+    fn runaways_count_above_the_limit_and_stop_form() {
+        // A linear response that runs away (+inf) beyond u0 = 2.5: every
+        // estimator counts those points above any limit, and FORM, whose
+        // stencil meets them, stops saying why.
+        let s = settings(4.0, 2);
+        let mut g = |pts: &[Point]| -> Result<Vec<f64>, Infallible> {
+            Ok(pts.iter().map(|u| if u[0] > 2.5 { f64::INFINITY } else { u[0] }).collect())
+        };
+        // P(u0 > 2.5) = Phi(-2.5): the limit at 4 is reached by the runaways only.
+        let exact = normal().cdf(-2.5);
+        let r = subset(&s, &mut g).unwrap();
+        assert_eq!(r.estimate.status, Status::Ok);
+        let (lo, hi) = r.estimate.ci;
+        assert!(lo < exact && exact < hi, "{:?} against {exact}", r.estimate);
+        let mut s_far = s.clone();
+        s_far.limit = 2.0;
+        let (f, dp) = form(&s_far, &mut g).unwrap();
+        assert_eq!(f.status, Status::Ok, "{f:?}");
+        let mut at_edge = |pts: &[Point]| -> Result<Vec<f64>, Infallible> {
+            Ok(pts.iter().map(|u| if u[0] > 0.0 { f64::INFINITY } else { u[0] }).collect())
+        };
+        let (f, dp2) = form(&s, &mut at_edge).unwrap();
+        assert_eq!(f.status, Status::Runaway);
+        assert!(dp2.is_none() && f.status.describe(&s).contains("subset simulation"));
+        assert!(dp.is_some());
     }
 
     #[test]

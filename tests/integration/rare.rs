@@ -242,3 +242,39 @@ fn issue_12_rare_study_runs_on_the_gpu() {
     assert!(res.estimates[0].probability > 0.0 && res.estimates[0].probability < 0.1);
     assert!(res.levels.len() >= 2, "{:?}", res.levels);
 }
+
+#[test]
+fn a_thermal_runaway_counts_above_the_limit_instead_of_stopping_the_study() {
+    // The oil law with efficiencies held at 10 C oil: about half the
+    // variants of the hot-day mission run away. A rare-event study of a
+    // limit only the runaways pass used to stop at the first of them.
+    let dir = scratch();
+    let base = root().join("tests/fixtures/oil-runaway-sweep.toml");
+    let text = format!(
+        "name = \"rare-runaway\"\nbase = {:?}\n\n[limits]\npump_outlet = 130.0\n\n[rare]\n\
+         method = [\"mc\", \"subset\", \"importance\"]\nlimits = [\"pump_outlet\"]\nsamples = 40\n\
+         mc_samples = 80\np0 = 0.25\nbudget = 400\nseed = 3\n",
+        base.display().to_string()
+    );
+    let file = dir.path().join("rare-runaway.toml");
+    std::fs::write(&file, text).unwrap();
+    let out = dir.path().join("r");
+    let file = file.display().to_string();
+    let o = run_in(dir.path(), &["run", &file, "--out", out.to_str().unwrap(), "--backend", "cpu", "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rows = events(&out);
+    let mc = row(&rows, "mc");
+    // Every run that ran away is counted, and only those (or hotter) exceed.
+    let k: u64 = mc["status"]
+        .split("; ")
+        .nth(1)
+        .and_then(|s| s.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no runaway count in {:?}", mc["status"]));
+    assert!(k > 0 && k < 80, "{k} of 80 ran away");
+    assert!(f(mc, "probability") >= k as f64 / 80.0 - 1e-12, "{mc:?}");
+    // Subset simulation agrees with plain MC within their intervals.
+    let sub = row(&rows, "subset");
+    assert!(sub["status"].starts_with("ok") && sub["status"].contains("ran away"), "{sub:?}");
+    assert!(f(sub, "ci_lo") < f(mc, "ci_hi") && f(mc, "ci_lo") < f(sub, "ci_hi"), "{sub:?} against {mc:?}");
+}
