@@ -11,23 +11,23 @@ use crate::stats::time_indices::TimeIndices;
 
 /// `sensitivity_time.csv`: per band sample time, node and parameter, the
 /// Sobol first-order and total indices (Saltelli designs) and the Spearman
-/// and partial rank correlations of the node's temperature at that time.
+/// and partial rank correlations of the node's temperature at that time,
+/// each with its interval at the sweep's confidence.
 pub fn sensitivity_time(plan: &Plan, ti: &TimeIndices) -> Table {
-    let header = ["time_s", "node", "parameter", "sobol_first", "sobol_total", "spearman", "prcc"];
-    let mut t = Table { header: header.iter().map(|s| s.to_string()).collect(), rows: Vec::new() };
+    let mut header = vec!["time_s".to_string(), "node".to_string(), "parameter".to_string()];
+    for m in ["sobol_first", "sobol_total", "spearman", "prcc"] {
+        header.extend([m.to_string(), format!("{m}_ci_lo"), format!("{m}_ci_hi")]);
+    }
+    let mut t = Table { header, rows: Vec::new() };
     for (s, time) in plan.band_times.iter().enumerate() {
         for (k, node) in plan.model().nodes().iter().enumerate() {
             for (j, u) in plan.spec.uncertain.iter().enumerate() {
                 let (f, tot, sp, pr) = ti.get(s, k, j);
-                t.rows.push(vec![
-                    format!("{time:.3}"),
-                    node.to_string(),
-                    u.key.clone(),
-                    num(f, 4),
-                    num(tot, 4),
-                    num(sp, 4),
-                    num(pr, 4),
-                ]);
+                let mut row = vec![format!("{time:.3}"), node.to_string(), u.key.clone()];
+                for (v, (lo, hi)) in [f, tot, sp, pr].into_iter().zip(ti.intervals(s, k, j)) {
+                    row.extend([num(v, 4), num(lo, 4), num(hi, 4)]);
+                }
+                t.rows.push(row);
             }
         }
     }

@@ -57,5 +57,5 @@ pub fn time_indices(plan: &Plan, rows: &[Row]) -> Result<TimeIndices> {
         }
         lo = hi;
     }
-    Ok(acc.finish())
+    Ok(acc.finish(plan.spec.confidence))
 }

@@ -10,19 +10,80 @@
 //!   conditioned. Centring on the mean `c` afterwards is exact:
 //!   `sum (fb - c)(fab - fa) = sum fb (fab - fa) - c sum (fab - fa)`. First
 //!   order Saltelli 2010 (Table 2 b), total Jansen 1999 (Table 2 f), as for
-//!   the peaks; no intervals.
+//!   the peaks. Their intervals come from the delete-a-group jackknife: the
+//!   blocks are dealt in turn to [`GROUPS`] groups with sums of their own,
+//!   each group left out once, `se^2 = (G - 1)/G sum (theta_-g - mean)^2`,
+//!   and Student's t with `G - 1` degrees of freedom (no resampling, so the
+//!   sums still stream). Fewer groups where the sums would pass
+//!   [`GROUP_BYTES`]; below 4 groups, no intervals.
 //! - Spearman and PRCC (any design): ranks need every value at once, so
 //!   they are computed from the first [`RANK_ROWS`] pooled runs (all of
 //!   them where there are fewer), whose band samples are kept: a fixed
 //!   bound on memory, and the first runs of every design are a sample of
 //!   it (a Latin hypercube's strata are shuffled, the Sobol points are
-//!   balanced at powers of two).
+//!   balanced at powers of two). Their intervals are Fisher's z transform:
+//!   `atanh(r) +/- z se`, `se^2 = 1.06/(n - 3)` for Spearman (Fieller,
+//!   Hartley and Pearson 1957), `1/(n - 3 - (d - 1))` for the partial
+//!   correlation given the other `d - 1` inputs.
 
 use crate::stats::sensitivity::{pearson, prcc_ranked, ranks};
 use rayon::prelude::*;
+use statrs::distribution::{ContinuousCDF, Normal, StudentsT};
 
 /// Pooled runs whose band samples are kept for the rank measures.
 pub const RANK_ROWS: usize = 4096;
+
+/// Groups of Saltelli blocks for the jackknife intervals.
+pub const GROUPS: usize = 10;
+
+/// Most bytes of the groups' sums (fewer groups above it).
+pub const GROUP_BYTES: usize = 1 << 30;
+
+/// One group's sums (or the whole sweep's), shifted values.
+#[derive(Clone, Debug)]
+struct Sums {
+    blocks: usize,
+    sum_f: Vec<f64>,
+    sum_ff: Vec<f64>,
+    /// Per (time, node, input).
+    s_first: Vec<f64>,
+    s_diff: Vec<f64>,
+    s_total: Vec<f64>,
+}
+
+impl Sums {
+    fn new(tk: usize, d: usize) -> Sums {
+        Sums {
+            blocks: 0,
+            sum_f: vec![0.0; tk],
+            sum_ff: vec![0.0; tk],
+            s_first: vec![0.0; tk * d],
+            s_diff: vec![0.0; tk * d],
+            s_total: vec![0.0; tk * d],
+        }
+    }
+
+    /// The first-order and total index of (time-node `i`, input `j`) from
+    /// these sums less `minus`'s (None: all of them); NaN without variance.
+    fn indices(&self, minus: Option<&Sums>, i: usize, j: usize, d: usize) -> (f64, f64) {
+        let sub = |a: f64, f: &dyn Fn(&Sums) -> f64| minus.map_or(a, |m| a - f(m));
+        let n = (self.blocks - minus.map_or(0, |m| m.blocks)) as f64;
+        if n < 2.0 {
+            return (f64::NAN, f64::NAN);
+        }
+        let sum_f = sub(self.sum_f[i], &|m| m.sum_f[i]);
+        let sum_ff = sub(self.sum_ff[i], &|m| m.sum_ff[i]);
+        let m = sum_f / (2.0 * n);
+        let var = (sum_ff - 2.0 * n * m * m) / (2.0 * n - 1.0);
+        if !(var.is_finite() && var > 1e-12) {
+            return (f64::NAN, f64::NAN);
+        }
+        let at = i * d + j;
+        // sum (fb - m)(fab - fa) with the shifted values.
+        let v = sub(self.s_first[at], &|s| s.s_first[at]) - m * sub(self.s_diff[at], &|s| s.s_diff[at]);
+        (v / n / var, sub(self.s_total[at], &|s| s.s_total[at]) / (2.0 * n) / var)
+    }
+}
 
 /// The accumulators of one sweep: `times x nodes` band samples, `d` inputs.
 #[derive(Clone, Debug)]
@@ -30,15 +91,11 @@ pub struct TimeAccumulator {
     times: usize,
     nodes: usize,
     d: usize,
-    blocks: usize,
     /// The shift of each (time, node): its value in the first block's A run.
     shift: Vec<f64>,
-    sum_f: Vec<f64>,
-    sum_ff: Vec<f64>,
-    /// Per (time, node, input).
-    s_first: Vec<f64>,
-    s_diff: Vec<f64>,
-    s_total: Vec<f64>,
+    /// The sums of every block, and of each jackknife group.
+    all: Sums,
+    groups: Vec<Sums>,
     /// The kept runs' inputs (`[run][input]`) and band samples (C).
     kept_x: Vec<Vec<f64>>,
     kept_y: Vec<Vec<f32>>,
@@ -56,6 +113,14 @@ pub struct TimeIndices {
     pub total: Vec<f64>,
     pub spearman: Vec<f64>,
     pub prcc: Vec<f64>,
+    /// Each measure's interval at the confidence `finish` was given, in
+    /// the same order (NaN where not defined).
+    pub first_ci: Vec<(f64, f64)>,
+    pub total_ci: Vec<(f64, f64)>,
+    pub spearman_ci: Vec<(f64, f64)>,
+    pub prcc_ci: Vec<(f64, f64)>,
+    /// Jackknife groups behind the Sobol intervals (0: none).
+    pub groups: usize,
     /// Runs behind the rank measures, and Saltelli blocks behind the Sobol
     /// indices.
     pub rank_rows: usize,
@@ -72,22 +137,27 @@ impl TimeIndices {
         let i = self.at(s, k, j);
         (self.first[i], self.total[i], self.spearman[i], self.prcc[i])
     }
+
+    /// Their intervals, in the same order.
+    pub fn intervals(&self, s: usize, k: usize, j: usize) -> [(f64, f64); 4] {
+        let i = self.at(s, k, j);
+        [self.first_ci[i], self.total_ci[i], self.spearman_ci[i], self.prcc_ci[i]]
+    }
 }
 
 impl TimeAccumulator {
     pub fn new(times: usize, nodes: usize, d: usize) -> TimeAccumulator {
         let tk = times * nodes;
+        let bytes = 8 * (2 * tk + 3 * tk * d);
+        let g = (GROUP_BYTES / bytes.max(1)).min(GROUPS);
+        let groups = if g >= 4 { vec![Sums::new(tk, d); g] } else { Vec::new() };
         TimeAccumulator {
             times,
             nodes,
             d,
-            blocks: 0,
             shift: vec![0.0; tk],
-            sum_f: vec![0.0; tk],
-            sum_ff: vec![0.0; tk],
-            s_first: vec![0.0; tk * d],
-            s_diff: vec![0.0; tk * d],
-            s_total: vec![0.0; tk * d],
+            all: Sums::new(tk, d),
+            groups,
             kept_x: Vec::new(),
             kept_y: Vec::new(),
         }
@@ -106,42 +176,63 @@ impl TimeAccumulator {
     /// One Saltelli block: the band samples (C) of its A, B and AB_j runs.
     pub fn add_block(&mut self, fa: &[f32], fb: &[f32], fab: &[&[f32]]) {
         debug_assert_eq!(fab.len(), self.d);
-        if self.blocks == 0 {
+        if self.all.blocks == 0 {
             self.shift = fa.iter().map(|&v| v as f64).collect();
         }
-        self.blocks += 1;
+        let g = (!self.groups.is_empty()).then(|| self.all.blocks % self.groups.len());
         let d = self.d;
-        for (i, &c) in self.shift.iter().enumerate() {
-            let (a, b) = (fa[i] as f64 - c, fb[i] as f64 - c);
-            self.sum_f[i] += a + b;
-            self.sum_ff[i] += a * a + b * b;
-            for (j, col) in fab.iter().enumerate() {
-                let ab = col[i] as f64 - c;
-                self.s_first[i * d + j] += b * (ab - a);
-                self.s_diff[i * d + j] += ab - a;
-                self.s_total[i * d + j] += (a - ab) * (a - ab);
+        let targets: Vec<&mut Sums> = match g {
+            Some(g) => vec![&mut self.all, &mut self.groups[g]],
+            None => vec![&mut self.all],
+        };
+        for sums in targets {
+            sums.blocks += 1;
+            for (i, &c) in self.shift.iter().enumerate() {
+                let (a, b) = (fa[i] as f64 - c, fb[i] as f64 - c);
+                sums.sum_f[i] += a + b;
+                sums.sum_ff[i] += a * a + b * b;
+                for (j, col) in fab.iter().enumerate() {
+                    let ab = col[i] as f64 - c;
+                    sums.s_first[i * d + j] += b * (ab - a);
+                    sums.s_diff[i * d + j] += ab - a;
+                    sums.s_total[i * d + j] += (a - ab) * (a - ab);
+                }
             }
         }
     }
 
-    /// The indices from what was added.
-    pub fn finish(&self) -> TimeIndices {
+    /// The indices from what was added, with intervals at `confidence`.
+    pub fn finish(&self, confidence: f64) -> TimeIndices {
         let (tk, d) = (self.times * self.nodes, self.d);
+        let nan2 = (f64::NAN, f64::NAN);
         let mut first = vec![f64::NAN; tk * d];
         let mut total = vec![f64::NAN; tk * d];
-        let n = self.blocks as f64;
-        if self.blocks >= 2 {
-            for i in 0..tk {
-                let m = self.sum_f[i] / (2.0 * n);
-                let var = (self.sum_ff[i] - 2.0 * n * m * m) / (2.0 * n - 1.0);
-                if var.is_finite() && var > 1e-12 {
-                    for j in 0..d {
-                        // sum (fb - m)(fab - fa) with the shifted values.
-                        let v = self.s_first[i * d + j] - m * self.s_diff[i * d + j];
-                        first[i * d + j] = v / n / var;
-                        total[i * d + j] = self.s_total[i * d + j] / (2.0 * n) / var;
-                    }
+        let mut first_ci = vec![nan2; tk * d];
+        let mut total_ci = vec![nan2; tk * d];
+        let g = self.groups.len();
+        // Every group needs two blocks for its leave-one-out estimate.
+        let jackknife = g >= 4 && self.groups.iter().all(|s| self.all.blocks - s.blocks >= 2);
+        let t = if jackknife {
+            StudentsT::new(0.0, 1.0, (g - 1) as f64).map_or(f64::NAN, |t| t.inverse_cdf(0.5 + 0.5 * confidence))
+        } else {
+            f64::NAN
+        };
+        for i in 0..tk {
+            for j in 0..d {
+                let (f, tot) = self.all.indices(None, i, j, d);
+                first[i * d + j] = f;
+                total[i * d + j] = tot;
+                if !(jackknife && f.is_finite()) {
+                    continue;
                 }
+                let loo: Vec<(f64, f64)> = self.groups.iter().map(|s| self.all.indices(Some(s), i, j, d)).collect();
+                let se = |pick: fn(&(f64, f64)) -> f64| {
+                    let mean = loo.iter().map(pick).sum::<f64>() / g as f64;
+                    ((g - 1) as f64 / g as f64 * loo.iter().map(|v| (pick(v) - mean).powi(2)).sum::<f64>()).sqrt()
+                };
+                let (sf, st) = (se(|v| v.0), se(|v| v.1));
+                first_ci[i * d + j] = (f - t * sf, f + t * sf);
+                total_ci[i * d + j] = (tot - t * st, tot + t * st);
             }
         }
         let rows = self.kept_x.len();
@@ -166,8 +257,21 @@ impl TimeAccumulator {
                 (0..d).map(|j| (pearson(&x_ranks[j], &yr), partial[j])).collect()
             })
             .collect();
-        let spearman = rank.iter().flat_map(|r| r.iter().map(|p| p.0)).collect();
-        let prcc = rank.iter().flat_map(|r| r.iter().map(|p| p.1)).collect();
+        let spearman: Vec<f64> = rank.iter().flat_map(|r| r.iter().map(|p| p.0)).collect();
+        let prcc: Vec<f64> = rank.iter().flat_map(|r| r.iter().map(|p| p.1)).collect();
+        // Fisher's z: atanh(r) is about normal with the variance below.
+        let z = Normal::new(0.0, 1.0).map_or(f64::NAN, |n| n.inverse_cdf(0.5 + 0.5 * confidence));
+        let fisher = |r: f64, var: f64| {
+            if r.is_finite() && var > 0.0 && var.is_finite() {
+                let (c, h) = (r.clamp(-1.0, 1.0).atanh(), z * var.sqrt());
+                ((c - h).tanh(), (c + h).tanh())
+            } else {
+                nan2
+            }
+        };
+        let n = rows as f64;
+        let spearman_ci = spearman.iter().map(|&r| fisher(r, 1.06 / (n - 3.0))).collect();
+        let prcc_ci = prcc.iter().map(|&r| fisher(r, 1.0 / (n - 3.0 - (d as f64 - 1.0)))).collect();
         TimeIndices {
             times: self.times,
             nodes: self.nodes,
@@ -176,8 +280,13 @@ impl TimeAccumulator {
             total,
             spearman,
             prcc,
+            first_ci,
+            total_ci,
+            spearman_ci,
+            prcc_ci,
+            groups: if jackknife { g } else { 0 },
             rank_rows: rows,
-            blocks: self.blocks,
+            blocks: self.all.blocks,
         }
     }
 }
@@ -210,7 +319,7 @@ mod tests {
                 acc.add_pooled(&[0.0; 3], r);
             }
         }
-        let ti = acc.finish();
+        let ti = acc.finish(0.95);
         assert_eq!((ti.blocks, ti.rank_rows), (n, RANK_ROWS));
         for (s, &t) in ts.iter().enumerate() {
             // Var of U(-1,1) is 1/3; of x1 x3 it is 1/9.
@@ -237,6 +346,56 @@ mod tests {
     }
 
     #[test]
+    fn the_jackknife_intervals_cover_the_exact_indices_and_match_the_bootstrap() {
+        let (n, d, times) = (512, 3, 5);
+        let ts: Vec<f64> = (0..times).map(|s| s as f64 / (times - 1) as f64).collect();
+        let w = std::f64::consts::FRAC_PI_2;
+        let y = |x: &[f64], t: f64| (w * t).cos() * x[0] + (w * t).sin() * x[1] + 0.5 * x[0] * x[2] * t;
+        let (mut covered, mut total) = (0, 0);
+        for seed in 1..=20 {
+            let design = Design::new(Method::Saltelli, d, n, seed, None);
+            let band = |i: usize| -> Vec<f32> {
+                let x: Vec<f64> = design.point(i).iter().map(|u| 2.0 * u - 1.0).collect();
+                ts.iter().map(|&t| y(&x, t) as f32).collect()
+            };
+            let mut acc = TimeAccumulator::new(times, 1, d);
+            for b in 0..n {
+                let runs: Vec<Vec<f32>> = (0..d + 2).map(|r| band(b * (d + 2) + r)).collect();
+                let fab: Vec<&[f32]> = runs[2..].iter().map(|v| v.as_slice()).collect();
+                acc.add_block(&runs[0], &runs[1], &fab);
+                for r in &runs[..2] {
+                    acc.add_pooled(&design.point(b * (d + 2)), r);
+                }
+            }
+            let ti = acc.finish(0.95);
+            assert_eq!(ti.groups, GROUPS);
+            for (s, &t) in ts.iter().enumerate() {
+                let (a, b, c) = ((w * t).cos().powi(2) / 3.0, (w * t).sin().powi(2) / 3.0, 0.25 * t * t / 9.0);
+                let v = a + b + c;
+                let want = [(0, 0, a / v), (1, 0, b / v), (0, 1, (a + c) / v), (2, 1, c / v)];
+                for (j, which, exact) in want {
+                    let (lo, hi) = ti.intervals(s, 0, j)[which];
+                    total += 1;
+                    covered += usize::from(lo <= exact && exact <= hi);
+                }
+                if seed == 1 && s == 2 {
+                    // About as wide as the batch estimator's bootstrap.
+                    let col = |r: usize| (0..n).map(|b| band(b * (d + 2) + r)[s] as f64).collect::<Vec<_>>();
+                    let fab: Vec<Vec<f64>> = (0..d).map(|j| col(2 + j)).collect();
+                    let boot = sobol_indices(&col(0), &col(1), &fab, 2000, 0.95, 7);
+                    for j in 0..d {
+                        let (lo, hi) = ti.intervals(s, 0, j)[1];
+                        let ratio = (hi - lo) / (boot.total_ci[j].1 - boot.total_ci[j].0);
+                        assert!((0.5..2.0).contains(&ratio), "input {j}: jackknife / bootstrap width {ratio}");
+                    }
+                }
+            }
+        }
+        // 400 intervals at 95 %: at least 88 % of them hold the exact value.
+        assert!(covered * 100 >= 88 * total, "{covered} of {total} covered");
+    }
+
+    #[test]
     fn rank_measures_follow_the_driver_over_time() {
         let (n, times) = (2000, 3);
         let design = Design::new(Method::Lhs, 2, n, 3, None);
@@ -247,7 +406,7 @@ mod tests {
             let y = [x[0] as f32, (x[0] + x[1]) as f32, x[1] as f32];
             acc.add_pooled(&x, &y);
         }
-        let ti = acc.finish();
+        let ti = acc.finish(0.95);
         assert!(ti.get(0, 0, 0).2 > 0.99 && ti.get(0, 0, 1).2.abs() < 0.1);
         assert!(ti.get(2, 0, 1).2 > 0.99 && ti.get(2, 0, 0).2.abs() < 0.1);
         assert!(ti.get(1, 0, 0).3 > 0.9 && ti.get(1, 0, 1).3 > 0.9);

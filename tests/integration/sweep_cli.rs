@@ -250,15 +250,26 @@ fn time_resolved_indices_are_the_same_from_shards_and_show_the_convergence_issue
     run_ok(dir.path(), &["run", "t.toml", "--out", "w", "-q"]);
     let whole = std::fs::read_to_string(dir.path().join("w/sensitivity_time.csv")).unwrap();
     let mut lines = whole.lines();
-    assert_eq!(lines.next().unwrap(), "time_s,node,parameter,sobol_first,sobol_total,spearman,prcc");
+    assert_eq!(
+        lines.next().unwrap(),
+        "time_s,node,parameter,sobol_first,sobol_first_ci_lo,sobol_first_ci_hi,sobol_total,sobol_total_ci_lo,\
+         sobol_total_ci_hi,spearman,spearman_ci_lo,spearman_ci_hi,prcc,prcc_ci_lo,prcc_ci_hi"
+    );
     // 61 band times (10 min every 10 s) x 8 nodes x 5 parameters.
     assert_eq!(lines.clone().count(), 61 * 8 * 5);
-    let late: Vec<f64> = lines
+    let late: Vec<Vec<f64>> = lines
         .filter(|l| l.starts_with("600.000,pump_outlet,"))
-        .map(|l| l.split(',').nth(4).unwrap().parse().unwrap())
+        .map(|l| l.split(',').skip(3).map(|v| v.parse().unwrap()).collect())
         .collect();
     assert_eq!(late.len(), 5);
-    assert!(late.iter().all(|v| v.is_finite()) && late.iter().sum::<f64>() > 0.5, "{late:?}");
+    let totals: Vec<f64> = late.iter().map(|r| r[3]).collect();
+    assert!(totals.iter().all(|v| v.is_finite()) && totals.iter().sum::<f64>() > 0.5, "{totals:?}");
+    // Every measure inside its interval.
+    for r in &late {
+        for m in 0..4 {
+            assert!(r[3 * m + 1] <= r[3 * m] && r[3 * m] <= r[3 * m + 2], "{r:?}");
+        }
+    }
     for f in ["sensitivity_time.png", "sensitivity_time.svg", "convergence.png", "convergence.svg"] {
         assert!(dir.path().join("w").join(f).exists(), "{f}");
     }
