@@ -297,97 +297,113 @@ mod tests {
     use crate::sampling::{Design, Method};
     use crate::stats::sensitivity::sobol_indices;
 
-    /// `y(t) = cos(w t) x1 + sin(w t) x2` (and `0.5 x1 x3 t/T` growing in),
-    /// `x ~ U(-1, 1)^3`: `S_1(t) = cos^2 / (1 + ...)` moves from x1 to x2.
-    #[test]
-    fn time_varying_linear_model_matches_its_indices_and_the_batch_estimator() {
-        let (n, d, times) = (4096, 3, 5);
-        let design = Design::new(Method::Saltelli, d, n, 13, None);
-        let ts: Vec<f64> = (0..times).map(|s| s as f64 / (times - 1) as f64).collect();
-        let w = std::f64::consts::FRAC_PI_2;
-        let y = |x: &[f64], t: f64| (w * t).cos() * x[0] + (w * t).sin() * x[1] + 0.5 * x[0] * x[2] * t;
-        let band = |i: usize| -> Vec<f32> {
-            let x: Vec<f64> = design.point(i).iter().map(|u| 2.0 * u - 1.0).collect();
-            ts.iter().map(|&t| y(&x, t) as f32).collect()
-        };
-        let mut acc = TimeAccumulator::new(times, 1, d);
-        for b in 0..n {
-            let runs: Vec<Vec<f32>> = (0..d + 2).map(|r| band(b * (d + 2) + r)).collect();
-            let fab: Vec<&[f32]> = runs[2..].iter().map(|v| v.as_slice()).collect();
-            acc.add_block(&runs[0], &runs[1], &fab);
-            for r in &runs[..2] {
-                acc.add_pooled(&[0.0; 3], r);
+    /// The analytic case: `y(t) = cos(w t) x1 + sin(w t) x2 + 0.5 x1 x3 t`
+    /// with `x ~ U(-1, 1)^3` at five times in [0, 1], `w = pi/2`: the first
+    /// input drives the start, the second the end.
+    struct Analytic {
+        design: Design,
+        ts: Vec<f64>,
+    }
+
+    const W: f64 = std::f64::consts::FRAC_PI_2;
+
+    impl Analytic {
+        fn new(n: usize, seed: u64) -> Analytic {
+            Analytic {
+                design: Design::new(Method::Saltelli, 3, n, seed, None),
+                ts: (0..5).map(|s| s as f64 / 4.0).collect(),
             }
         }
-        let ti = acc.finish(0.95);
-        assert_eq!((ti.blocks, ti.rank_rows), (n, RANK_ROWS));
-        for (s, &t) in ts.iter().enumerate() {
-            // Var of U(-1,1) is 1/3; of x1 x3 it is 1/9.
-            let (a, b, c) = ((w * t).cos().powi(2) / 3.0, (w * t).sin().powi(2) / 3.0, 0.25 * t * t / 9.0);
+
+        /// Run `i`'s band samples.
+        fn band(&self, i: usize) -> Vec<f32> {
+            let x: Vec<f64> = self.design.point(i).iter().map(|u| 2.0 * u - 1.0).collect();
+            self.ts
+                .iter()
+                .map(|&t| ((W * t).cos() * x[0] + (W * t).sin() * x[1] + 0.5 * x[0] * x[2] * t) as f32)
+                .collect()
+        }
+
+        /// The accumulator fed every block of `n` (A and B pooled).
+        fn accumulate(&self, n: usize) -> TimeAccumulator {
+            let d = 3;
+            let mut acc = TimeAccumulator::new(self.ts.len(), 1, d);
+            for b in 0..n {
+                let runs: Vec<Vec<f32>> = (0..d + 2).map(|r| self.band(b * (d + 2) + r)).collect();
+                let fab: Vec<&[f32]> = runs[2..].iter().map(|v| v.as_slice()).collect();
+                acc.add_block(&runs[0], &runs[1], &fab);
+                for (r, v) in runs[..2].iter().enumerate() {
+                    acc.add_pooled(&self.design.point(b * (d + 2) + r), v);
+                }
+            }
+            acc
+        }
+
+        /// The exact `(S1, S2, ST1, ST3)` at time `t` (Var U(-1, 1) = 1/3,
+        /// Var x1 x3 = 1/9).
+        fn exact(t: f64) -> [f64; 4] {
+            let (a, b, c) = ((W * t).cos().powi(2) / 3.0, (W * t).sin().powi(2) / 3.0, 0.25 * t * t / 9.0);
             let v = a + b + c;
-            let (s1, s2, st1, st3) = (a / v, b / v, (a + c) / v, c / v);
-            let (f1, t1, _, _) = ti.get(s, 0, 0);
-            let (f2, _, _, _) = ti.get(s, 0, 1);
-            let (_, t3, _, _) = ti.get(s, 0, 2);
-            for (got, want, what) in [(f1, s1, "S1"), (f2, s2, "S2"), (t1, st1, "ST1"), (t3, st3, "ST3")] {
-                assert!((got - want).abs() < 0.03, "t {t}: {what} {got} vs {want}");
+            [a / v, b / v, (a + c) / v, c / v]
+        }
+
+        /// Column `r` of the blocks (0: A, 1: B, 2 + j: AB_j) at time `s`.
+        fn column(&self, n: usize, r: usize, s: usize) -> Vec<f64> {
+            (0..n).map(|b| self.band(b * 5 + r)[s] as f64).collect()
+        }
+    }
+
+    /// (input, 0 first / 1 total) of each exact index of [`Analytic::exact`].
+    const EXACT_OF: [(usize, usize); 4] = [(0, 0), (1, 0), (0, 1), (2, 1)];
+
+    #[test]
+    fn time_varying_linear_model_matches_its_indices_and_the_batch_estimator() {
+        let (n, d) = (4096, 3);
+        let case = Analytic::new(n, 13);
+        let ti = case.accumulate(n).finish(0.95);
+        assert_eq!((ti.blocks, ti.rank_rows), (n, RANK_ROWS));
+        for (s, &t) in case.ts.iter().enumerate() {
+            for ((j, which), want) in EXACT_OF.into_iter().zip(Analytic::exact(t)) {
+                let (f, tt, _, _) = ti.get(s, 0, j);
+                let got = if which == 0 { f } else { tt };
+                assert!((got - want).abs() < 0.03, "t {t}: input {j} ({which}) {got} vs {want}");
             }
             // The streaming sums give the batch estimator's numbers.
-            let col = |r: usize| (0..n).map(|b| band(b * (d + 2) + r)[s] as f64).collect::<Vec<_>>();
-            let fab: Vec<Vec<f64>> = (0..d).map(|j| col(2 + j)).collect();
-            let batch = sobol_indices(&col(0), &col(1), &fab, 0, 0.95, 1);
+            let fab: Vec<Vec<f64>> = (0..d).map(|j| case.column(n, 2 + j, s)).collect();
+            let batch = sobol_indices(&case.column(n, 0, s), &case.column(n, 1, s), &fab, 0, 0.95, 1);
             for j in 0..d {
                 let (f, tt, _, _) = ti.get(s, 0, j);
                 assert!((f - batch.first[j]).abs() < 1e-6 && (tt - batch.total[j]).abs() < 1e-6, "t {t} j {j}");
             }
         }
         // x1 drives the start, x2 the end.
-        assert!(ti.get(0, 0, 0).0 > 0.9 && ti.get(times - 1, 0, 1).0 > 0.7);
+        assert!(ti.get(0, 0, 0).0 > 0.9 && ti.get(4, 0, 1).0 > 0.7);
     }
 
     #[test]
     fn the_jackknife_intervals_cover_the_exact_indices_and_match_the_bootstrap() {
-        let (n, d, times) = (512, 3, 5);
-        let ts: Vec<f64> = (0..times).map(|s| s as f64 / (times - 1) as f64).collect();
-        let w = std::f64::consts::FRAC_PI_2;
-        let y = |x: &[f64], t: f64| (w * t).cos() * x[0] + (w * t).sin() * x[1] + 0.5 * x[0] * x[2] * t;
+        let (n, d) = (512, 3);
         let (mut covered, mut total) = (0, 0);
         for seed in 1..=20 {
-            let design = Design::new(Method::Saltelli, d, n, seed, None);
-            let band = |i: usize| -> Vec<f32> {
-                let x: Vec<f64> = design.point(i).iter().map(|u| 2.0 * u - 1.0).collect();
-                ts.iter().map(|&t| y(&x, t) as f32).collect()
-            };
-            let mut acc = TimeAccumulator::new(times, 1, d);
-            for b in 0..n {
-                let runs: Vec<Vec<f32>> = (0..d + 2).map(|r| band(b * (d + 2) + r)).collect();
-                let fab: Vec<&[f32]> = runs[2..].iter().map(|v| v.as_slice()).collect();
-                acc.add_block(&runs[0], &runs[1], &fab);
-                for r in &runs[..2] {
-                    acc.add_pooled(&design.point(b * (d + 2)), r);
-                }
-            }
-            let ti = acc.finish(0.95);
+            let case = Analytic::new(n, seed);
+            let ti = case.accumulate(n).finish(0.95);
             assert_eq!(ti.groups, GROUPS);
-            for (s, &t) in ts.iter().enumerate() {
-                let (a, b, c) = ((w * t).cos().powi(2) / 3.0, (w * t).sin().powi(2) / 3.0, 0.25 * t * t / 9.0);
-                let v = a + b + c;
-                let want = [(0, 0, a / v), (1, 0, b / v), (0, 1, (a + c) / v), (2, 1, c / v)];
-                for (j, which, exact) in want {
+            for (s, &t) in case.ts.iter().enumerate() {
+                for ((j, which), exact) in EXACT_OF.into_iter().zip(Analytic::exact(t)) {
                     let (lo, hi) = ti.intervals(s, 0, j)[which];
                     total += 1;
                     covered += usize::from(lo <= exact && exact <= hi);
                 }
-                if seed == 1 && s == 2 {
-                    // About as wide as the batch estimator's bootstrap.
-                    let col = |r: usize| (0..n).map(|b| band(b * (d + 2) + r)[s] as f64).collect::<Vec<_>>();
-                    let fab: Vec<Vec<f64>> = (0..d).map(|j| col(2 + j)).collect();
-                    let boot = sobol_indices(&col(0), &col(1), &fab, 2000, 0.95, 7);
-                    for j in 0..d {
-                        let (lo, hi) = ti.intervals(s, 0, j)[1];
-                        let ratio = (hi - lo) / (boot.total_ci[j].1 - boot.total_ci[j].0);
-                        assert!((0.5..2.0).contains(&ratio), "input {j}: jackknife / bootstrap width {ratio}");
-                    }
+            }
+            if seed == 1 {
+                // About as wide as the batch estimator's bootstrap.
+                let s = 2;
+                let fab: Vec<Vec<f64>> = (0..d).map(|j| case.column(n, 2 + j, s)).collect();
+                let boot = sobol_indices(&case.column(n, 0, s), &case.column(n, 1, s), &fab, 2000, 0.95, 7);
+                for j in 0..d {
+                    let (lo, hi) = ti.intervals(s, 0, j)[1];
+                    let ratio = (hi - lo) / (boot.total_ci[j].1 - boot.total_ci[j].0);
+                    assert!((0.5..2.0).contains(&ratio), "input {j}: jackknife / bootstrap width {ratio}");
                 }
             }
         }

@@ -48,17 +48,23 @@ fn interrupted_run(dir: &Path, sweep: &str) -> std::path::PathBuf {
     cp
 }
 
+/// `--resume` the interrupted `run sweep --out r` in `dir`: it finishes,
+/// leaves no staging folder, and writes what an uninterrupted run does.
+fn resume_matches_a_whole_run(dir: &Path, sweep: &str) {
+    let o = run_in(dir, &["run", sweep, "--out", "r", "-q", "--chunk", "32", "--resume"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!dir.join(".r.incomplete").exists());
+    let o = run_in(dir, &["run", sweep, "--out", "whole", "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    same_files(&dir.join("r"), &dir.join("whole"));
+}
+
 #[test]
 fn interrupted_run_resumes_to_identical_files() {
     let dir = scratch();
     let sweep = fixture("resume-sweep.toml");
     interrupted_run(dir.path(), &sweep);
-    let o = run_in(dir.path(), &["run", &sweep, "--out", "r", "-q", "--chunk", "32", "--resume"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    assert!(!dir.path().join(".r.incomplete").exists());
-    let o = run_in(dir.path(), &["run", &sweep, "--out", "whole", "-q"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    same_files(&dir.path().join("r"), &dir.path().join("whole"));
+    resume_matches_a_whole_run(dir.path(), &sweep);
     // Nothing left to resume now.
     let o = run_in(dir.path(), &["run", &sweep, "--out", "r2", "-q", "--resume"]);
     assert_eq!(o.status.code(), Some(2));
@@ -82,12 +88,7 @@ fn a_run_stopped_while_writing_its_statistics_resumes_there() {
     let c: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&cp).unwrap()).unwrap();
     assert_eq!(c["rows"], 3000, "{c}");
     std::fs::remove_dir(&blocker).unwrap();
-    let o = run_in(dir.path(), &["run", &sweep, "--out", "r", "-q", "--chunk", "32", "--resume"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    assert!(!dir.path().join(".r.incomplete").exists());
-    let o = run_in(dir.path(), &["run", &sweep, "--out", "whole", "-q"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    same_files(&dir.path().join("r"), &dir.path().join("whole"));
+    resume_matches_a_whole_run(dir.path(), &sweep);
 }
 
 #[test]
