@@ -89,6 +89,21 @@ pub enum Command {
         #[arg(long)]
         force: bool,
     },
+    /// Two complete sweeps on the same draws, variant by variant: the
+    /// paired differences (B - A) of every common node's peak and
+    /// exceedance.
+    Compare {
+        /// The baseline study's results folder.
+        a: PathBuf,
+        /// The changed study's results folder (same design, seed, inputs).
+        b: PathBuf,
+        /// The comparison's results folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Replace an existing results folder.
+        #[arg(long)]
+        force: bool,
+    },
     /// The same variants on the GPU and the CPU, compared column by column.
     Verify {
         /// Sweep file (TOML).
@@ -225,6 +240,7 @@ pub fn run(cli: Cli) -> Result<()> {
             let ov = Overrides { samples, seed, ..Overrides::default() };
             cmd_run(&sweep, out, backend, &ov, threads, shard.as_deref(), opts)
         }
+        Command::Compare { a, b, out, force } => cmd_compare(&a, &b, &out, force),
         Command::Merge { dirs, out, force } => {
             let (rep, limits) = jobs::merge(&dirs, &out, force)?;
             if let Some(s) = &rep.stats {
@@ -234,6 +250,51 @@ pub fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
     }
+}
+
+fn cmd_compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<()> {
+    check_target(out, force)?;
+    let rep = crate::jobs::compare::compare(a, b, out, force)?;
+    let c = &rep.comparison;
+    let ci = |x: (f64, f64), d: usize| format!("[{:.d$}, {:.d$}]", x.0, x.1);
+    println!(
+        "{:<18} {:>7} {:>9} {:>21} {:>10} {:>10} {:>25} {:>9} {:>9}",
+        "node",
+        "pairs",
+        "mean b-a",
+        "interval",
+        "P(>lim) a",
+        "P(>lim) b",
+        "P b - P a [interval]",
+        "margin a",
+        "margin b"
+    );
+    for n in &c.nodes {
+        let p = |x: f64| if x.is_finite() { format!("{x:.3e}") } else { "-".to_string() };
+        let pd = if n.p_diff.is_finite() {
+            format!("{:+.2e} [{:+.2e}, {:+.2e}]", n.p_diff, n.p_diff_ci.0, n.p_diff_ci.1)
+        } else {
+            "-".to_string()
+        };
+        let m = |x: f64| if x.is_finite() { format!("{x:.2} K") } else { "-".to_string() };
+        println!(
+            "{:<18} {:>7} {:>7.3} K {:>21} {:>10} {:>10} {:>25} {:>9} {:>9}",
+            n.node,
+            n.pairs,
+            n.diff,
+            ci(n.diff_ci, 3),
+            p(n.p_exceed.0),
+            p(n.p_exceed.1),
+            pd,
+            m(n.margin.0),
+            m(n.margin.1)
+        );
+    }
+    if c.excluded > 0 {
+        println!("{} pairs left out: the variant failed in one of the studies", c.excluded);
+    }
+    eprintln!("compared {} with {}; wrote {}", c.b, c.a, rep.out.display());
+    Ok(())
 }
 
 /// Set the size of rayon's global pool (once per process).

@@ -38,6 +38,9 @@ pub struct Manifest {
     pub band_interval_s: Option<f64>,
     pub case: String,
     pub command: String,
+    /// `compare`: the two results folders, a then b.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub compared: Option<Vec<String>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub confidence: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -134,6 +137,7 @@ impl Manifest {
             band_interval_s: None,
             case: case.name.clone(),
             command: command.to_string(),
+            compared: None,
             confidence: None,
             coverage: None,
             dt_s,

@@ -2,6 +2,7 @@
 //! Every exporter is a pure function (plain structs in, text or bytes out);
 //! only [`folder`] touches the file system.
 
+pub mod compare;
 pub mod figures;
 pub mod folder;
 pub mod manifest;

@@ -2,6 +2,7 @@
 //! nominal transient, a calibration.
 
 pub mod calibrate;
+pub mod compare;
 pub mod converge;
 pub mod rare;
 pub mod simulate;

@@ -392,6 +392,33 @@ pub fn run_sweep(
     })
 }
 
+/// The whole sweep a results folder's manifest records, planned again:
+/// the sweep file's text from the manifest (its base files read again from
+/// disk), its samples and seed, and the step it ran at.
+pub fn plan_of_manifest(m: &Manifest) -> Result<Plan> {
+    let ov = Overrides { samples: m.samples, seed: m.seed, dt_s: Some(m.dt_s), ..Overrides::default() };
+    let (case, spec) = parse_sweep(&m.sweep_file, &m.sweep_file_text, &ov)?;
+    Ok(Plan::new(case, spec, Shard::WHOLE)?)
+}
+
+/// Refuse the folder `dir` (manifest `m`) where the case it ran differs
+/// from `plan`'s as resolved now (a base file the sweep inherits changed
+/// since), naming the first field that differs.
+pub fn check_resolved(dir: &Path, m: &Manifest, plan: &Plan) -> Result<()> {
+    let now = resolved(&manifest(plan, "check", "", "", &[]));
+    if let Some((key, why)) = first_difference(&resolved(m), &now) {
+        bail!(InputError::new(
+            &dir.join("manifest.json").display().to_string(),
+            &key,
+            format!(
+                "{why}: the folder ran another case than {} resolves to now (a base case it inherits changed)",
+                m.sweep_file
+            )
+        ));
+    }
+    Ok(())
+}
+
 /// What the resolved case (the sweep file with every base it inherits)
 /// puts in a manifest, field by field, as JSON values.
 fn resolved(m: &Manifest) -> Vec<(&'static str, serde_json::Value)> {
@@ -512,23 +539,9 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
     }
     // Re-make the plan from the sweep file as it was run, with the step
     // the shards used (an automatic step is the same for all).
-    let ov = Overrides { samples: first.samples, seed: first.seed, dt_s: Some(first.dt_s), ..Overrides::default() };
-    let (case, spec) = parse_sweep(&first.sweep_file, &first.sweep_file_text, &ov)?;
-    let plan = Plan::new(case, spec, Shard::WHOLE)?;
-    // The sweep file's text is the shards', but a base case it inherits is
-    // read again now: every shard must have run the case as resolved now.
-    let now = resolved(&manifest(&plan, "merge", "", "", &[]));
+    let plan = plan_of_manifest(&first)?;
     for (d, m, _) in &shards {
-        if let Some((key, why)) = first_difference(&resolved(m), &now) {
-            bail!(InputError::new(
-                &d.join("manifest.json").display().to_string(),
-                &key,
-                format!(
-                    "{why}: the shard ran another case than {} resolves to now (a base case it inherits changed)",
-                    first.sweep_file
-                )
-            ));
-        }
+        check_resolved(d, m, &plan)?;
     }
     let dir = OutputDir::create(out, force)?;
     let mut rows = Vec::with_capacity(plan.total_runs());

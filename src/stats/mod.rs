@@ -2,6 +2,7 @@
 //! confidence intervals, exceedance probabilities with Clopper-Pearson
 //! intervals, and Wilks tolerance bounds.
 
+pub mod compare;
 pub mod rare;
 pub mod sensitivity;
 pub mod shapley;

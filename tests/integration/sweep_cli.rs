@@ -600,3 +600,77 @@ fn bench_flags_pass_the_checks_of_the_file() {
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("`--integrator`"), "{}", stderr(&o));
 }
+
+/// A CSV file as rows of column -> cell.
+fn csv_rows(path: &Path) -> Vec<std::collections::BTreeMap<String, String>> {
+    let mut r = csv::Reader::from_path(path).unwrap();
+    let header: Vec<String> = r.headers().unwrap().iter().map(str::to_string).collect();
+    r.records().map(|rec| header.iter().cloned().zip(rec.unwrap().iter().map(str::to_string)).collect()).collect()
+}
+
+#[test]
+fn compare_pairs_the_variants_and_agrees_with_each_folder() {
+    let dir = scratch();
+    let small = fixture("small-sweep.toml");
+    // The same draws from a start 4 K warmer: b runs hotter, variant by
+    // variant.
+    let hotter = format!(
+        "name = \"hotter\"\nbase = {small:?}\n\n[parameters]\nT_0 = 24.0\n\n[limits]\npump_outlet = 95.0\ncylinder_shell = 80.0\n"
+    );
+    std::fs::write(dir.path().join("hotter.toml"), hotter).unwrap();
+    run_ok(dir.path(), &["run", &small, "--out", "a", "-q"]);
+    run_ok(dir.path(), &["run", "hotter.toml", "--out", "b", "-q"]);
+    let out = run_ok(dir.path(), &["compare", "a", "b", "--out", "c"]);
+    assert!(out.contains("pump_outlet") && out.contains("mean b-a"), "{out}");
+    let rows = csv_rows(&dir.path().join("c/compare.csv"));
+    assert_eq!(rows.len(), 8);
+    let va = csv_rows(&dir.path().join("a/variants.csv"));
+    let vb = csv_rows(&dir.path().join("b/variants.csv"));
+    let num = |r: &std::collections::BTreeMap<String, String>, c: &str| r[c].parse::<f64>().unwrap();
+    for r in &rows {
+        let col = format!("peak_{}_c", r["node"]);
+        let d: f64 = va.iter().zip(&vb).map(|(x, y)| num(y, &col) - num(x, &col)).sum::<f64>() / va.len() as f64;
+        assert!((num(r, "mean_diff_k") - d).abs() < 1e-3, "{r:?}: mean difference {d}");
+        assert!(num(r, "mean_diff_k") > 0.0, "a warmer start gives warmer peaks: {r:?}");
+        assert!(
+            num(r, "mean_diff_ci_lo") <= num(r, "mean_diff_k") && num(r, "mean_diff_k") <= num(r, "mean_diff_ci_hi")
+        );
+    }
+    // Each side's exceedance and margin are its own folder's.
+    for (side, folder) in [("a", "a"), ("b", "b")] {
+        for e in csv_rows(&dir.path().join(folder).join("exceedance.csv")) {
+            let r = rows.iter().find(|r| r["node"] == e["node"]).unwrap();
+            let (p, want) = (num(r, &format!("p_exceed_{side}")), num(&e, "probability"));
+            assert!((p - want).abs() <= 1e-4 * want, "{r:?} {e:?}");
+            assert!((num(r, &format!("margin_{side}_k")) - num(&e, "margin_c")).abs() < 1e-3, "{r:?} {e:?}");
+        }
+    }
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("c/manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["command"], "compare");
+    assert_eq!(m["compared"], serde_json::json!(["a", "b"]));
+    for f in ["compare.png", "compare.svg"] {
+        assert!(dir.path().join("c").join(f).exists(), "{f}");
+    }
+    // A study against itself: no difference, a zero-width interval.
+    run_ok(dir.path(), &["compare", "a", "a", "--out", "same"]);
+    for r in csv_rows(&dir.path().join("same/compare.csv")) {
+        assert_eq!((num(&r, "mean_diff_k"), num(&r, "mean_diff_ci_lo")), (0.0, 0.0), "{r:?}");
+    }
+}
+
+#[test]
+fn compare_refuses_studies_on_other_draws_and_shards() {
+    let dir = scratch();
+    let small = fixture("small-sweep.toml");
+    run_ok(dir.path(), &["run", &small, "--out", "a", "-q"]);
+    run_ok(dir.path(), &["run", &small, "--out", "other", "--seed", "4", "-q"]);
+    run_ok(dir.path(), &["run", &small, "--out", "s1", "--shard", "1/2", "-q"]);
+    let o = run_in(dir.path(), &["compare", "a", "other", "--out", "c"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("not the same draws") && stderr(&o).contains("variant 0"), "{}", stderr(&o));
+    let o = run_in(dir.path(), &["compare", "a", "s1", "--out", "c"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("merge the shards first"), "{}", stderr(&o));
+    assert!(!dir.path().join("c").exists());
+}
