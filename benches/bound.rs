@@ -51,6 +51,10 @@ mod x86 {
         unsafe {
             if loads {
                 asm!(
+                    "vxorpd zmm0, zmm0, zmm0", "vxorpd zmm1, zmm1, zmm1", "vxorpd zmm2, zmm2, zmm2",
+                    "vxorpd zmm3, zmm3, zmm3", "vxorpd zmm4, zmm4, zmm4", "vxorpd zmm5, zmm5, zmm5",
+                    "vxorpd zmm6, zmm6, zmm6", "vxorpd zmm7, zmm7, zmm7", "vxorpd zmm8, zmm8, zmm8",
+                    "vxorpd zmm9, zmm9, zmm9", "vxorpd zmm10, zmm10, zmm10", "vxorpd zmm11, zmm11, zmm11",
                     "vxorpd zmm13, zmm13, zmm13",
                     "2:",
                     "vfmadd231pd zmm0, zmm13, [{p}]", "vfmadd231pd zmm1, zmm13, [{p} + 64]",
@@ -67,6 +71,10 @@ mod x86 {
                 );
             } else {
                 asm!(
+                    "vxorpd zmm0, zmm0, zmm0", "vxorpd zmm1, zmm1, zmm1", "vxorpd zmm2, zmm2, zmm2",
+                    "vxorpd zmm3, zmm3, zmm3", "vxorpd zmm4, zmm4, zmm4", "vxorpd zmm5, zmm5, zmm5",
+                    "vxorpd zmm6, zmm6, zmm6", "vxorpd zmm7, zmm7, zmm7", "vxorpd zmm8, zmm8, zmm8",
+                    "vxorpd zmm9, zmm9, zmm9", "vxorpd zmm10, zmm10, zmm10", "vxorpd zmm11, zmm11, zmm11",
                     "vxorpd zmm12, zmm12, zmm12", "vxorpd zmm13, zmm13, zmm13",
                     "2:",
                     "vfmadd231pd zmm0, zmm12, zmm13", "vfmadd231pd zmm1, zmm12, zmm13",

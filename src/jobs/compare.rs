@@ -97,8 +97,11 @@ pub fn compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<CompareRep
         .into_iter()
         .filter_map(|x| rb.get(x.index as usize).filter(|y| y.failure.is_none()).map(|y| (x, y)))
         .collect();
-    let pooled = pooled_rows(&pb, &rb).len().max(pooled_rows(&pa, &ra).len());
-    let excluded = pooled - pairs.len();
+    // Every pooled position, failed or not, less the pairs.
+    let block = pa.spec.uncertain.len() + 2;
+    let saltelli = pa.spec.method == crate::sampling::Method::Saltelli;
+    let positions = ra.iter().filter(|r| !saltelli || (r.index as usize) % block < 2).count();
+    let excluded = positions - pairs.len();
     let limit_of = |p: &Plan, k: usize| p.spec.limits.iter().find(|l| l.index == k).map(|l| l.limit_c);
     let mut nodes = Vec::new();
     for (ka, &node) in pa.model().nodes().iter().enumerate() {
@@ -121,7 +124,11 @@ pub fn compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<CompareRep
             }
             _ => (f64::NAN, (f64::NAN, f64::NAN)),
         };
-        let margin = |s: &[f64], l: Option<f64>| match (l, crate::stats::wilks_bound(s, coverage, conf)) {
+        // Each study's margin at its own coverage and confidence.
+        let margin = |s: &[f64], l: Option<f64>, p: &Plan| match (
+            l,
+            crate::stats::wilks_bound(s, p.spec.coverage, p.spec.confidence),
+        ) {
             (Some(l), Some((_, bound))) => l - bound,
             _ => f64::NAN,
         };
@@ -139,7 +146,7 @@ pub fn compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<CompareRep
             p_exceed: (share(&xa, limit.0), share(&xb, limit.1)),
             p_diff,
             p_diff_ci,
-            margin: (margin(&sa, limit.0), margin(&sb, limit.1)),
+            margin: (margin(&sa, limit.0, &pa), margin(&sb, limit.1, &pb)),
             diff_quantiles: (0..100).map(|i| q(&diffs, (i as f64 + 0.5) / 100.0)).collect(),
         });
     }

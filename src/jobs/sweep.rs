@@ -454,11 +454,11 @@ fn first_difference(
                 let (xv, yv) = (xo.get(k), yo.get(k));
                 if xv != yv {
                     let show = |v: Option<&serde_json::Value>| v.map_or("absent".to_string(), |v| v.to_string());
-                    return Some((format!("{key}.{k}"), format!("{} in the shard, {} now", show(xv), show(yv))));
+                    return Some((format!("{key}.{k}"), format!("{} in the folder, {} now", show(xv), show(yv))));
                 }
             }
         }
-        return Some((key.to_string(), format!("{x} in the shard, {y} now")));
+        return Some((key.to_string(), format!("{x} in the folder, {y} now")));
     }
     None
 }

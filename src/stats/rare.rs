@@ -155,6 +155,9 @@ impl Status {
             Status::Unreached { at } => {
                 format!("unreached: the peak stops rising at {at:.4} C (the inputs' support ends or nothing depends on them)")
             }
+            Status::MaxLevels { reached } if reached.is_infinite() => {
+                format!("unreached after {} levels: the top of the last level ran away thermally", s.max_levels)
+            }
             Status::MaxLevels { reached } => {
                 format!("unreached after {} levels: the peak reached {reached:.4} C", s.max_levels)
             }

@@ -209,9 +209,11 @@ impl TimeAccumulator {
         let mut total = vec![f64::NAN; tk * d];
         let mut first_ci = vec![nan2; tk * d];
         let mut total_ci = vec![nan2; tk * d];
-        let g = self.groups.len();
-        // Every group needs two blocks for its leave-one-out estimate.
-        let jackknife = g >= 4 && self.groups.iter().all(|s| self.all.blocks - s.blocks >= 2);
+        // The groups that hold blocks (fewer blocks than groups leave some
+        // empty); every leave-one-out estimate needs two blocks.
+        let used: Vec<&Sums> = self.groups.iter().filter(|s| s.blocks > 0).collect();
+        let g = used.len();
+        let jackknife = g >= 4 && used.iter().all(|s| self.all.blocks - s.blocks >= 2);
         let t = if jackknife {
             StudentsT::new(0.0, 1.0, (g - 1) as f64).map_or(f64::NAN, |t| t.inverse_cdf(0.5 + 0.5 * confidence))
         } else {
@@ -225,7 +227,7 @@ impl TimeAccumulator {
                 if !(jackknife && f.is_finite()) {
                     continue;
                 }
-                let loo: Vec<(f64, f64)> = self.groups.iter().map(|s| self.all.indices(Some(s), i, j, d)).collect();
+                let loo: Vec<(f64, f64)> = used.iter().map(|s| self.all.indices(Some(s), i, j, d)).collect();
                 let se = |pick: fn(&(f64, f64)) -> f64| {
                     let mean = loo.iter().map(pick).sum::<f64>() / g as f64;
                     ((g - 1) as f64 / g as f64 * loo.iter().map(|v| (pick(v) - mean).powi(2)).sum::<f64>()).sqrt()
@@ -401,14 +403,24 @@ mod tests {
                 let fab: Vec<Vec<f64>> = (0..d).map(|j| case.column(n, 2 + j, s)).collect();
                 let boot = sobol_indices(&case.column(n, 0, s), &case.column(n, 1, s), &fab, 2000, 0.95, 7);
                 for j in 0..d {
-                    let (lo, hi) = ti.intervals(s, 0, j)[1];
+                    let [(flo, fhi), (lo, hi), _, _] = ti.intervals(s, 0, j);
                     let ratio = (hi - lo) / (boot.total_ci[j].1 - boot.total_ci[j].0);
                     assert!((0.5..2.0).contains(&ratio), "input {j}: jackknife / bootstrap width {ratio}");
+                    let ratio = (fhi - flo) / (boot.first_ci[j].1 - boot.first_ci[j].0);
+                    assert!((0.5..2.0).contains(&ratio), "input {j}: first-order width ratio {ratio}");
                 }
             }
         }
         // 400 intervals at 95 %: at least 88 % of them hold the exact value.
         assert!(covered * 100 >= 88 * total, "{covered} of {total} covered");
+        // Fewer blocks than groups: only the groups that hold blocks count.
+        let case = Analytic::new(6, 1);
+        let ti = case.accumulate(6).finish(0.95);
+        assert_eq!(ti.groups, 6);
+        assert!(ti.intervals(4, 0, 0)[0].0.is_finite());
+        let ti = case.accumulate(3).finish(0.95);
+        assert_eq!(ti.groups, 0, "3 groups are too few");
+        assert!(ti.intervals(4, 0, 0)[0].0.is_nan() && ti.get(4, 0, 0).0.is_finite());
     }
 
     #[test]
@@ -426,6 +438,16 @@ mod tests {
         assert!(ti.get(0, 0, 0).2 > 0.99 && ti.get(0, 0, 1).2.abs() < 0.1);
         assert!(ti.get(2, 0, 1).2 > 0.99 && ti.get(2, 0, 0).2.abs() < 0.1);
         assert!(ti.get(1, 0, 0).3 > 0.9 && ti.get(1, 0, 1).3 > 0.9);
+        // Fisher's z: atanh(r) +/- 1.96 sqrt(1.06/(n - 3)) for Spearman,
+        // sqrt(1/(n - 3 - (d - 1))) for the partial correlation.
+        let z = 1.959963984540054;
+        let (_, _, r, pr) = ti.get(1, 0, 1);
+        let [_, _, sp_ci, pr_ci] = ti.intervals(1, 0, 1);
+        let fisher = |r: f64, var: f64| ((r.atanh() - z * var.sqrt()).tanh(), (r.atanh() + z * var.sqrt()).tanh());
+        let (want_sp, want_pr) = (fisher(r, 1.06 / 1997.0), fisher(pr, 1.0 / 1996.0));
+        assert!((sp_ci.0 - want_sp.0).abs() < 1e-12 && (sp_ci.1 - want_sp.1).abs() < 1e-12, "{sp_ci:?}");
+        assert!((pr_ci.0 - want_pr.0).abs() < 1e-12 && (pr_ci.1 - want_pr.1).abs() < 1e-12, "{pr_ci:?}");
+        assert!(sp_ci.0 < r && r < sp_ci.1);
         assert!(ti.first.iter().all(|v| v.is_nan()), "no Sobol indices without a Saltelli design");
     }
 }

@@ -280,6 +280,11 @@ fn time_resolved_indices_are_the_same_from_shards_and_show_the_convergence_issue
     }
     run_ok(dir.path(), &["merge", "s1", "s2", "--out", "m"]);
     assert_eq!(std::fs::read_to_string(dir.path().join("m/sensitivity_time.csv")).unwrap(), whole);
+    // A Saltelli design's comparison pairs its A and B runs only.
+    run_ok(dir.path(), &["compare", "w", "m", "--out", "c"]);
+    let c = std::fs::read_to_string(dir.path().join("c/compare.csv")).unwrap();
+    let pairs: usize = c.lines().nth(1).unwrap().split(',').nth(1).unwrap().parse().unwrap();
+    assert_eq!(pairs, 2 * 64);
 }
 
 #[test]
@@ -307,6 +312,13 @@ fn unstable_variants_are_marked_and_excluded() {
     let summary = std::fs::read_to_string(dir.path().join("u/summary.csv")).unwrap();
     let n: usize = summary.lines().nth(1).unwrap().split(',').nth(1).unwrap().parse().unwrap();
     assert_eq!(n, 67 - failed);
+    // compare pairs only the variants that succeeded in both, and says how
+    // many it left out.
+    let out = run_ok(dir.path(), &["compare", "u", "u", "--out", "c"]);
+    assert!(out.contains(&format!("{failed} pairs left out")), "{out}");
+    let c = std::fs::read_to_string(dir.path().join("c/compare.csv")).unwrap();
+    let pairs: usize = c.lines().nth(1).unwrap().split(',').nth(1).unwrap().parse().unwrap();
+    assert_eq!(pairs, 67 - failed);
 }
 
 /// `run` with a sweep file edited by `f`: exit 2, a line naming `needle`,
@@ -673,4 +685,23 @@ fn compare_refuses_studies_on_other_draws_and_shards() {
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("merge the shards first"), "{}", stderr(&o));
     assert!(!dir.path().join("c").exists());
+}
+
+#[test]
+fn merge_and_compare_read_back_an_odd_nominal_exactly() {
+    // A relative input on a nominal whose bounds have 17 significant
+    // digits: the manifests must read them back to the bit, or merge and
+    // compare would see a changed case where there is none.
+    let dir = scratch();
+    let small = fixture("small-sweep.toml");
+    let odd = format!(
+        "name = \"odd\"\nbase = {small:?}\ncorrelation = []\n\n[parameters]\nk_fwp = 1234.567\nk_fwc = 987.6543\n\n[uncertain]\n\
+         k_fwp = {{ dist = \"relative\", pm = 0.2 }}\nk_fwc = {{ dist = \"relative\", pm = 0.13 }}\n"
+    );
+    std::fs::write(dir.path().join("odd.toml"), odd).unwrap();
+    for k in ["1/2", "2/2"] {
+        run_ok(dir.path(), &["run", "odd.toml", "--shard", k, "--out", &format!("s{}", &k[..1]), "-q"]);
+    }
+    run_ok(dir.path(), &["merge", "s1", "s2", "--out", "m"]);
+    run_ok(dir.path(), &["compare", "m", "m", "--out", "c"]);
 }
