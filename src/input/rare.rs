@@ -11,6 +11,7 @@
 //! budget = 100000                    # most model runs per method and limit
 //! mc_samples = 100000                # plain Monte Carlo's count (default: the budget)
 //! max_levels = 20                    # most subset levels
+//! repeats = 1                        # independent subset runs; their spread gives the cov (2..=100)
 //! seed = 1                           # default: sweep.seed
 //! ```
 //!
@@ -23,7 +24,8 @@ use crate::input::{closest, InputError, Section};
 use crate::model::ModelKind;
 
 /// Keys of `[rare]`.
-const RARE_KEYS: &[&str] = &["method", "limits", "p0", "samples", "budget", "mc_samples", "max_levels", "seed"];
+const RARE_KEYS: &[&str] =
+    &["method", "limits", "p0", "samples", "budget", "mc_samples", "max_levels", "repeats", "seed"];
 
 /// The estimators, as `rare_events.csv` names them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
@@ -64,6 +66,8 @@ pub struct RareSpec {
     pub budget: u64,
     pub mc_samples: u64,
     pub max_levels: usize,
+    /// Independent subset simulations (their spread gives the interval).
+    pub repeats: usize,
     pub seed: u64,
 }
 
@@ -134,6 +138,20 @@ impl RareSpec {
         if !(1..=60).contains(&max_levels) {
             return Err(r.err("max_levels", format!("{max_levels}: must be in 1..=60")));
         }
+        let repeats = r.u64_opt("repeats")?.unwrap_or(1);
+        if !(1..=100).contains(&repeats) {
+            return Err(r.err("repeats", format!("{repeats}: must be in 1..=100")));
+        }
+        if budget / repeats < samples {
+            return Err(r.err(
+                "repeats",
+                format!(
+                    "{repeats}: each repeat gets rare.budget / repeats = {} runs, below one level's population \
+                     ({samples}); raise rare.budget or lower repeats",
+                    budget / repeats
+                ),
+            ));
+        }
         let seed = r.u64_opt("seed")?.unwrap_or(sweep_seed);
 
         let chosen = match r.str_array_opt("limits")? {
@@ -169,6 +187,7 @@ impl RareSpec {
             budget,
             mc_samples,
             max_levels: max_levels as usize,
+            repeats: repeats as usize,
             seed,
         }))
     }

@@ -10,7 +10,7 @@ use crate::io::plot::{render, Figure, HLine, Item, Panel, Series};
 use crate::io::report::{html_escape, html_table};
 use crate::io::tables::{num, Table};
 use crate::sampling::Uncertain;
-use crate::stats::rare::{LimitResult, Settings};
+use crate::stats::rare::{LimitResult, Settings, Status};
 use std::fmt::Write as _;
 
 /// A probability in scientific notation, empty when not finite.
@@ -29,7 +29,11 @@ fn owned(v: &[&str]) -> Vec<String> {
 /// How estimate `i` of `l` ended, with the count of its runs that ran away
 /// where there are any: the `status` column and the terminal table.
 pub fn status_text(l: &LimitResult, i: usize, s: &Settings) -> String {
-    let mut status = l.estimates[i].status.describe(s);
+    let e = &l.estimates[i];
+    let mut status = e.status.describe(s);
+    if e.method == crate::input::rare::RareMethod::Subset && s.repeats > 1 && e.status == Status::Ok {
+        let _ = write!(status, "; {} independent runs, the cov from their spread", s.repeats);
+    }
     if let Some(&k) = l.runaways.get(i).filter(|&&k| k > 0) {
         let _ = write!(
             status,
@@ -287,6 +291,7 @@ mod tests {
             budget: 100000,
             max_levels: 20,
             mc_batch: 1,
+            repeats: 1,
         }
     }
 

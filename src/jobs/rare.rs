@@ -184,6 +184,7 @@ pub fn settings(plan: &Plan, r: &RareSpec, limit: &Limit) -> Settings {
         budget: r.budget,
         max_levels: r.max_levels,
         mc_batch: MC_BATCH,
+        repeats: r.repeats,
     }
 }
 
@@ -207,7 +208,7 @@ pub fn study_limit(
         let mut eval = |pts: &[Point]| ev.eval(pts);
         match m {
             RareMethod::Subset => {
-                let res = rare::subset(&s, &mut eval)?;
+                let res = rare::subset_repeated(&s, &mut eval)?;
                 levels = res.levels;
                 estimates.push(res.estimate);
             }

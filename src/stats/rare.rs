@@ -54,6 +54,9 @@ pub struct Settings {
     pub max_levels: usize,
     /// Points per call of plain Monte Carlo (bounds its memory).
     pub mc_batch: usize,
+    /// Independent subset simulations whose spread gives the estimate's
+    /// coefficient of variation (1: Au and Beck's from one run).
+    pub repeats: usize,
 }
 
 impl Settings {
@@ -525,6 +528,57 @@ where
     unreachable!("the level loop returns")
 }
 
+/// `repeats` independent subset simulations (the first with `s.seed`, so
+/// one repeat is [`subset`]), each with `budget / repeats` runs: `P` their
+/// mean, its coefficient of variation from their spread, `sd / (P
+/// sqrt(R))`, and the lognormal interval with Student's t for `R - 1`
+/// degrees of freedom. This needs no model of the correlation between the
+/// levels, which Au and Beck's coefficient leaves out (it is low at many
+/// levels). The levels reported are the first run's; `runs` counts every
+/// run's. Where a run ends without an estimate, its result (with every
+/// run's count) says why.
+pub fn subset_repeated<F, E>(s: &Settings, eval: &mut F) -> Result<SubsetResult, E>
+where
+    F: FnMut(&[Point]) -> Result<Vec<f64>, E>,
+{
+    let r = s.repeats.max(1);
+    if r == 1 {
+        return subset(s, eval);
+    }
+    let mut each = s.clone();
+    each.budget = s.budget / r as u64;
+    let mut first: Option<SubsetResult> = None;
+    let mut probs = Vec::with_capacity(r);
+    let mut runs = 0;
+    for k in 0..r {
+        each.seed = s.seed.wrapping_add((k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let res = subset(&each, eval)?;
+        runs += res.estimate.runs;
+        let ok = res.estimate.status == Status::Ok;
+        probs.push(res.estimate.probability);
+        if first.is_none() {
+            first = Some(res.clone());
+        }
+        if !ok {
+            let mut out = res;
+            out.estimate.runs = runs;
+            return Ok(out);
+        }
+    }
+    let mut out = first.expect("at least two repeats");
+    let (p, sd) = crate::stats::mean_std(&probs);
+    let cov = if p > 0.0 { sd / p / (r as f64).sqrt() } else { 0.0 };
+    let t = statrs::distribution::StudentsT::new(0.0, 1.0, (r - 1) as f64)
+        .map_or(f64::NAN, |d| d.inverse_cdf(0.5 + 0.5 * s.confidence));
+    let spread = (1.0 + cov * cov).ln().sqrt();
+    out.estimate.probability = p;
+    out.estimate.cov = cov;
+    out.estimate.ci = (p * (-t * spread).exp(), p * (t * spread).exp());
+    out.estimate.beta = beta_of(p);
+    out.estimate.runs = runs;
+    Ok(out)
+}
+
 /// Plain Monte Carlo: `k` of `N` above the limit, `P = k / N`, the
 /// Clopper-Pearson interval, `cov = sqrt((1 - P) / (N P))`. Evaluated in
 /// calls of `mc_batch` points.
@@ -751,6 +805,7 @@ mod tests {
             budget: 1_000_000,
             max_levels: 20,
             mc_batch: 50_000,
+            repeats: 1,
         }
     }
 
@@ -839,6 +894,31 @@ mod tests {
             eprintln!("beta {beta}: IS mean {mi:.4e}, reported cov {ri:.4}, scatter {:.4}", sdi / mi);
             assert!(ri / (sdi / mi) > 0.7 && ri / (sdi / mi) < 1.4, "IS: reported {ri:.4}, scatter {:.4}", sdi / mi);
         }
+    }
+
+    /// Repeats: the spread of independent runs covers where Au and Beck's
+    /// coefficient (83 of 100 at beta 6 above) does not.
+    #[test]
+    fn repeated_subset_intervals_cover_at_many_levels() {
+        let (beta, seeds) = (6.0, 40u64);
+        let truth = exact(beta);
+        let mut covered = 0;
+        for seed in 0..seeds {
+            let mut s = settings(beta, 500 + seed);
+            s.samples = 1000;
+            s.repeats = 10;
+            let r = subset_repeated(&s, &mut linear(4)).unwrap();
+            assert_eq!(r.estimate.status, Status::Ok);
+            assert!(r.estimate.runs > 10 * 1000 * 8, "{} runs", r.estimate.runs);
+            covered += usize::from(r.estimate.ci.0 <= truth && truth <= r.estimate.ci.1);
+        }
+        eprintln!("beta {beta}: repeated subset covered {covered}/{seeds}");
+        assert!(covered * 100 >= 88 * seeds as usize, "covered {covered} of {seeds}");
+        // One repeat is plain subset simulation, bit for bit.
+        let s = settings(4.0, 3);
+        let a = subset(&s, &mut linear(4)).unwrap();
+        let b = subset_repeated(&s, &mut linear(4)).unwrap();
+        assert_eq!(format!("{:?}", a.estimate), format!("{:?}", b.estimate));
     }
 
     #[test]

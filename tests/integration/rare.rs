@@ -65,6 +65,8 @@ fn issue_12_bad_rare_input_exits_2_naming_the_key_and_writes_nothing() {
         ("method = \"subsett\"", "pump_outlet = 160.0", "`rare.method`", "did you mean \"subset\""),
         ("mc_samples = 10\nbudget = 5", "pump_outlet = 160.0", "`rare.budget`", "population"),
         ("levels = 3", "pump_outlet = 160.0", "`rare.levels`", "unknown key"),
+        ("repeats = 0", "pump_outlet = 160.0", "`rare.repeats`", "1..=100"),
+        ("samples = 1000\nbudget = 5000\nrepeats = 10", "pump_outlet = 160.0", "`rare.repeats`", "budget / repeats"),
     ];
     for (i, (rare, limits, key, needle)) in cases.iter().enumerate() {
         let file = sweep(dir.path(), &format!("bad{i}"), "", limits, rare);
