@@ -3,8 +3,10 @@
 //! differences of each node's peak).
 
 use crate::io::plot::{render, Figure, HLine, Item, Panel, Series};
+use crate::io::report::{html_escape, html_table};
 use crate::io::tables::{num, Table};
 use crate::stats::compare::Comparison;
+use std::fmt::Write as _;
 
 /// `compare.csv`: per node, the pairs, each study's mean, median and 99th
 /// percentile of the peak, the paired mean difference `b - a` with its
@@ -95,4 +97,37 @@ pub fn figure(c: &Comparison) -> Result<Figure, String> {
         hlines: vec![HLine { label: "median".into(), y: 0.5 }],
     };
     render("compare", &[Item::Lines(&panel)], 1, 760, 480)
+}
+
+/// `report.html`: the two folders, the table and the figure on one page.
+pub fn report_html(c: &Comparison, table: &Table, fig: &Figure) -> String {
+    let mut h = String::new();
+    let _ = write!(
+        h,
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>eha-sweep compare</title>\n<style>\
+body{{font-family:sans-serif;max-width:1300px;margin:2em auto;color:#222}}table{{border-collapse:collapse;font-size:12px;margin:1em 0}}\
+td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}}th{{background:#eee}}svg{{max-width:100%;height:auto}}\
+</style></head><body>\n<h1>Paired comparison</h1>\n<table><tr><th>a (baseline)</th><td>{}</td></tr>\
+<tr><th>b (change)</th><td>{}</td></tr><tr><th>pairs left out (a variant failed in one study)</th><td>{}</td></tr>\
+<tr><th>confidence</th><td>{}</td></tr></table>\n",
+        html_escape(&c.a),
+        html_escape(&c.b),
+        c.excluded,
+        c.confidence
+    );
+    let _ = writeln!(
+        h,
+        "<h2>Per node (compare.csv)</h2>\n<p>{}</p>",
+        html_escape(
+            "Every figure over the pairs: variant i of b has the same inputs as variant i of a. mean_diff_k is the \
+mean of the paired differences of the peak (b - a) with Student's t interval; p_exceed_diff is P_b - P_a with Newcombe's \
+interval for paired proportions (1998, method 10); the margins are each study's 95/95 (Wilks) margins to its own limit."
+        )
+    );
+    h.push_str(&html_table(table, 40));
+    h.push_str("<h2>Paired differences of the peaks</h2>\n");
+    let body = fig.svg.find("<svg").map(|i| &fig.svg[i..]).unwrap_or(&fig.svg);
+    h.push_str(body);
+    h.push_str("\n</body></html>\n");
+    h
 }

@@ -221,7 +221,8 @@ td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}}th{{background:#e
             "Exceedance probabilities",
             "rare_events.csv",
             "Subset simulation: Au and Beck (2001) with conditional-sampling chains; its coefficient of variation \
-includes the correlation along the chains but not between levels (a lower bound), its interval is lognormal. \
+includes the correlation along the chains but not between levels (a lower bound), its interval is lognormal; \
+with rare.repeats above 1 the coefficient is the spread of that many independent runs instead. \
 Importance sampling around FORM's design point (its runs include FORM's). FORM: Phi(-beta), no sampling error. \
 Plain Monte Carlo: Clopper-Pearson.",
         ),

@@ -19,7 +19,7 @@ use anyhow::{bail, Result};
 use std::path::{Path, PathBuf};
 
 /// The files of a comparison folder.
-pub const COMPARE_FILES: &[&str] = &["compare.csv", "compare.png", "compare.svg", "manifest.json"];
+pub const COMPARE_FILES: &[&str] = &["compare.csv", "compare.png", "compare.svg", "report.html", "manifest.json"];
 
 /// What a finished comparison wrote.
 pub struct CompareReport {
@@ -162,10 +162,12 @@ pub fn compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<CompareRep
         excluded,
         nodes,
     };
-    dir.write("compare.csv", compare_io::table(&cmp).to_csv())?;
+    let table = compare_io::table(&cmp);
+    dir.write("compare.csv", table.to_csv())?;
     let fig = compare_io::figure(&cmp).map_err(anyhow::Error::msg)?;
     dir.write("compare.png", &fig.png)?;
     dir.write("compare.svg", &fig.svg)?;
+    dir.write("report.html", compare_io::report_html(&cmp, &table, &fig))?;
     let mut m = Manifest::base(&pb.case, "compare", &mb.backend, pb.dt, pb.steps());
     m.adapter = mb.adapter.clone();
     m.compared = Some(vec![a.display().to_string(), b.display().to_string()]);

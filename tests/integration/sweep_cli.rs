@@ -661,9 +661,11 @@ fn compare_pairs_the_variants_and_agrees_with_each_folder() {
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("c/manifest.json")).unwrap()).unwrap();
     assert_eq!(m["command"], "compare");
     assert_eq!(m["compared"], serde_json::json!(["a", "b"]));
-    for f in ["compare.png", "compare.svg"] {
+    for f in ["compare.png", "compare.svg", "report.html"] {
         assert!(dir.path().join("c").join(f).exists(), "{f}");
     }
+    let html = std::fs::read_to_string(dir.path().join("c/report.html")).unwrap();
+    assert!(html.contains("Paired comparison") && html.contains("pump_outlet") && html.contains("<svg"));
     // A study against itself: no difference, a zero-width interval.
     run_ok(dir.path(), &["compare", "a", "a", "--out", "same"]);
     for r in csv_rows(&dir.path().join("same/compare.csv")) {
