@@ -17,7 +17,7 @@ log "machine"
 log "adapters"
 $bin adapters 2>&1 | tee "$out/adapters.txt" | tee -a "$out/summary.txt"
 status=0
-for s in sweeps/paper-fig6.toml sweeps/certification-hot-day.toml sweeps/sensitivity.toml sweeps/conventional-pump.toml sweeps/bench-peers.toml; do
+for s in sweeps/paper-fig6.toml sweeps/certification-hot-day.toml sweeps/sensitivity.toml sweeps/conventional-pump.toml sweeps/bench-peers.toml sweeps/fluid-comparison.toml; do
     n=2000
     [ "$s" = sweeps/paper-fig6.toml ] && n=64
     log "verify $s --samples $n"
@@ -31,6 +31,9 @@ for n in 100000 1000000; do
     log "bench gpu $n variants"
     timeout 120 $bin bench sweeps/bench-peers.toml --backend gpu --variants "$n" --baseline 0 2>&1 | tail -1 | tee -a "$out/summary.txt"
 done
+log "bench gpu: the main job's whole pipeline, and the oil law's mission"
+timeout 120 $bin bench sweeps/certification-hot-day.toml --backend gpu --pipeline --baseline 0 2>&1 | tail -1 | tee -a "$out/summary.txt"
+timeout 120 $bin bench sweeps/fluid-comparison.toml --backend gpu --variants 10000 --baseline 0 2>&1 | tail -1 | tee -a "$out/summary.txt"
 log "bench cpu 100000 variants (same machine, for the ratio)"
 timeout 120 $bin bench sweeps/bench-peers.toml --backend cpu --variants 100000 2>&1 | tail -2 | tee -a "$out/summary.txt"
 log "done in $(( $(date +%s) - start )) s"
