@@ -64,7 +64,7 @@ pub struct Bars {
     pub vline: Option<(f64, String)>,
 }
 
-const COLORS: [RGBColor; 8] = [
+const COLORS: [RGBColor; 10] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
     RGBColor(44, 160, 44),
@@ -73,6 +73,8 @@ const COLORS: [RGBColor; 8] = [
     RGBColor(140, 86, 75),
     RGBColor(227, 119, 194),
     RGBColor(23, 190, 207),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
 ];
 
 /// The colour of series `i`.
@@ -104,7 +106,9 @@ fn bounds(panel: &Panel) -> (f64, f64, f64, f64) {
     if !x0.is_finite() {
         return (0.0, 1.0, 0.0, 1.0);
     }
-    let pad = ((y1 - y0) * 0.06).max(1.0);
+    // 6 % of the span on either side (a flat series: of its value, or 0.5):
+    // a fixed minimum would dwarf an index or a share in [0, 1].
+    let pad = if y1 > y0 { (y1 - y0) * 0.06 } else { (y0.abs() * 0.06).max(0.5) };
     (x0, if x1 > x0 { x1 } else { x0 + 1.0 }, y0 - pad, y1 + pad)
 }
 
