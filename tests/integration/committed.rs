@@ -41,6 +41,31 @@ fn regenerate_hint(sweep: &str, folder: &str) -> String {
     format!("{folder} is stale: rerun `eha-sweep run {sweep} --out {folder} --force --backend cpu` and commit it, saying why the numbers moved")
 }
 
+/// The folder `out` just made holds the files of `committed`, each the
+/// same but for what measures the machine.
+fn same_folder(committed: &Path, out: &Path, hint: &str) {
+    let mut names: Vec<String> =
+        std::fs::read_dir(committed).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    names.sort();
+    let mut made: Vec<String> =
+        std::fs::read_dir(out).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    made.sort();
+    assert_eq!(names, made, "{hint}");
+    for f in &names {
+        match f.as_str() {
+            "manifest.json" => {
+                assert_eq!(manifest_without_timing(committed), manifest_without_timing(out), "{f}: {hint}")
+            }
+            "report.html" => {
+                assert!(report_without_timing(committed) == report_without_timing(out), "{f}: {hint}")
+            }
+            _ => {
+                assert!(std::fs::read(committed.join(f)).unwrap() == std::fs::read(out.join(f)).unwrap(), "{f}: {hint}")
+            }
+        }
+    }
+}
+
 #[test]
 fn committed_sweep_results_are_current() {
     let dir = scratch();
@@ -48,35 +73,19 @@ fn committed_sweep_results_are_current() {
         let out = dir.path().join(folder.replace('/', "_"));
         let o = run_in(&root(), &["run", sweep, "--out", out.to_str().unwrap(), "--backend", "cpu", "-q"]);
         assert!(o.status.success(), "{sweep}: {}", stderr(&o));
-        let committed = root().join(folder);
-        let mut names: Vec<String> = std::fs::read_dir(&committed)
-            .unwrap()
-            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-            .collect();
-        names.sort();
-        let mut made: Vec<String> =
-            std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
-        made.sort();
-        assert_eq!(names, made, "{}", regenerate_hint(sweep, folder));
-        for f in &names {
-            match f.as_str() {
-                "manifest.json" => assert_eq!(
-                    manifest_without_timing(&committed),
-                    manifest_without_timing(&out),
-                    "{f}: {}",
-                    regenerate_hint(sweep, folder)
-                ),
-                "report.html" => assert!(
-                    report_without_timing(&committed) == report_without_timing(&out),
-                    "{f}: {}",
-                    regenerate_hint(sweep, folder)
-                ),
-                _ => assert!(
-                    std::fs::read(committed.join(f)).unwrap() == std::fs::read(out.join(f)).unwrap(),
-                    "{f}: {}",
-                    regenerate_hint(sweep, folder)
-                ),
-            }
-        }
+        same_folder(&root().join(folder), &out, &regenerate_hint(sweep, folder));
     }
+}
+
+/// The committed paired comparison of the oil law against constant oil
+/// (the README's table) is what `compare` makes of the committed folders.
+#[test]
+fn committed_comparison_is_current() {
+    let dir = scratch();
+    let (a, b, folder) = ("results/certification-hot-day", "results/fluid-comparison", "results/oil-law-vs-constant");
+    let out = dir.path().join("cmp");
+    let o = run_in(&root(), &["compare", a, b, "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let hint = format!("{folder} is stale: rerun `eha-sweep compare {a} {b} --out {folder} --force` and commit it");
+    same_folder(&root().join(folder), &out, &hint);
 }
