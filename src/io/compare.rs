@@ -3,7 +3,7 @@
 //! differences of each node's peak).
 
 use crate::io::plot::{render, Figure, HLine, Item, Panel, Series};
-use crate::io::report::{html_escape, html_table};
+use crate::io::report::{html_escape, html_table, inline_svg, page_start, run_rows};
 use crate::io::tables::{num, Table};
 use crate::stats::compare::Comparison;
 use std::fmt::Write as _;
@@ -101,20 +101,18 @@ pub fn figure(c: &Comparison) -> Result<Figure, String> {
 
 /// `report.html`: the two folders, the table and the figure on one page.
 pub fn report_html(c: &Comparison, table: &Table, fig: &Figure) -> String {
-    let mut h = String::new();
-    let _ = write!(
-        h,
-        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>eha-sweep compare</title>\n<style>\
-body{{font-family:sans-serif;max-width:1300px;margin:2em auto;color:#222}}table{{border-collapse:collapse;font-size:12px;margin:1em 0}}\
-td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}}th{{background:#eee}}svg{{max-width:100%;height:auto}}\
-</style></head><body>\n<h1>Paired comparison</h1>\n<table><tr><th>a (baseline)</th><td>{}</td></tr>\
-<tr><th>b (change)</th><td>{}</td></tr><tr><th>pairs left out (a variant failed in one study)</th><td>{}</td></tr>\
-<tr><th>confidence</th><td>{}</td></tr></table>\n",
-        html_escape(&c.a),
-        html_escape(&c.b),
-        c.excluded,
-        c.confidence
+    let mut h = page_start("eha-sweep compare", "Paired comparison", None);
+    h.push_str("<table>");
+    run_rows(
+        &mut h,
+        &[
+            ("a (baseline)".to_string(), c.a.clone()),
+            ("b (change)".to_string(), c.b.clone()),
+            ("pairs left out (a variant failed in one study)".to_string(), c.excluded.to_string()),
+            ("confidence".to_string(), c.confidence.to_string()),
+        ],
     );
+    h.push_str("</table>\n");
     let _ = writeln!(
         h,
         "<h2>Per node (compare.csv)</h2>\n<p>{}</p>",
@@ -126,8 +124,7 @@ interval for paired proportions (1998, method 10); the margins are each study's 
     );
     h.push_str(&html_table(table, 40));
     h.push_str("<h2>Paired differences of the peaks</h2>\n");
-    let body = fig.svg.find("<svg").map(|i| &fig.svg[i..]).unwrap_or(&fig.svg);
-    h.push_str(body);
+    h.push_str(inline_svg(&fig.svg));
     h.push_str("\n</body></html>\n");
     h
 }

@@ -7,7 +7,7 @@
 use crate::engine::plan::Plan;
 use crate::input::sweep::Limit;
 use crate::io::plot::{render, Figure, HLine, Item, Panel, Series};
-use crate::io::report::{html_escape, html_table};
+use crate::io::report::{html_escape, html_table, inline_svg, page_start, run_rows, uncertain_section};
 use crate::io::tables::{num, Table};
 use crate::sampling::Uncertain;
 use crate::stats::rare::{LimitResult, Settings, Status};
@@ -197,25 +197,16 @@ pub fn levels_figure(results: &[LimitResult]) -> Result<Figure, String> {
 /// `report.html` of a rare-event study: the run, the inputs, the tables
 /// and the figure, on one page.
 pub fn report_html(plan: &Plan, tables: &[(&str, &Table)], fig: &Figure, run_info: &[(String, String)]) -> String {
-    let mut h = String::new();
-    let _ = write!(
-        h,
-        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>eha-sweep: {name}</title>\n<style>\
-body{{font-family:sans-serif;max-width:1300px;margin:2em auto;color:#222}}table{{border-collapse:collapse;font-size:12px;margin:1em 0}}\
-td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}}th{{background:#eee}}svg{{max-width:100%;height:auto}}\
-.fig{{margin:1em 0}}</style></head><body>\n<h1>Rare-event exceedance: {name}</h1>\n<p>{desc}</p>\n",
-        name = html_escape(&plan.case.name),
-        desc = html_escape(&plan.case.description)
+    let name = &plan.case.name;
+    let mut h = page_start(
+        &format!("eha-sweep: {name}"),
+        &format!("Rare-event exceedance: {name}"),
+        Some(&plan.case.description),
     );
     h.push_str("<h2>Run</h2>\n<table>\n");
-    for (k, v) in run_info {
-        let _ = writeln!(h, "<tr><th>{}</th><td>{}</td></tr>", html_escape(k), html_escape(v));
-    }
-    h.push_str("</table>\n<h2>Uncertain parameters</h2>\n<table><tr><th>parameter</th><th>distribution</th></tr>\n");
-    for u in &plan.spec.uncertain {
-        let _ = writeln!(h, "<tr><td>{}</td><td>{}</td></tr>", u.key, html_escape(&u.dist.to_toml()));
-    }
+    run_rows(&mut h, run_info);
     h.push_str("</table>\n");
+    h.push_str(&uncertain_section(plan));
     for (title, name, note) in [
         (
             "Exceedance probabilities",
@@ -239,8 +230,7 @@ Plain Monte Carlo: Clopper-Pearson.",
         }
     }
     let _ = writeln!(h, "<h2>Subset levels and estimates</h2>\n<div class=\"fig\">");
-    let body = fig.svg.find("<svg").map(|i| &fig.svg[i..]).unwrap_or(&fig.svg);
-    h.push_str(body);
+    h.push_str(inline_svg(&fig.svg));
     h.push_str("</div>\n</body></html>\n");
     h
 }

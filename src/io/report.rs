@@ -29,6 +29,47 @@ pub(crate) fn html_escape(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
+/// The head of every report page (one style), its `<h1>` and, if given, a
+/// paragraph under it.
+pub(crate) fn page_start(title: &str, heading: &str, desc: Option<&str>) -> String {
+    let mut h = format!(
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{}</title>\n<style>\
+body{{font-family:sans-serif;max-width:1300px;margin:2em auto;color:#222}}table{{border-collapse:collapse;font-size:12px;margin:1em 0}}\
+td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}}th{{background:#eee}}svg{{max-width:100%;height:auto}}\
+.fig{{margin:1em 0}}</style></head><body>\n<h1>{}</h1>\n",
+        html_escape(title),
+        html_escape(heading)
+    );
+    if let Some(d) = desc {
+        let _ = writeln!(h, "<p>{}</p>", html_escape(d));
+    }
+    h
+}
+
+/// The rows of a "Run" table: a header cell and a value per entry.
+pub(crate) fn run_rows(h: &mut String, run_info: &[(String, String)]) {
+    for (k, v) in run_info {
+        let _ = writeln!(h, "<tr><th>{}</th><td>{}</td></tr>", html_escape(k), html_escape(v));
+    }
+}
+
+/// The "Uncertain parameters" section: each input's distribution in the
+/// sweep file's syntax.
+pub(crate) fn uncertain_section(plan: &Plan) -> String {
+    let mut h =
+        String::from("<h2>Uncertain parameters</h2>\n<table><tr><th>parameter</th><th>distribution</th></tr>\n");
+    for u in &plan.spec.uncertain {
+        let _ = writeln!(h, "<tr><td>{}</td><td>{}</td></tr>", u.key, html_escape(&u.dist.to_toml()));
+    }
+    h.push_str("</table>\n");
+    h
+}
+
+/// A figure's SVG without its XML prologue, to inline in a page.
+pub(crate) fn inline_svg(svg: &str) -> &str {
+    svg.find("<svg").map_or(svg, |i| &svg[i..])
+}
+
 /// `report.html`: the tables and figures on one self-contained page.
 pub fn report_html(
     plan: &Plan,
@@ -37,26 +78,13 @@ pub fn report_html(
     figures: &[Figure],
     run_info: &[(String, String)],
 ) -> String {
-    let mut h = String::new();
-    let _ = write!(
-        h,
-        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>eha-sweep: {name}</title>\n<style>\
-body{{font-family:sans-serif;max-width:1300px;margin:2em auto;color:#222}}table{{border-collapse:collapse;font-size:12px;margin:1em 0}}\
-td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}}th{{background:#eee}}svg{{max-width:100%;height:auto}}\
-.fig{{margin:1em 0}}</style></head><body>\n<h1>Thermal sweep: {name}</h1>\n<p>{desc}</p>\n",
-        name = html_escape(&plan.case.name),
-        desc = html_escape(&plan.case.description)
-    );
+    let name = &plan.case.name;
+    let mut h =
+        page_start(&format!("eha-sweep: {name}"), &format!("Thermal sweep: {name}"), Some(&plan.case.description));
     h.push_str("<h2>Run</h2>\n<table>\n");
-    for (k, v) in run_info {
-        let _ = writeln!(h, "<tr><th>{}</th><td>{}</td></tr>", html_escape(k), html_escape(v));
-    }
+    run_rows(&mut h, run_info);
     let _ = writeln!(h, "<tr><th>variants ok / failed</th><td>{} / {}</td></tr>\n</table>", s.ok, s.failed);
-    h.push_str("<h2>Uncertain parameters</h2>\n<table><tr><th>parameter</th><th>distribution</th></tr>\n");
-    for u in &plan.spec.uncertain {
-        let _ = writeln!(h, "<tr><td>{}</td><td>{}</td></tr>", u.key, html_escape(&u.dist.to_toml()));
-    }
-    h.push_str("</table>\n");
+    h.push_str(&uncertain_section(plan));
     if let Some(oil) = oil_section(plan) {
         h.push_str(&oil);
     }
@@ -85,7 +113,7 @@ td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}}th{{background:#e
             let svg = &fig.svg;
             let _ = writeln!(h, "<h2>{title}</h2>\n<div class=\"fig\">");
             // Inline the SVG (its XML declaration dropped) so the page is one file.
-            let body = svg.find("<svg").map(|i| &svg[i..]).unwrap_or(svg);
+            let body = inline_svg(svg);
             h.push_str(body);
             h.push_str("</div>\n");
         }

@@ -14,7 +14,7 @@ use crate::io::manifest::Manifest;
 use crate::io::variants::read_variants;
 use crate::jobs::sweep::{check_resolved, plan_of_manifest};
 use crate::stats::compare::{paired_mean, paired_proportion_difference, Comparison, NodeComparison};
-use crate::stats::sweep::pooled_rows;
+use crate::stats::sweep::{is_pooled, pooled_rows};
 use anyhow::{bail, Result};
 use std::path::{Path, PathBuf};
 
@@ -98,10 +98,7 @@ pub fn compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<CompareRep
         .filter_map(|x| rb.get(x.index as usize).filter(|y| y.failure.is_none()).map(|y| (x, y)))
         .collect();
     // Every pooled position, failed or not, less the pairs.
-    let block = pa.spec.uncertain.len() + 2;
-    let saltelli = pa.spec.method == crate::sampling::Method::Saltelli;
-    let positions = ra.iter().filter(|r| !saltelli || (r.index as usize) % block < 2).count();
-    let excluded = positions - pairs.len();
+    let excluded = ra.iter().filter(|r| is_pooled(&pa, r.index)).count() - pairs.len();
     let limit_of = |p: &Plan, k: usize| p.spec.limits.iter().find(|l| l.index == k).map(|l| l.limit_c);
     let mut nodes = Vec::new();
     for (ka, &node) in pa.model().nodes().iter().enumerate() {

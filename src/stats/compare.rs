@@ -6,7 +6,7 @@
 //! the two studies share, so these intervals are far narrower than those of
 //! two independent studies' figures set side by side.
 
-use statrs::distribution::{ContinuousCDF, Normal, StudentsT};
+use crate::stats::{mean_std, t_two_sided, z_two_sided};
 
 /// The mean of the differences `b - a` and its two-sided interval at
 /// `conf` (Student's t with `n - 1` degrees of freedom), and their standard
@@ -18,10 +18,8 @@ pub fn paired_mean(a: &[f64], b: &[f64], conf: f64) -> (f64, (f64, f64), f64) {
         return (f64::NAN, (f64::NAN, f64::NAN), f64::NAN);
     }
     let d: Vec<f64> = a.iter().zip(b).map(|(x, y)| y - x).collect();
-    let mean = d.iter().sum::<f64>() / n as f64;
-    let sd = (d.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (n - 1) as f64).sqrt();
-    let t = StudentsT::new(0.0, 1.0, (n - 1) as f64).map_or(f64::NAN, |t| t.inverse_cdf(0.5 + 0.5 * conf));
-    let h = t * sd / (n as f64).sqrt();
+    let (mean, sd) = mean_std(&d);
+    let h = t_two_sided(n - 1, conf) * sd / (n as f64).sqrt();
     (mean, (mean - h, mean + h), sd)
 }
 
@@ -59,7 +57,7 @@ pub fn paired_proportion_difference(ia: &[bool], ib: &[bool], conf: f64) -> (f64
             (false, false) => h += 1.0,
         }
     }
-    let z = Normal::new(0.0, 1.0).map_or(f64::NAN, |d| d.inverse_cdf(0.5 + 0.5 * conf));
+    let z = z_two_sided(conf);
     let (pb, pa) = ((e + f) / n, (e + g) / n);
     let (lb, ub) = wilson(e + f, n, z);
     let (la, ua) = wilson(e + g, n, z);

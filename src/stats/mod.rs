@@ -46,6 +46,12 @@ pub fn z_two_sided(conf: f64) -> f64 {
     Normal::new(0.0, 1.0).unwrap().inverse_cdf(0.5 + conf / 2.0)
 }
 
+/// Two-sided quantile of Student's t with `dof` degrees of freedom for
+/// confidence `conf` (3.182 at 0.95 and 3); NaN for no degree of freedom.
+pub fn t_two_sided(dof: usize, conf: f64) -> f64 {
+    statrs::distribution::StudentsT::new(0.0, 1.0, dof as f64).map_or(f64::NAN, |t| t.inverse_cdf(0.5 + conf / 2.0))
+}
+
 /// Confidence interval of the mean, `mean +/- z*s/sqrt(n)` (normal
 /// approximation, accurate for the sample sizes of a sweep).
 pub fn mean_ci(x: &[f64], conf: f64) -> (f64, f64) {

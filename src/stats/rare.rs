@@ -277,11 +277,11 @@ pub fn beta_of(p: f64) -> f64 {
 
 /// An interval for an estimator with coefficient of variation `cov`,
 /// taken as lognormal (it is positive and skewed at small sample counts):
-/// `P exp(+/- z sqrt(ln(1 + cov^2)))`.
-fn lognormal_ci(p: f64, cov: f64, conf: f64) -> (f64, f64) {
+/// `P exp(+/- q sqrt(ln(1 + cov^2)))` for the two-sided quantile `q` (the
+/// normal's, or Student's t where the cov is estimated from few runs).
+fn lognormal_ci(p: f64, cov: f64, q: f64) -> (f64, f64) {
     let s = (1.0 + cov * cov).ln().sqrt();
-    let z = z_two_sided(conf);
-    (p * (-z * s).exp(), p * (z * s).exp())
+    (p * (-q * s).exp(), p * (q * s).exp())
 }
 
 /// Au and Beck (2001), Eq. 29: the correlation factor
@@ -391,7 +391,7 @@ where
                         if levels.len() == 1 {
                             clopper_pearson(nf as u64, n as u64, s.confidence)
                         } else {
-                            lognormal_ci(prob, cov2.sqrt(), s.confidence)
+                            lognormal_ci(prob, cov2.sqrt(), z_two_sided(s.confidence))
                         }
                     }),
                     // Not reached: P(Y > limit) <= P(Y > last threshold).
@@ -568,12 +568,9 @@ where
     let mut out = first.expect("at least two repeats");
     let (p, sd) = crate::stats::mean_std(&probs);
     let cov = if p > 0.0 { sd / p / (r as f64).sqrt() } else { 0.0 };
-    let t = statrs::distribution::StudentsT::new(0.0, 1.0, (r - 1) as f64)
-        .map_or(f64::NAN, |d| d.inverse_cdf(0.5 + 0.5 * s.confidence));
-    let spread = (1.0 + cov * cov).ln().sqrt();
     out.estimate.probability = p;
     out.estimate.cov = cov;
-    out.estimate.ci = (p * (-t * spread).exp(), p * (t * spread).exp());
+    out.estimate.ci = lognormal_ci(p, cov, crate::stats::t_two_sided(r - 1, s.confidence));
     out.estimate.beta = beta_of(p);
     out.estimate.runs = runs;
     Ok(out)

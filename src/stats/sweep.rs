@@ -96,9 +96,14 @@ pub struct Stats {
 /// draws; there the `A` and `B` runs (2N) are pooled, and the `AB_j` runs
 /// enter only the Sobol indices.
 pub fn pooled_rows<'a>(plan: &Plan, rows: &'a [Row]) -> Vec<&'a Row> {
+    rows.iter().filter(|r| r.failure.is_none() && is_pooled(plan, r.index)).collect()
+}
+
+/// Whether run `index` of the design is one the pooled statistics may use
+/// (should it succeed): every run, or a Saltelli design's A and B runs.
+pub fn is_pooled(plan: &Plan, index: u64) -> bool {
     let block = plan.spec.uncertain.len() + 2;
-    let saltelli = plan.spec.method == Method::Saltelli;
-    rows.iter().filter(|r| r.failure.is_none() && (!saltelli || (r.index as usize) % block < 2)).collect()
+    plan.spec.method != Method::Saltelli || (index as usize) % block < 2
 }
 
 /// What the pooled statistics are computed from, for the files and the

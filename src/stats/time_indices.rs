@@ -27,8 +27,8 @@
 //!   correlation given the other `d - 1` inputs.
 
 use crate::stats::sensitivity::{pearson, prcc_ranked, ranks};
+use crate::stats::{t_two_sided, z_two_sided};
 use rayon::prelude::*;
-use statrs::distribution::{ContinuousCDF, Normal, StudentsT};
 
 /// Pooled runs whose band samples are kept for the rank measures.
 pub const RANK_ROWS: usize = 4096;
@@ -214,11 +214,7 @@ impl TimeAccumulator {
         let used: Vec<&Sums> = self.groups.iter().filter(|s| s.blocks > 0).collect();
         let g = used.len();
         let jackknife = g >= 4 && used.iter().all(|s| self.all.blocks - s.blocks >= 2);
-        let t = if jackknife {
-            StudentsT::new(0.0, 1.0, (g - 1) as f64).map_or(f64::NAN, |t| t.inverse_cdf(0.5 + 0.5 * confidence))
-        } else {
-            f64::NAN
-        };
+        let t = if jackknife { t_two_sided(g - 1, confidence) } else { f64::NAN };
         for i in 0..tk {
             for j in 0..d {
                 let (f, tot) = self.all.indices(None, i, j, d);
@@ -262,7 +258,7 @@ impl TimeAccumulator {
         let spearman: Vec<f64> = rank.iter().flat_map(|r| r.iter().map(|p| p.0)).collect();
         let prcc: Vec<f64> = rank.iter().flat_map(|r| r.iter().map(|p| p.1)).collect();
         // Fisher's z: atanh(r) is about normal with the variance below.
-        let z = Normal::new(0.0, 1.0).map_or(f64::NAN, |n| n.inverse_cdf(0.5 + 0.5 * confidence));
+        let z = z_two_sided(confidence);
         let fisher = |r: f64, var: f64| {
             if r.is_finite() && var > 0.0 && var.is_finite() {
                 let (c, h) = (r.clamp(-1.0, 1.0).atanh(), z * var.sqrt());
