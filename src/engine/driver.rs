@@ -146,20 +146,8 @@ impl Done {
         // Where the Jacobian follows the state (the oil law), the step must
         // be stable at the states each variant visited: checked at its band
         // samples.
-        let unstable: Vec<Option<Failure>> = prep
-            .systems
-            .par_iter()
-            .zip(&outputs)
-            .map(
-                |(aff, o)| {
-                    if aff.is_affine() || o.failure.is_some() {
-                        None
-                    } else {
-                        visited_unstable(plan, n, aff, o)
-                    }
-                },
-            )
-            .collect();
+        let unstable: Vec<Option<Failure>> =
+            prep.systems.par_iter().zip(&outputs).map(|(aff, o)| visited_unstable(plan, n, aff, o)).collect();
         let mut unstable = unstable.into_iter();
         let mut out_iter = outputs.into_iter();
         let mut chunk_rows = Vec::with_capacity(prep.params.len());
@@ -195,8 +183,12 @@ impl Done {
 }
 
 /// The first band sample of `o` at whose state the plan's step is not a
-/// stable RK4 step of `aff`'s Jacobian, as a failure.
+/// stable RK4 step of `aff`'s Jacobian, as a failure; None where the
+/// Jacobian is constant (the plan checked the step) or `o` already failed.
 pub fn visited_unstable(plan: &Plan, n: usize, aff: &Affine, o: &VariantOutput) -> Option<Failure> {
+    if aff.is_affine() || o.failure.is_some() {
+        return None;
+    }
     for (i, sample) in o.bands.chunks(n).enumerate() {
         let t = plan.band_times[i];
         let mut y = [0.0; MAX_NODES];

@@ -146,10 +146,8 @@ impl<'a> Evaluator<'a> {
             for (aff, mut o) in systems.iter().zip(outputs) {
                 // The oil law's Jacobian follows the state: the step is
                 // re-checked at the states the variant visited, as in a sweep.
-                if !aff.is_affine() && o.failure.is_none() {
-                    if let Some(f) = crate::engine::driver::visited_unstable(plan, n, aff, &o) {
-                        o.failure = Some(f);
-                    }
+                if let Some(f) = crate::engine::driver::visited_unstable(plan, n, aff, &o) {
+                    o.failure = Some(f);
                 }
                 let peak = o.peak[self.node];
                 if let Some(crate::engine::Failure::Runaway { .. }) = o.failure {
