@@ -90,7 +90,6 @@ pub fn compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<CompareRep
         )
     })?;
     let conf = pa.spec.confidence;
-    let coverage = pa.spec.coverage;
     // The pooled runs of a (a Saltelli design's A and B), where b's pair
     // succeeded too.
     let pairs: Vec<(&Row, &Row)> = pooled_rows(&pa, &ra)
@@ -151,14 +150,7 @@ pub fn compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<CompareRep
         bail!(InputError::new("compare", "", "the two models have no node in common"));
     }
     let dir = OutputDir::create(out, force)?;
-    let cmp = Comparison {
-        a: a.display().to_string(),
-        b: b.display().to_string(),
-        confidence: conf,
-        coverage,
-        excluded,
-        nodes,
-    };
+    let cmp = Comparison { a: a.display().to_string(), b: b.display().to_string(), confidence: conf, excluded, nodes };
     let table = compare_io::table(&cmp);
     dir.write("compare.csv", table.to_csv())?;
     let fig = compare_io::figure(&cmp).map_err(anyhow::Error::msg)?;
@@ -169,7 +161,7 @@ pub fn compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<CompareRep
     m.adapter = mb.adapter.clone();
     m.compared = Some(vec![a.display().to_string(), b.display().to_string()]);
     m.confidence = Some(conf);
-    m.coverage = Some(coverage);
+    m.coverage = Some(pa.spec.coverage);
     m.files = COMPARE_FILES.iter().map(|f| f.to_string()).collect();
     m.limits_c = mb.limits_c.clone();
     m.method = mb.method.clone();

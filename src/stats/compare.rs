@@ -111,7 +111,6 @@ pub struct Comparison {
     pub a: String,
     pub b: String,
     pub confidence: f64,
-    pub coverage: f64,
     /// Pairs left out because a variant failed in either study.
     pub excluded: usize,
     pub nodes: Vec<NodeComparison>,
