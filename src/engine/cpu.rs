@@ -139,6 +139,25 @@ fn affine_steps<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, span: &Span) {
     }
 }
 
+/// `maps`, through a barrier the compiler cannot see through, so that a
+/// kernel reads the maps from `maps` itself at every step: without it the
+/// compiler hoists the loads out of the step loop and, short of registers,
+/// spills them to a stack frame that is only 16-byte aligned, where most
+/// loads straddle two cache lines.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+#[allow(clippy::pointers_in_nomem_asm_block)]
+fn reread<const N: usize>(maps: &Maps<N>) -> &Maps<N> {
+    let mut p = maps as *const Maps<N>;
+    // SAFETY: an empty asm block that only passes the pointer through (it
+    // reads no memory: `nomem` is true, hence the allow), so `p` is still
+    // `maps`, valid for the borrow's lifetime.
+    unsafe {
+        std::arch::asm!("/* {0} */", inout(reg) p, options(nomem, nostack, preserves_flags));
+        &*p
+    }
+}
+
 /// The AVX-512 kernel for up to 8 nodes, written with intrinsics so that
 /// the state, the peaks and their steps stay in the 32 vector registers:
 /// per step `N^2 + N` fused multiply-adds, `N` compares and `2 N` blends
@@ -165,18 +184,7 @@ unsafe fn affine_steps_avx512<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, 
             pstep[k] = ld(&b.peak_step[k]);
         }
         for s in 0..span.steps {
-            // Read the maps from `maps` itself at every step: without the
-            // barrier the compiler hoists the loads out of the loop and,
-            // short of registers, spills them to a stack frame that is only
-            // 16-byte aligned, where most loads straddle two cache lines.
-            // SAFETY: an empty asm block that only passes the pointer through
-            // (it reads no memory: `nomem` is true, hence the allow).
-            #[allow(clippy::pointers_in_nomem_asm_block)]
-            let maps: &Maps<N> = {
-                let mut p = maps as *const Maps<N>;
-                std::arch::asm!("/* {0} */", inout(reg) p, options(nomem, nostack, preserves_flags));
-                &*p
-            };
+            let maps = reread(maps);
             let nl = _mm512_set1_pd(span.n_local0 + s as f64);
             let idx = _mm512_set1_pd((span.first + s + 1) as f64);
             let mut acc = [_mm512_setzero_pd(); N];
@@ -270,14 +278,7 @@ unsafe fn affine_steps_wide512<const N: usize>(b: &mut Block<N>, maps: &Maps<N>,
         let ld = |p: &Lanes| _mm512_loadu_pd(p.as_ptr());
         let mut next = [[0.0; LANES]; N];
         for s in 0..span.steps {
-            // As in `affine_steps_avx512`: the maps are read at every step.
-            // SAFETY: an empty asm block that only passes the pointer through.
-            #[allow(clippy::pointers_in_nomem_asm_block)]
-            let maps: &Maps<N> = {
-                let mut p = maps as *const Maps<N>;
-                std::arch::asm!("/* {0} */", inout(reg) p, options(nomem, nostack, preserves_flags));
-                &*p
-            };
+            let maps = reread(maps);
             let nl = _mm512_set1_pd(span.n_local0 + s as f64);
             let idx = _mm512_set1_pd((span.first + s + 1) as f64);
             for k0 in (0..rows).step_by(R) {
