@@ -77,6 +77,26 @@ pub enum Command {
         #[arg(long, default_value_t = 10.0)]
         checkpoint_every: f64,
     },
+    /// The study of a results folder again, from the input files its
+    /// manifest records (no sweep file needed), into a new folder; its data
+    /// files are compared byte for byte with the original's (exit 1 if any
+    /// differs).
+    Rerun {
+        /// The results folder (of run, merge or simulate).
+        folder: PathBuf,
+        /// The new results folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Which backend integrates the variants [default: the one the study used].
+        #[arg(long, value_enum)]
+        backend: Option<BackendChoice>,
+        /// Replace an existing results folder.
+        #[arg(long)]
+        force: bool,
+        /// No progress bar.
+        #[arg(long, short)]
+        quiet: bool,
+    },
     /// Join shard folders of one sweep into the files an unsharded run writes.
     Merge {
         /// The shard folders.
@@ -241,6 +261,7 @@ pub fn run(cli: Cli) -> Result<()> {
             cmd_run(&sweep, out, backend, &ov, threads, shard.as_deref(), opts)
         }
         Command::Compare { a, b, out, force } => cmd_compare(&a, &b, &out, force),
+        Command::Rerun { folder, out, backend, force, quiet } => cmd_rerun(&folder, &out, backend, force, quiet),
         Command::Merge { dirs, out, force } => {
             let (rep, limits) = jobs::merge(&dirs, &out, force)?;
             if let Some(s) = &rep.stats {
@@ -253,6 +274,7 @@ pub fn run(cli: Cli) -> Result<()> {
 }
 
 fn cmd_compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<()> {
+    crate::io::folder::check_not_input(out, &[a, b])?;
     check_target(out, force)?;
     let rep = crate::jobs::compare::compare(a, b, out, force)?;
     let c = &rep.comparison;
@@ -354,7 +376,6 @@ fn cmd_run(
     shard: Option<&str>,
     opts: jobs::RunOptions,
 ) -> Result<()> {
-    let quiet = opts.quiet;
     // Every flag and the whole file are checked before any work starts.
     let shard = match shard {
         Some(s) => Shard::parse(s)?,
@@ -362,6 +383,19 @@ fn cmd_run(
     };
     set_threads(threads)?;
     let (case, spec) = jobs::load_sweep(path, ov)?;
+    run_study(case, spec, out, backend, shard, opts)
+}
+
+/// `run` of a study already read and checked.
+fn run_study(
+    case: Case,
+    spec: crate::input::sweep::SweepSpec,
+    out: Option<PathBuf>,
+    backend: BackendChoice,
+    shard: Shard,
+    opts: jobs::RunOptions,
+) -> Result<()> {
+    let quiet = opts.quiet;
     if spec.rare.is_some() {
         return rare::cmd_rare(case, spec, out, backend, shard, opts);
     }
@@ -499,19 +533,10 @@ fn time_pipeline(path: &Path, ov: &Overrides, backend: &dyn Backend) -> Result<(
     Ok((start.elapsed().as_secs_f64(), stats.failed))
 }
 
-/// Refuse, before any work, a results folder that is a file, exists
-/// without `--force`, or is not a results folder to replace.
+/// Refuse, before any work, a results folder that cannot be written
+/// ([`crate::io::folder::check_target`]).
 fn check_target(target: &Path, force: bool) -> Result<()> {
-    if target.is_file() {
-        return Err(OutputError::NotAFolder(target.to_path_buf()).into());
-    }
-    if target.exists() && !force {
-        return Err(OutputError::Exists(target.to_path_buf()).into());
-    }
-    if force && !crate::io::folder::is_replaceable(target) {
-        return Err(OutputError::NotResults(target.to_path_buf()).into());
-    }
-    Ok(())
+    Ok(crate::io::folder::check_target(target, force)?)
 }
 
 fn cmd_bench(path: &Path, choice: BackendChoice, ov: &Overrides, baseline: u64, pipeline: bool) -> Result<()> {
@@ -563,6 +588,87 @@ fn cmd_bench(path: &Path, choice: BackendChoice, ov: &Overrides, baseline: u64, 
         plan.total_runs(),
     );
     Ok(())
+}
+
+/// The files of a results folder that `rerun` compares: every file it
+/// lists but the manifest and the report, which carry the wall time.
+fn data_files(m: &crate::io::manifest::Manifest) -> Vec<String> {
+    m.files.iter().filter(|f| *f != "manifest.json" && *f != "report.html").cloned().collect()
+}
+
+/// `rerun FOLDER --out DIR`: the study of a results folder again, read
+/// from the input files its manifest records (no sweep file needed), and
+/// its data files compared byte for byte with the folder's.
+fn cmd_rerun(folder: &Path, out: &Path, backend: Option<BackendChoice>, force: bool, quiet: bool) -> Result<()> {
+    use crate::io::manifest::Manifest;
+    let m = Manifest::read(folder)?;
+    let shown = folder.join("manifest.json").display().to_string();
+    crate::io::folder::check_not_input(out, &[folder])?;
+    check_target(out, force)?;
+    let recorded = match m.backend.as_str() {
+        "cpu" => BackendChoice::Cpu,
+        b if b.starts_with("gpu") => BackendChoice::Gpu,
+        _ => BackendChoice::Auto,
+    };
+    let backend = backend.unwrap_or(recorded);
+    match m.command.as_str() {
+        "simulate" => {
+            let files = m.recorded_inputs(folder)?;
+            let case = crate::input::from_recorded(files, || Case::parse(&m.sweep_file, &m.sweep_file_text))?;
+            let (done, sim) = crate::jobs::simulate::run_simulate(&case, out, force)?;
+            if !quiet {
+                print_simulation(&case, &sim);
+            }
+            eprintln!("wrote {}", done.display());
+        }
+        "run" | "merge" => {
+            let ov = Overrides { samples: m.samples, seed: m.seed, ..Overrides::default() };
+            let (case, spec) = crate::jobs::sweep::study_of_manifest(folder, &m, &ov)?;
+            // A shard's folder is rerun as that shard; a merged one whole.
+            let shard = match (m.partial, m.shard) {
+                (Some(true), Some(s)) => Shard { k: s.k, n: s.n },
+                _ => Shard::WHOLE,
+            };
+            let opts = jobs::RunOptions { force, quiet, resume: false, chunk: None, checkpoint_every_s: 10.0 };
+            if let Err(e) = run_study(case, spec, Some(out.to_path_buf()), backend, shard, opts) {
+                // A study whose failures exceed its max_failed_fraction
+                // still wrote its folder: compare it, then report.
+                if !out.join("manifest.json").is_file() {
+                    return Err(e);
+                }
+                eprintln!("note: {e}");
+            }
+        }
+        other => {
+            return Err(InputError::new(
+                &shown,
+                "command",
+                format!("{other:?}: only the folders of run, merge and simulate can be rerun (a comparison: rerun its two studies and compare them)"),
+            )
+            .into());
+        }
+    }
+    let mut differ = Vec::new();
+    for f in data_files(&m) {
+        let (a, b) = (std::fs::read(folder.join(&f)), std::fs::read(out.join(&f)));
+        match (a, b) {
+            (Ok(a), Ok(b)) if a == b => {}
+            _ => differ.push(f),
+        }
+    }
+    if differ.is_empty() {
+        eprintln!("rerun of {}: every data file is byte-identical ({})", folder.display(), data_files(&m).join(", "));
+        Ok(())
+    } else {
+        anyhow::bail!(
+            "rerun of {} wrote {}, and these data files differ from the folder's: {} (another eha-sweep version or backend than {} {}?)",
+            folder.display(),
+            out.display(),
+            differ.join(", "),
+            m.version,
+            m.backend
+        )
+    }
 }
 
 fn cmd_simulate(path: &Path, out: Option<PathBuf>, force: bool) -> Result<()> {

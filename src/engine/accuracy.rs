@@ -31,6 +31,15 @@ pub const ACCEPT_SHARE: f64 = 0.75;
 /// is refused rather than left to spin.
 pub const MAX_STEPS: usize = 20_000_000;
 
+/// Most variant-steps the search for an accurate step may integrate in
+/// all (each halving integrates its check draws at the step and at half of
+/// it), or [`SEARCH_WORK_SHARE`] times its first check where that is more;
+/// beyond it the case is refused rather than left to spin.
+pub const MAX_SEARCH_WORK: usize = 20_000_000;
+/// See [`MAX_SEARCH_WORK`]: about four halvings of a study whose stable
+/// step is already fine.
+pub const SEARCH_WORK_SHARE: usize = 16;
+
 /// What the check found for a step.
 #[derive(Clone, Debug, PartialEq)]
 pub struct StepCheck {
@@ -44,8 +53,10 @@ pub struct StepCheck {
     pub stable_dt: f64,
     /// Whether the step is the user's (`dt_s`), checked but kept.
     pub fixed: bool,
-    /// How many variants the check integrated.
-    pub draws: usize,
+    /// How many check variants were compared (those that succeed at both
+    /// steps): none where every check draw fails, and then the step is
+    /// not checked.
+    pub compared: usize,
 }
 
 impl StepCheck {
@@ -58,6 +69,9 @@ impl StepCheck {
     /// most 0.0004 K (tolerance 0.01 K)`.
     pub fn describe(&self) -> String {
         let who = if self.fixed { "the case's dt_s" } else { "accurate" };
+        if self.compared == 0 && self.halving_change_k.is_finite() {
+            return format!("{who}: not checked, every check draw fails at it and at half of it");
+        }
         if !self.halving_change_k.is_finite() {
             return format!("{who}: a check draw fails at it and not at half of it (tolerance {} K)", self.tolerance_k);
         }
@@ -98,13 +112,14 @@ pub struct CheckSet<'a> {
 
 /// The largest difference of the recorded temperatures of `set` between
 /// `grid_of(dt)` and `grid_of(dt / 2)` (K), band samples every
-/// `band_interval` s.
+/// `band_interval` s, and how many of its variants were compared (those
+/// that succeed at both steps).
 fn halving_change(
     set: &CheckSet,
     grid_of: &dyn Fn(f64) -> TimeGrid,
     dt: f64,
     band_interval: f64,
-) -> Result<f64, String> {
+) -> Result<(f64, usize), String> {
     let run = |g: &TimeGrid| -> Result<(Vec<VariantOutput>, Vec<f64>), String> {
         let band_steps = g.sample_steps(band_interval);
         let times = g.step_times();
@@ -129,12 +144,13 @@ fn halving_change(
     }
     let ((a, ta), (b, tb)) = (run(&coarse)?, run(&fine)?);
     let mut worst: f64 = 0.0;
+    let mut compared = 0;
     for (x, y) in a.iter().zip(&b) {
         match (&x.failure, &y.failure) {
-            (None, None) => {}
+            (None, None) => compared += 1,
             // A variant that fails at one step and not the other is not
             // resolved at the coarser one.
-            (None, Some(_)) | (Some(_), None) => return Ok(f64::INFINITY),
+            (None, Some(_)) | (Some(_), None) => return Ok((f64::INFINITY, compared)),
             (Some(_), Some(_)) => continue,
         }
         for k in 0..x.peak.len() {
@@ -151,7 +167,7 @@ fn halving_change(
             }
         }
     }
-    Ok(worst)
+    Ok((worst, compared))
 }
 
 /// The stiffness of a system: the largest diagonal rate `|A_kk|` (1/s)
@@ -242,24 +258,36 @@ pub fn check_sets<'a>(
 pub fn accurate_step(case: &Case, sets: &[CheckSet], stable_dt: f64, band_interval: f64) -> Result<StepCheck, String> {
     let tol = case.simulation.tolerance_k;
     let grid_of = |dt: f64| case.grid_with(dt);
-    let change = |dt: f64| -> Result<f64, String> {
-        let mut worst: f64 = 0.0;
+    let change = |dt: f64| -> Result<(f64, usize), String> {
+        let (mut worst, mut compared): (f64, usize) = (0.0, 0);
         for s in sets {
-            worst = worst.max(halving_change(s, &grid_of, dt, band_interval)?);
+            let (w, n) = halving_change(s, &grid_of, dt, band_interval)?;
+            worst = worst.max(w);
+            compared += n;
         }
-        Ok(worst)
+        Ok((worst, compared))
     };
-    let draws = sets.iter().map(|s| s.systems.len()).sum();
     if let Some(dt) = case.simulation.dt_s {
-        let c = change(dt)?;
-        return Ok(StepCheck { dt, halving_change_k: c, tolerance_k: tol, stable_dt, fixed: true, draws });
+        let (c, compared) = change(dt)?;
+        return Ok(StepCheck { dt, halving_change_k: c, tolerance_k: tol, stable_dt, fixed: true, compared });
     }
+    let systems: usize = sets.iter().map(|s| s.systems.len()).sum();
+    let work_of = |dt: f64| systems * (grid_of(dt).steps() + grid_of(0.5 * dt).steps());
     let mut dt = stable_dt;
+    let cap = MAX_SEARCH_WORK.max(SEARCH_WORK_SHARE * work_of(dt));
+    let (mut work, mut last): (usize, Option<(f64, f64)>) = (0, None);
     loop {
-        let c = change(dt)?;
-        if c <= ACCEPT_SHARE * tol {
-            return Ok(StepCheck { dt, halving_change_k: c, tolerance_k: tol, stable_dt, fixed: false, draws });
+        work += work_of(dt);
+        if let Some((prev_dt, prev_c)) = last.filter(|_| work > cap) {
+            return Err(format!(
+                "no accurate step within {cap} variant-steps of checks: halving {prev_dt} s still moves a recorded temperature by {prev_c:.3} K (tolerance {tol} K), so the network's fastest modes are too fast for its horizon, or it heats without bound (check its inputs); a fixed simulation.dt_s is checked once instead"
+            ));
         }
+        let (c, compared) = change(dt)?;
+        if c <= ACCEPT_SHARE * tol {
+            return Ok(StepCheck { dt, halving_change_k: c, tolerance_k: tol, stable_dt, fixed: false, compared });
+        }
+        last = Some((dt, c));
         // The next round step below half of this one (each halving cuts
         // the RK4 error about sixteen times).
         dt = round_step(0.5 * dt, dt);

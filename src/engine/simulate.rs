@@ -3,6 +3,7 @@
 //! steady states and the rise times that the reproduction of the paper
 //! compares.
 
+use crate::engine::accuracy::StepCheck;
 use crate::input::case::Case;
 use crate::integrate::{integrate, steady_state_of, Extremes, Halt, TimeGrid};
 use crate::model::params::{to_celsius, Params};
@@ -42,7 +43,7 @@ pub struct Simulation {
     pub stable_step_s: f64,
     pub steps: usize,
     /// What the accuracy check of the step found.
-    pub step_check: crate::engine::accuracy::StepCheck,
+    pub step_check: StepCheck,
 }
 
 /// Run `model` with parameters `p` on `schedule` and `grid` from the
@@ -112,11 +113,22 @@ pub fn run_model(
 /// Run the case: its model, and the conventional pump beside an EHA where
 /// the case asks.
 pub fn simulate(case: &Case) -> Result<Simulation, String> {
+    simulate_at(case, step_of(case)?)
+}
+
+/// The step `simulate` integrates `case` at: the accurate automatic step,
+/// or the case's `dt_s` checked; `Err` where the case has no stable step
+/// or no accurate one within the check's caps (the case's to fix).
+pub fn step_of(case: &Case) -> Result<StepCheck, String> {
     use crate::engine::accuracy::{accurate_step, check_sets};
     let stable_dt = case.step(&case.params)?;
     let conv = case.conventional().map(|(m, _, s)| (m, s));
     let sets = check_sets(case, std::slice::from_ref(&case.params), conv.as_ref());
-    let step_check = accurate_step(case, &sets, stable_dt, case.simulation.output_interval_s)?;
+    accurate_step(case, &sets, stable_dt, case.simulation.output_interval_s)
+}
+
+/// [`simulate`] at the step `step_check` found.
+pub fn simulate_at(case: &Case, step_check: StepCheck) -> Result<Simulation, String> {
     let grid = case.grid_with(step_check.dt);
     let interval = case.simulation.output_interval_s;
     let primary =

@@ -156,6 +156,10 @@ pub struct Case {
     pub fluid: Option<FluidChoice>,
     /// The whole parsed table, for the sweep sections.
     pub table: Table,
+    /// Every input file the case was read from (path as shown, text): the
+    /// file itself first, then its `base` chain and its network file, as
+    /// read.
+    pub inputs: Vec<(String, String)>,
 }
 
 /// A fluid preset as a case uses it: which of its values the parameters
@@ -245,6 +249,15 @@ impl Case {
     /// (`--samples` as `sweep.samples`, ...), so that they pass the same
     /// checks as the file's own; an error about one of them names its flag.
     pub fn parse_with(file: &str, text: &str, overrides: &[Override]) -> Result<Case, InputError> {
+        let (case, read) = crate::input::recording(|| Case::parse_inner(file, text, overrides));
+        let mut case = case?;
+        case.inputs = std::iter::once((file.to_string(), text.to_string()))
+            .chain(read.into_iter().filter(|(p, _)| p != file))
+            .collect();
+        Ok(case)
+    }
+
+    fn parse_inner(file: &str, text: &str, overrides: &[Override]) -> Result<Case, InputError> {
         let own = parse_toml(file, text)?;
         Section::new(file, "", &own).only(TOP_KEYS)?;
         // `base = "other.toml"`: start from that case (checked as a case of
@@ -342,6 +355,7 @@ impl Case {
             calibration,
             fluid,
             table,
+            inputs: Vec::new(),
         };
         if let Some((conv, p, s)) = case.conventional() {
             conv.validate(&p, &s).map_err(|v| violation(file, &conv.net, &v, "parameters"))?;

@@ -52,9 +52,62 @@ pub use crate::model::network::{closest, did_you_mean, edit_distance};
 /// is read.
 pub const MAX_INPUT_BYTES: u64 = 16 << 20;
 
+thread_local! {
+    /// The files read by the parse under way on this thread ([`recording`]).
+    static READ: std::cell::RefCell<Option<Vec<(String, String)>>> = const { std::cell::RefCell::new(None) };
+    /// The recorded files a parse reads instead of the disk ([`from_recorded`]).
+    static RECORDED: std::cell::RefCell<Option<Vec<(String, String)>>> = const { std::cell::RefCell::new(None) };
+}
+
+/// Run `parse` and return, beside its result, every input file it read
+/// through [`read_input_file`] (path as shown, text), in the order read,
+/// each once. Nested calls leave the files to the outermost one.
+pub fn recording<T>(parse: impl FnOnce() -> T) -> (T, Vec<(String, String)>) {
+    let outer = READ.with(|r| r.borrow().is_some());
+    if outer {
+        return (parse(), Vec::new());
+    }
+    READ.with(|r| *r.borrow_mut() = Some(Vec::new()));
+    let out = parse();
+    let files = READ.with(|r| r.borrow_mut().take()).unwrap_or_default();
+    (out, files)
+}
+
+/// Run `parse` with [`read_input_file`] answering from `files` (path as
+/// shown, text) instead of the disk: a study re-made from its results
+/// folder reads nothing else. A path not among them is an error.
+pub fn from_recorded<T>(files: Vec<(String, String)>, parse: impl FnOnce() -> T) -> T {
+    let before = RECORDED.with(|r| r.borrow_mut().replace(files));
+    let out = parse();
+    RECORDED.with(|r| *r.borrow_mut() = before);
+    out
+}
+
 /// Read an input file as text: a regular file of at most
-/// [`MAX_INPUT_BYTES`], checked before it is read.
+/// [`MAX_INPUT_BYTES`], checked before it is read (or, under
+/// [`from_recorded`], its recorded text).
 pub fn read_input_file(path: &std::path::Path) -> Result<String, InputError> {
+    let file = path.display().to_string();
+    let recorded = RECORDED
+        .with(|r| r.borrow().as_ref().map(|files| files.iter().find(|(p, _)| *p == file).map(|(_, t)| t.clone())));
+    let text = match recorded {
+        Some(Some(text)) => text,
+        Some(None) => {
+            return Err(InputError::new(&file, "", "not among the input files the results folder records"));
+        }
+        None => read_from_disk(path)?,
+    };
+    READ.with(|r| {
+        if let Some(read) = r.borrow_mut().as_mut() {
+            if !read.iter().any(|(p, _)| *p == file) {
+                read.push((file.clone(), text.clone()));
+            }
+        }
+    });
+    Ok(text)
+}
+
+fn read_from_disk(path: &std::path::Path) -> Result<String, InputError> {
     let file = path.display().to_string();
     let meta = std::fs::metadata(path).map_err(|e| InputError::new(&file, "", format!("cannot read the file: {e}")))?;
     if !meta.is_file() {

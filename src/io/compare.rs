@@ -95,6 +95,7 @@ pub fn figure(c: &Comparison) -> Result<Figure, String> {
             .collect(),
         bands: vec![],
         hlines: vec![HLine { label: "median".into(), y: 0.5 }],
+        x_span: None,
     };
     render("compare", &[Item::Lines(&panel)], 1, 760, 480)
 }

@@ -13,34 +13,39 @@ fn limit_of(plan: &Plan, k: usize) -> Option<f64> {
 }
 
 /// The sweep's figures: `bands`, `peaks_histogram` (when a variant
-/// succeeded) and `tornado` (when a parameter is uncertain).
+/// succeeded) and `tornado` (when a parameter is uncertain and a variant
+/// succeeded).
 pub fn figures(plan: &Plan, rows: &[Row], s: &Stats, bands: &Bands) -> Result<Vec<Figure>, String> {
     let nodes = plan.model().nodes();
     let minutes: Vec<f64> = plan.band_times.iter().map(|t| t / 60.0).collect();
+    let ok = crate::stats::sweep::pooled_rows(plan, rows);
     let panels: Vec<Panel> = nodes
         .iter()
         .enumerate()
         .map(|(k, node)| {
             let q = |p: f64| (0..plan.band_times.len()).map(|i| bands.quantile(i, k, p)).collect::<Vec<_>>();
+            // With no successful variant there is no band: the panel says so
+            // (its axes and the limit stay, so the figure still reads).
+            let (title, band) = if ok.is_empty() {
+                (format!("{node}: no successful variant"), vec![])
+            } else {
+                let band =
+                    Band { label: "p5 / p50 / p95".into(), x: minutes.clone(), lo: q(0.05), mid: q(0.5), hi: q(0.95) };
+                (format!("{node}: p5-p95 band, p50 line"), vec![band])
+            };
             Panel {
-                title: format!("{node}: p5-p95 band, p50 line"),
+                title,
                 x_label: "time (min)".into(),
                 y_label: "temperature (C)".into(),
                 series: vec![],
-                bands: vec![Band {
-                    label: "p5 / p50 / p95".into(),
-                    x: minutes.clone(),
-                    lo: q(0.05),
-                    mid: q(0.5),
-                    hi: q(0.95),
-                }],
+                bands: band,
                 hlines: limit_of(plan, k).map(|l| HLine { y: l, label: format!("limit {l} C") }).into_iter().collect(),
+                x_span: minutes.first().zip(minutes.last()).map(|(a, b)| (*a, *b)),
             }
         })
         .collect();
     let band_items: Vec<Item> = panels.iter().map(Item::Lines).collect();
 
-    let ok = crate::stats::sweep::pooled_rows(plan, rows);
     let hists: Vec<Bars> = nodes
         .iter()
         .enumerate()
@@ -70,7 +75,7 @@ pub fn figures(plan: &Plan, rows: &[Row], s: &Stats, bands: &Bands) -> Result<Ve
 
     // Tornado: the node of the first limit (or the hottest).
     let k = crate::stats::sweep::focus_node(plan, rows);
-    let tornado = (!plan.spec.uncertain.is_empty()).then(|| {
+    let tornado = (!plan.spec.uncertain.is_empty() && !ok.is_empty()).then(|| {
         let (what, values): (&str, Vec<f64>) = match &s.sobol {
             Some(so) => ("Sobol total index", so[k].total.clone()),
             None => ("Spearman rank correlation", s.rank.iter().map(|r| r[k].0).collect()),
@@ -116,6 +121,7 @@ pub fn simulation_figure(case: &crate::input::case::Case, sim: &Simulation) -> R
             .collect(),
         bands: vec![],
         hlines: vec![],
+        x_span: None,
     };
     let title = |tr: &Trace| match tr.network.as_str() {
         "eha" => format!("EHA, eight nodes ({})", case.name),

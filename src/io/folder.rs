@@ -90,22 +90,54 @@ impl Drop for FolderLock {
     }
 }
 
+/// The results folder (with a `manifest.json`) that `target` would sit
+/// inside, if any: a results folder inside another would be deleted
+/// without a word when the outer one is replaced with `--force`.
+fn enclosing_results(target: &Path) -> Option<PathBuf> {
+    let abs = std::path::absolute(target).ok()?;
+    abs.ancestors().skip(1).find(|a| a.join("manifest.json").is_file()).map(Path::to_path_buf)
+}
+
+/// The checks of a results folder `target` that need no lock, run before
+/// any work: a file where the folder should be, an existing folder without
+/// `force`, a folder `--force` may not replace, a folder inside another
+/// results folder.
+pub fn check_target(target: &Path, force: bool) -> Result<(), OutputError> {
+    if target.is_file() {
+        return Err(OutputError::NotAFolder(target.to_path_buf()));
+    }
+    if target.exists() && !force {
+        return Err(OutputError::Exists(target.to_path_buf()));
+    }
+    // `--force` replaces a results folder, and nothing else: a folder
+    // without a manifest (the working directory, a home) is refused.
+    if force && !is_replaceable(target) {
+        return Err(OutputError::NotResults(target.to_path_buf()));
+    }
+    if let Some(outer) = enclosing_results(target) {
+        return Err(OutputError::Nested(target.to_path_buf(), outer));
+    }
+    Ok(())
+}
+
+/// Refuse a results folder `target` that is one of a job's `inputs` (a
+/// folder it reads): writing it would replace what is being read.
+pub fn check_not_input(target: &Path, inputs: &[&Path]) -> Result<(), OutputError> {
+    let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
+        (Ok(x), Ok(y)) => x == y,
+        _ => false,
+    };
+    match inputs.iter().find(|i| same(target, i)) {
+        Some(_) => Err(OutputError::IsInput(target.to_path_buf())),
+        None => Ok(()),
+    }
+}
+
 impl OutputDir {
     /// The target's name and parent folder, after the checks that need no
-    /// lock: a file where the folder should be, an existing folder without
-    /// `force`.
+    /// lock ([`check_target`]).
     fn locate(target: &Path, force: bool) -> Result<(String, PathBuf), OutputError> {
-        if target.is_file() {
-            return Err(OutputError::NotAFolder(target.to_path_buf()));
-        }
-        if target.exists() && !force {
-            return Err(OutputError::Exists(target.to_path_buf()));
-        }
-        // `--force` replaces a results folder, and nothing else: a folder
-        // without a manifest (the working directory, a home) is refused.
-        if force && !is_replaceable(target) {
-            return Err(OutputError::NotResults(target.to_path_buf()));
-        }
+        check_target(target, force)?;
         let name = target.file_name().and_then(|s| s.to_str()).unwrap_or("results").to_string();
         let parent = match target.parent() {
             Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
@@ -215,6 +247,10 @@ pub enum OutputError {
     NotAFolder(PathBuf),
     #[error("{0}: exists, has files and is not an eha-sweep results folder (no manifest.json); --force replaces only results folders: give --out a new folder")]
     NotResults(PathBuf),
+    #[error("{0}: is inside the results folder {1}, and replacing that study would delete it; give --out a folder outside it")]
+    Nested(PathBuf, PathBuf),
+    #[error("{0}: is one of the folders this command reads; give --out another folder")]
+    IsInput(PathBuf),
     #[error("{0}: nothing to resume (no checkpoint); run without --resume")]
     NothingToResume(PathBuf),
     #[error("{0}: cannot write: {1}")]

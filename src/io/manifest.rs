@@ -28,6 +28,35 @@ pub struct UncertainRecord {
     pub parameter: String,
 }
 
+/// One input file a study was read from: its path as shown (relative to
+/// the working directory it ran in), its SHA-256 and its whole text.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct InputFile {
+    pub path: String,
+    pub sha256: String,
+    pub text: String,
+}
+
+impl InputFile {
+    pub fn of(path: &str, text: &str) -> InputFile {
+        use sha2::Digest;
+        let digest = sha2::Sha256::digest(text.as_bytes());
+        InputFile {
+            path: path.to_string(),
+            sha256: digest.iter().map(|b| format!("{b:02x}")).collect(),
+            text: text.to_string(),
+        }
+    }
+}
+
+/// A rank correlation of two uncertain parameters (`[[correlation]]`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CorrelationRecord {
+    pub a: String,
+    pub b: String,
+    pub rank: f64,
+}
+
 /// `manifest.json` of `run`, `merge` and `simulate`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {
@@ -43,6 +72,10 @@ pub struct Manifest {
     pub compared: Option<Vec<String>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub confidence: Option<f64>,
+    /// The rank correlations of the uncertain parameters, as the study
+    /// resolved them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub correlations: Option<Vec<CorrelationRecord>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub coverage: Option<f64>,
     pub dt_s: f64,
@@ -53,6 +86,12 @@ pub struct Manifest {
     pub files: Vec<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fluid: Option<FluidRecord>,
+    /// Every file the study was read from: the sweep or case file first,
+    /// then the files of its `base` chain and its network file, each with
+    /// its text and hash; `rerun`, `merge` and `compare` read the study from
+    /// these, not from the disk.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub inputs: Option<Vec<InputFile>>,
     pub integrator: String,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub limits_c: Option<BTreeMap<String, f64>>,
@@ -85,6 +124,10 @@ pub struct Manifest {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub step_accuracy: Option<StepAccuracy>,
     pub steps: usize,
+    /// The study as resolved (the file with its `base` chain applied and
+    /// the command line's overrides set), as one TOML table.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub study: Option<String>,
     pub sweep_file: String,
     pub sweep_file_text: String,
     pub t_end_s: f64,
@@ -120,6 +163,22 @@ impl NetworkRecord {
     }
 }
 
+/// The `[[correlation]]` entries of `case`'s resolved table, if any.
+fn correlations(case: &Case) -> Option<Vec<CorrelationRecord>> {
+    let list = case.table.get("correlation")?.as_array()?;
+    let get = |t: &toml::Table, k: &str| t.get(k).and_then(|v| v.as_str()).unwrap_or_default().to_string();
+    Some(
+        list.iter()
+            .filter_map(|v| v.as_table())
+            .map(|t| CorrelationRecord {
+                a: get(t, "a"),
+                b: get(t, "b"),
+                rank: t.get("rank").and_then(|v| v.as_float().or(v.as_integer().map(|i| i as f64))).unwrap_or(f64::NAN),
+            })
+            .collect(),
+    )
+}
+
 /// The accuracy check of a study's step (`engine::accuracy`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StepAccuracy {
@@ -127,12 +186,13 @@ pub struct StepAccuracy {
     pub fixed: bool,
     /// The largest change of a recorded temperature (K) when the step is
     /// halved; null where a check draw fails at the step and not at its
-    /// half (the step does not resolve it).
+    /// half (the step does not resolve it), or where every check draw
+    /// fails at both (the step is not checked).
     pub halving_change_k: Option<f64>,
     /// The automatic step of the stability bound alone (s).
     pub stable_step_s: f64,
     pub tolerance_k: f64,
-    /// Whether the step meets the tolerance.
+    /// Whether the step was checked and meets the tolerance.
     pub within_tolerance: bool,
 }
 
@@ -140,10 +200,10 @@ impl StepAccuracy {
     pub fn of(c: &crate::engine::accuracy::StepCheck) -> StepAccuracy {
         StepAccuracy {
             fixed: c.fixed,
-            halving_change_k: c.halving_change_k.is_finite().then_some(c.halving_change_k),
+            halving_change_k: (c.halving_change_k.is_finite() && c.compared > 0).then_some(c.halving_change_k),
             stable_step_s: c.stable_dt,
             tolerance_k: c.tolerance_k,
-            within_tolerance: c.meets_tolerance(),
+            within_tolerance: c.compared > 0 && c.meets_tolerance(),
         }
     }
 }
@@ -192,12 +252,14 @@ impl Manifest {
             command: command.to_string(),
             compared: None,
             confidence: None,
+            correlations: correlations(case),
             coverage: None,
             dt_s,
             failed_variants: None,
             fallback_chunks: None,
             files: Vec::new(),
             fluid: case.fluid.as_ref().map(FluidRecord::of),
+            inputs: Some(case.inputs.iter().map(|(p, t)| InputFile::of(p, t)).collect()),
             integrator: case.simulation.integrator.name().to_string(),
             limits_c: None,
             merged_from: None,
@@ -215,6 +277,7 @@ impl Manifest {
             stable_step_s: None,
             step_accuracy: None,
             steps,
+            study: Some(toml::to_string(&case.table).unwrap_or_default()),
             sweep_file: case.file.clone(),
             sweep_file_text: case.text.clone(),
             t_end_s: case.simulation.t_end_s,
@@ -231,12 +294,38 @@ impl Manifest {
         serde_json::to_string_pretty(self).expect("plain values") + "\n"
     }
 
+    /// The input files the study was read from, as (path, text) for
+    /// [`crate::input::from_recorded`]; an error for a folder written by an
+    /// older eha-sweep, whose manifest does not record them.
+    pub fn recorded_inputs(&self, dir: &Path) -> Result<Vec<(String, String)>, InputError> {
+        let shown = dir.join("manifest.json").display().to_string();
+        let files = self.inputs.as_ref().ok_or_else(|| {
+            InputError::new(
+                &shown,
+                "inputs",
+                "missing: the folder was written by an older eha-sweep, whose manifest does not record the study's input files; run its sweep file again",
+            )
+        })?;
+        for f in files {
+            if InputFile::of(&f.path, &f.text).sha256 != f.sha256 {
+                return Err(InputError::new(
+                    &shown,
+                    "inputs",
+                    format!(
+                        "{}: the recorded text does not match its recorded sha256 (the manifest was edited)",
+                        f.path
+                    ),
+                ));
+            }
+        }
+        Ok(files.iter().map(|f| (f.path.clone(), f.text.clone())).collect())
+    }
+
     /// Read the manifest of a results folder.
     pub fn read(dir: &Path) -> Result<Manifest, InputError> {
         let path = dir.join("manifest.json");
         let shown = path.display().to_string();
-        let text =
-            std::fs::read_to_string(&path).map_err(|e| InputError::new(&shown, "", format!("cannot read: {e}")))?;
+        let text = crate::input::read_input_file(&path)?;
         serde_json::from_str(&text)
             .map_err(|e| InputError::new(&shown, "", format!("not a manifest of this version of eha-sweep: {e}")))
     }

@@ -50,6 +50,9 @@ pub struct Panel {
     pub series: Vec<Series>,
     pub bands: Vec<Band>,
     pub hlines: Vec<HLine>,
+    /// The x range when the data cannot give it (a panel with nothing to
+    /// draw still shows its time axis); `None` takes it from the data.
+    pub x_span: Option<(f64, f64)>,
 }
 
 /// Bars (a histogram or a tornado), horizontal or vertical.
@@ -103,8 +106,16 @@ fn bounds(panel: &Panel) -> (f64, f64, f64, f64) {
     let x1 = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let y0 = ys.iter().copied().fold(f64::INFINITY, f64::min);
     let y1 = ys.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let (x0, x1) = match panel.x_span {
+        Some(span) if !x0.is_finite() => span,
+        _ => (x0, x1),
+    };
     if !x0.is_finite() {
         return (0.0, 1.0, 0.0, 1.0);
+    }
+    if !y0.is_finite() {
+        // Nothing to draw on the y axis (every value undefined): a unit range.
+        return (x0, if x1 > x0 { x1 } else { x0 + 1.0 }, 0.0, 1.0);
     }
     // 6 % of the span on either side (a flat series: of its value, or 0.5):
     // a fixed minimum would dwarf an index or a share in [0, 1].

@@ -187,6 +187,7 @@ pub fn levels_figure(results: &[LimitResult]) -> Result<Figure, String> {
                 series,
                 bands: Vec::new(),
                 hlines,
+                x_span: None,
             }
         })
         .collect();

@@ -87,6 +87,7 @@ pub fn sensitivity_time_figure(plan: &Plan, ti: &TimeIndices) -> Result<Figure, 
                 hi: speed.clone(),
             }],
             hlines: vec![],
+            x_span: None,
         })
         .collect();
     let items: Vec<Item> = panels.iter().map(Item::Lines).collect();
@@ -118,6 +119,7 @@ pub fn convergence_figure(plan: &Plan, k: usize, stages: &[(usize, Vec<SobolIndi
             .collect(),
         bands: vec![],
         hlines: vec![],
+        x_span: None,
     };
     let panels = [panel(true), panel(false)];
     let items: Vec<Item> = panels.iter().map(Item::Lines).collect();

@@ -40,7 +40,7 @@ fn read_study(dir: &Path) -> Result<(Manifest, Plan, Vec<Row>)> {
     if m.shard.is_none() {
         bail!(InputError::new(&shown, "shard", "missing: not a sweep's results folder"));
     }
-    let plan = plan_of_manifest(&m)?;
+    let plan = plan_of_manifest(dir, &m)?;
     check_resolved(dir, &m, &plan)?;
     let path = dir.join("variants.csv");
     let rows = read_variants(&path, plan.model(), &plan.spec)
@@ -80,6 +80,7 @@ fn check_paired(pa: &Plan, ra: &[Row], pb: &Plan, rb: &[Row]) -> Result<(), Stri
 
 /// Compare the complete sweeps in folders `a` and `b` into `out`.
 pub fn compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<CompareReport> {
+    crate::io::folder::check_not_input(out, &[a, b])?;
     let (_, pa, ra) = read_study(a)?;
     let (mb, pb, rb) = read_study(b)?;
     check_paired(&pa, &ra, &pb, &rb).map_err(|why| {

@@ -1,8 +1,9 @@
 //! The job behind `simulate`: one nominal transient of a case into a
 //! results folder (time series, steady states, the figure, the manifest).
 
-use crate::engine::simulate::{simulate, Simulation};
+use crate::engine::simulate::{simulate_at, step_of, Simulation};
 use crate::input::case::Case;
+use crate::input::InputError;
 use crate::io::figures::simulation_figure;
 use crate::io::folder::OutputDir;
 use crate::io::manifest::Manifest;
@@ -15,7 +16,10 @@ use std::time::Instant;
 pub fn run_simulate(case: &Case, target: &Path, force: bool) -> Result<(PathBuf, Simulation)> {
     let dir = OutputDir::create(target, force)?;
     let start = Instant::now();
-    let sim = simulate(case).map_err(anyhow::Error::msg).context("simulation failed")?;
+    // No step (unstable dt_s, no accurate step within the caps) is the
+    // case's to fix (exit 2); a failure on the way is the simulation's.
+    let step = step_of(case).map_err(|m| InputError::new(&case.file, "simulation.dt_s", m))?;
+    let sim = simulate_at(case, step).map_err(anyhow::Error::msg).context("simulation failed")?;
     let wall = start.elapsed().as_secs_f64();
     let mut files = vec!["timeseries.csv"];
     dir.write("timeseries.csv", timeseries_csv(&sim.primary))?;

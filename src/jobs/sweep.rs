@@ -95,8 +95,7 @@ impl Overrides {
 /// Load a sweep file with the overrides set into it, all checked.
 pub fn load_sweep(path: &Path, ov: &Overrides) -> Result<(Case, SweepSpec), InputError> {
     let file = path.display().to_string();
-    let text =
-        std::fs::read_to_string(path).map_err(|e| InputError::new(&file, "", format!("cannot read the file: {e}")))?;
+    let text = crate::input::read_input_file(path)?;
     parse_sweep(&file, &text, ov)
 }
 
@@ -396,10 +395,33 @@ pub fn run_sweep(
 /// The whole sweep a results folder's manifest records, planned again:
 /// the sweep file's text from the manifest (its base files read again from
 /// disk), its samples and seed, and the step it ran at.
-pub fn plan_of_manifest(m: &Manifest) -> Result<Plan> {
+pub fn plan_of_manifest(dir: &Path, m: &Manifest) -> Result<Plan> {
     let ov = Overrides { samples: m.samples, seed: m.seed, dt_s: Some(m.dt_s), ..Overrides::default() };
-    let (case, spec) = parse_sweep(&m.sweep_file, &m.sweep_file_text, &ov)?;
+    let (case, spec) = study_of_manifest(dir, m, &ov)?;
     Ok(Plan::new(case, spec, Shard::WHOLE)?)
+}
+
+/// The study of the results folder `dir` (manifest `m`) with `ov` set
+/// into it, read from the input files the manifest records and nothing
+/// else: a moved folder, or a sweep file changed since, still gives the
+/// study that ran. The network must be the one that ran (a built-in
+/// network is this binary's).
+pub fn study_of_manifest(dir: &Path, m: &Manifest, ov: &Overrides) -> Result<(Case, SweepSpec), InputError> {
+    let files = m.recorded_inputs(dir)?;
+    let (case, spec) = crate::input::from_recorded(files, || parse_sweep(&m.sweep_file, &m.sweep_file_text, ov))?;
+    if let Some(net) = &m.network {
+        if net.text != case.source.text() {
+            return Err(InputError::new(
+                &dir.join("manifest.json").display().to_string(),
+                "network.text",
+                format!(
+                    "the study ran another version of {} than this eha-sweep has: use the version it names ({})",
+                    net.source, m.version
+                ),
+            ));
+        }
+    }
+    Ok((case, spec))
 }
 
 /// Refuse the folder `dir` (manifest `m`) where the case it ran differs
@@ -501,6 +523,7 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
     if dirs.is_empty() {
         bail!(InputError::flag("DIR", "give the shard folders to merge"));
     }
+    crate::io::folder::check_not_input(out, &dirs.iter().map(PathBuf::as_path).collect::<Vec<_>>())?;
     let mut shards = Vec::new();
     for d in dirs {
         let m = Manifest::read(d)?;
@@ -512,7 +535,9 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
     shards.sort_by_key(|s| s.2.k);
     let first = shards[0].1.clone();
     // Everything that defines the sweep must be the same in every shard.
-    let key_of = |m: &Manifest| (m.sweep_file_text.clone(), m.seed, m.samples, m.method.clone(), m.dt_s, m.runs);
+    let key_of = |m: &Manifest| {
+        (m.sweep_file_text.clone(), m.seed, m.samples, m.method.clone(), m.dt_s, m.runs, m.study.clone())
+    };
     for (d, m, _) in &shards {
         let (a, b) = (key_of(m), key_of(&first));
         let differs = [
@@ -522,6 +547,7 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
             ("method", a.3 != b.3),
             ("dt_s", a.4 != b.4),
             ("runs", a.5 != b.5),
+            ("study", a.6 != b.6),
         ];
         if let Some((key, _)) = differs.iter().find(|(_, d)| *d) {
             bail!(InputError::new(
@@ -541,7 +567,7 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
     }
     // Re-make the plan from the sweep file as it was run, with the step
     // the shards used (an automatic step is the same for all).
-    let plan = plan_of_manifest(&first)?;
+    let plan = plan_of_manifest(&shards[0].0, &first)?;
     for (d, m, _) in &shards {
         check_resolved(d, m, &plan)?;
     }
@@ -611,6 +637,13 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
 
 /// The short table printed at the end of a run.
 pub fn print_table(limits: &[Limit], s: &Stats) {
+    if s.ok == 0 {
+        println!(
+            "no variant succeeded ({} failed): there is no statistic; the status column of variants.csv says why each failed",
+            s.failed
+        );
+        return;
+    }
     println!("{:<18} {:>9} {:>9} {:>9} {:>12} {:>10}", "node", "p50 C", "p99 C", "max C", "P(exceed)", "margin K");
     let pct = |n: &sweep_stats::NodeSummary, name: &str| n.percentile(name).map_or(f64::NAN, |p| p.value);
     for (k, n) in s.nodes.iter().enumerate() {

@@ -124,6 +124,14 @@ pub enum Status {
     MaxLevels {
         reached: f64,
     },
+    /// FORM's search went out to `radius` standard deviations from the
+    /// origin and every response on its way stayed below the limit (at
+    /// most `reached`): no design point within that radius, so `P` is below
+    /// about `Phi(-radius)`, as where the limit is out of the inputs' reach.
+    Beyond {
+        reached: f64,
+        radius: f64,
+    },
     /// The gradient is zero: the response does not depend on any input
     /// where FORM stands.
     NoGradient,
@@ -164,6 +172,10 @@ impl Status {
             Status::MaxLevels { reached } => {
                 format!("unreached after {} levels: the peak reached {reached:.4} C", s.max_levels)
             }
+            Status::Beyond { reached, radius } => format!(
+                "unreached: FORM's search went out to |u| = {radius:.1} (Phi(-|u|) = {:.1e}) and the peak stayed below the limit (at most {reached:.4} C)",
+                normal().cdf(-radius)
+            ),
             Status::NoGradient => "no gradient: the peak does not depend on the inputs at the FORM point".to_string(),
             Status::NotConverged => "FORM did not converge".to_string(),
             Status::Runaway => "runaway: a point of FORM's gradient stencil ran away thermally (leakage reached the \
@@ -622,6 +634,10 @@ const FORM_LINE_STEPS: usize = 5;
 /// far from the design point cannot throw the iteration out of the region
 /// where the inputs still act.
 const FORM_MAX_STEP: f64 = 3.0;
+/// The radius (standard normal units) beyond which FORM, still below the
+/// limit, gives up and calls it unreached: `Phi(-8) = 6e-16`, below any
+/// probability a certification study asks for.
+pub const FORM_FAR: f64 = 8.0;
 
 /// FORM: the design point `u*`, the point of the limit-state surface
 /// `g(u) = limit - Y(u) = 0` nearest the origin, by the HL-RF iteration
@@ -639,6 +655,9 @@ where
     let mut ev = Counter { eval, runs: 0 };
     let mut u = vec![0.0; d];
     let mut g0: Option<f64> = None;
+    // The highest response met so far (a limit never exceeded on FORM's
+    // way out to FORM_FAR is called unreached).
+    let mut highest = f64::NEG_INFINITY;
     let est = |status: Status, beta: f64, runs: u64| Estimate {
         method: RareMethod::Form,
         probability: if beta.is_nan() { f64::NAN } else { normal().cdf(-beta) },
@@ -665,6 +684,11 @@ where
         let y = ev.call(&stencil)?;
         if y.iter().any(|v| v.is_infinite()) {
             return Ok((est(Status::Runaway, f64::NAN, ev.runs), None));
+        }
+        highest = y.iter().copied().fold(highest, f64::max);
+        let radius = u.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if radius >= FORM_FAR && highest <= s.limit {
+            return Ok((est(Status::Beyond { reached: highest, radius }, f64::NAN, ev.runs), None));
         }
         let g = s.limit - y[0];
         let g_origin = *g0.get_or_insert(g);
@@ -705,6 +729,7 @@ where
             })
             .collect();
         let yt = ev.call(&trials)?;
+        highest = yt.iter().copied().fold(highest, f64::max);
         let merits: Vec<f64> = (0..FORM_LINE_STEPS).map(|k| merit(&trials[k], s.limit - yt[k])).collect();
         let best = (0..FORM_LINE_STEPS).min_by(|&a, &b| merits[a].total_cmp(&merits[b])).unwrap_or(0);
         let pick = if merits[best] < m0 { best } else { FORM_LINE_STEPS - 1 };
@@ -958,6 +983,15 @@ mod tests {
         assert!(dp.is_none());
         let r = subset(&s, &mut flat).unwrap();
         assert_eq!(r.estimate.status, Status::Unreached { at: 0.0 });
+        // FORM on the saturating response goes out to FORM_FAR without
+        // crossing the limit and says so (it used to run on until its
+        // gradient underflowed, or its budget ended).
+        let (f, dp) = form(&s, &mut g).unwrap();
+        let Status::Beyond { reached, radius } = f.status else { panic!("{f:?}") };
+        assert!(dp.is_none() && f.probability.is_nan());
+        assert!(radius >= FORM_FAR && reached < 1.0 && reached > 0.99, "{reached} at {radius}");
+        assert!(f.status.describe(&s).starts_with("unreached"), "{}", f.status.describe(&s));
+        assert!(f.runs < (FORM_ITERATIONS * (3 + FORM_LINE_STEPS)) as u64, "{} runs", f.runs);
         assert_eq!(r.estimate.runs, 500);
     }
 
