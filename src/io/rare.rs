@@ -31,8 +31,16 @@ fn owned(v: &[&str]) -> Vec<String> {
 pub fn status_text(l: &LimitResult, i: usize, s: &Settings) -> String {
     let e = &l.estimates[i];
     let mut status = e.status.describe(s);
-    if e.method == crate::input::rare::RareMethod::Subset && s.repeats > 1 && e.status == Status::Ok {
-        let _ = write!(status, "; {} independent runs, the cov from their spread", s.repeats);
+    if e.method == crate::input::rare::RareMethod::Subset && e.status == Status::Ok {
+        if s.repeats > 1 {
+            let _ = write!(status, "; {} independent runs, the cov from their spread", s.repeats);
+        } else {
+            // One run's Au-Beck coefficient leaves out the correlation
+            // between levels: its interval is too narrow, and says so.
+            status.push_str(
+                "; one run: its cov (Au-Beck) is a lower bound and its interval too narrow; set rare.repeats for the spread of independent runs",
+            );
+        }
     }
     if let Some(&k) = l.runaways.get(i).filter(|&&k| k > 0) {
         let _ = write!(
