@@ -9,7 +9,8 @@
 //! coverage = 0.95          # Wilks tolerance coverage
 //! band_interval_s = 30     # spacing of the band samples
 //! max_failed_fraction = 0.01
-//! shapley = true           # Shapley effects (correlated inputs allowed)
+//! shapley = "permutation"  # Shapley effects (correlated inputs allowed): "permutation" or "given-data" (= true)
+//! shapley_permutations = 4000  # the permutation estimator's permutations, (d - 1) x 3 runs each
 //! convergence_target = 0.02 # saltelli: stop once every total index's
 //!                          # interval half-width is below it
 //! time_resolved = true     # indices at every band time (sensitivity_time.csv)
@@ -42,6 +43,7 @@ const SWEEP_KEYS: &[&str] = &[
     "band_interval_s",
     "max_failed_fraction",
     "shapley",
+    "shapley_permutations",
     "convergence_target",
     "time_resolved",
 ];
@@ -64,8 +66,8 @@ pub struct SweepSpec {
     pub coverage: f64,
     pub band_interval_s: f64,
     pub max_failed_fraction: f64,
-    /// Whether `sensitivity.csv` carries Shapley effects.
-    pub shapley: bool,
+    /// Whether `sensitivity.csv` carries Shapley effects, and by which estimator.
+    pub shapley: crate::input::sensitivity::Shapley,
     /// Saltelli only: stop at the first power-of-two base sample count at
     /// which every total index's interval half-width is below this.
     pub convergence_target: Option<f64>,
@@ -136,8 +138,7 @@ impl SweepSpec {
             None => Vec::new(),
         };
         let rank_corr = parse_correlation(&top, &uncertain)?;
-        let shapley = sw.bool_opt("shapley")?.unwrap_or(false);
-        crate::input::sensitivity::check_shapley(&sw, shapley, uncertain.len())?;
+        let shapley = crate::input::sensitivity::parse_shapley(&sw, uncertain.len())?;
         let convergence_target = crate::input::sensitivity::convergence_target(&sw, method)?;
         let time_resolved = sw.bool_opt("time_resolved")?.unwrap_or(false);
         if method == Method::Saltelli {

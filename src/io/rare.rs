@@ -302,7 +302,7 @@ mod tests {
         assert_eq!(
             events,
             "node,limit_c,method,probability,cov,ci_lo,ci_hi,confidence,runs,beta,levels,status\n\
-pump_outlet,92.0000,subset,2.2107e-7,0.3071,1.2000e-7,4.0000e-7,0.95,12789,5.0500,2,ok\n\
+pump_outlet,92.0000,subset,2.2107e-7,0.3071,1.2000e-7,4.0000e-7,0.95,12789,5.0500,2,ok; one run: its cov (Au-Beck) is a lower bound and its interval too narrow; set rare.repeats for the spread of independent runs\n\
 pump_outlet,92.0000,form,4.4000e-7,,,,0.95,475,4.9166,,ok\n\
 pump_outlet,92.0000,mc,0.0000e0,,0.0000e0,3.6880e-4,0.95,10000,,,ok\n"
         );

@@ -5,6 +5,7 @@ pub mod calibrate;
 pub mod compare;
 pub mod converge;
 pub mod rare;
+pub mod shapley;
 pub mod simulate;
 pub mod sweep;
 pub mod time_sensitivity;

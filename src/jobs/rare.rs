@@ -77,49 +77,60 @@ impl<'a> Evaluator<'a> {
 
     /// The uncertain inputs' values (file units) at `u`.
     pub fn inputs(&self, u: &[f64]) -> Vec<f64> {
+        self.inputs_z(&self.z_of(u))
+    }
+
+    /// The copula's normal point `z = L u` of the standard normal point `u`.
+    fn z_of(&self, u: &[f64]) -> Vec<f64> {
+        match &self.chol {
+            None => u.to_vec(),
+            Some(l) => (0..u.len()).map(|j| (0..=j).map(|c| l[j][c] * u[c]).sum()).collect(),
+        }
+    }
+
+    /// The uncertain inputs' values (file units) at the copula's normal
+    /// point `z` (`z = L u`).
+    pub fn inputs_z(&self, z: &[f64]) -> Vec<f64> {
         let n = Normal::new(0.0, 1.0).expect("a standard normal");
         let spec = &self.plan.spec;
         (0..spec.uncertain.len())
-            .map(|j| {
-                let z = match &self.chol {
-                    None => u[j],
-                    Some(l) => (0..=j).map(|c| l[j][c] * u[c]).sum(),
-                };
-                spec.uncertain[j].dist.quantile(n.cdf(z).clamp(1e-16, 1.0 - 1e-16))
-            })
+            .map(|j| spec.uncertain[j].dist.quantile(n.cdf(z[j]).clamp(1e-16, 1.0 - 1e-16)))
             .collect()
     }
 
-    /// The variant's parameters at `u`, checked as a sweep's draws are.
-    fn params(&self, u: &[f64]) -> Result<Params, InputError> {
-        let set: Vec<(usize, f64)> = self.plan.spec.uncertain.iter().map(|unc| unc.index).zip(self.inputs(u)).collect();
+    /// The variant's parameters at the normal point `z`, checked as a
+    /// sweep's draws are.
+    fn params_z(&self, z: &[f64]) -> Result<Params, InputError> {
+        let set: Vec<(usize, f64)> =
+            self.plan.spec.uncertain.iter().map(|unc| unc.index).zip(self.inputs_z(z)).collect();
         let p = self.plan.case.variant(&set);
         self.plan.case.model.validate(&p, &self.plan.case.schedule).map_err(|v| {
             InputError::new(
                 &self.plan.case.file,
                 format!("uncertain.{}", v.key),
                 format!(
-                    "in the tail of the inputs the rare-event study reached {v}; truncate the distribution (truncnormal, or uniform bounds) so that every value is allowed"
+                    "in the tail of the inputs the study reached {v}; truncate the distribution (truncnormal, or uniform bounds) so that every value is allowed"
                 ),
             )
         })?;
         Ok(p)
     }
 
-    /// The peak temperature (C) of the node at every point, one batch.
-    pub fn eval(&mut self, pts: &[Point]) -> Result<Vec<f64>> {
+    /// The outputs of the variants at the normal points `zs`, one batch
+    /// (a failure stays in its output).
+    fn run_z(&mut self, zs: &[Point]) -> Result<Vec<crate::engine::VariantOutput>> {
         let plan = self.plan;
-        let prepared: Vec<(crate::model::Affine, Vec<f64>)> = pts
+        let prepared: Vec<(crate::model::Affine, Vec<f64>)> = zs
             .par_iter()
-            .map(|u| -> Result<_> {
-                let p = self.params(u)?;
+            .map(|z| -> Result<_> {
+                let p = self.params_z(z)?;
                 let aff = plan.system(&p);
                 if let Err(stable) = crate::integrate::check_step_at(&aff, &plan.case.probes, plan.dt) {
                     return Err(InputError::new(
                         &plan.case.file,
                         "simulation.dt_s",
                         format!(
-                            "the step {} s is above the stability bound {stable:.4} s of a variant the rare-event study reached; set a smaller simulation.dt_s",
+                            "the step {} s is above the stability bound {stable:.4} s of a variant the study reached; set a smaller simulation.dt_s",
                             plan.dt
                         ),
                     )
@@ -132,7 +143,7 @@ impl<'a> Evaluator<'a> {
         let y0: Vec<f64> = y0.into_iter().flatten().collect();
         let chunk = crate::engine::driver::chunk_size(plan, self.backend, None);
         let n = plan.model().node_count();
-        let mut out = Vec::with_capacity(pts.len());
+        let mut out = Vec::with_capacity(zs.len());
         for (i, (systems, y0)) in systems.chunks(chunk).zip(y0.chunks(chunk * n)).enumerate() {
             let job = plan.job(systems, y0);
             // Retried once, then the fallback, as a sweep's chunks are; the
@@ -146,23 +157,49 @@ impl<'a> Evaluator<'a> {
                 if let Some(f) = crate::engine::driver::visited_unstable(plan, n, aff, &o) {
                     o.failure = Some(f);
                 }
-                if let Some(crate::engine::Failure::Runaway { .. }) = o.failure {
-                    self.runaways += 1;
-                    out.push(f64::INFINITY);
-                    continue;
-                }
-                if let Some(f) = &o.failure {
-                    return Err(anyhow!("a variant of the rare-event study failed: {f}"));
-                }
-                let peak = o.peak[self.node];
-                if !peak.is_finite() {
-                    return Err(anyhow!("a variant of the rare-event study has a non-finite peak"));
-                }
-                out.push(to_celsius(peak));
+                out.push(o);
             }
         }
-        self.runs += pts.len() as u64;
+        self.runs += zs.len() as u64;
         Ok(out)
+    }
+
+    /// The peak temperature (C) of the node at every standard normal point
+    /// `u`, one batch; `+inf` for a run that ran away.
+    pub fn eval(&mut self, pts: &[Point]) -> Result<Vec<f64>> {
+        let zs: Vec<Point> = pts.iter().map(|u| self.z_of(u)).collect();
+        let node = self.node;
+        let mut out = Vec::with_capacity(pts.len());
+        for o in self.run_z(&zs)? {
+            if let Some(crate::engine::Failure::Runaway { .. }) = o.failure {
+                self.runaways += 1;
+                out.push(f64::INFINITY);
+                continue;
+            }
+            if let Some(f) = &o.failure {
+                return Err(anyhow!("a variant of the rare-event study failed: {f}"));
+            }
+            let peak = o.peak[node];
+            if !peak.is_finite() {
+                return Err(anyhow!("a variant of the rare-event study has a non-finite peak"));
+            }
+            out.push(to_celsius(peak));
+        }
+        Ok(out)
+    }
+
+    /// Every node's peak temperature (C) at the copula's normal points
+    /// `zs`, one batch; a variant that fails is an error naming `what`.
+    pub fn peaks_z(&mut self, zs: &[Point], what: &str) -> Result<Vec<Vec<f64>>> {
+        let first = self.runs;
+        self.run_z(zs)?
+            .into_iter()
+            .enumerate()
+            .map(|(i, o)| match &o.failure {
+                Some(f) => Err(anyhow!("run {} of {what} failed: {f}", first + i as u64)),
+                None => Ok(o.peak.iter().map(|&k| to_celsius(k)).collect()),
+            })
+            .collect()
     }
 }
 

@@ -155,8 +155,13 @@ fn write_complete(
     rows: &[Row],
     bands: &Bands,
     info: &[(String, String)],
+    backend: &dyn Backend,
 ) -> Result<Stats> {
-    let stats = sweep_stats::compute(plan, rows);
+    let mut stats = sweep_stats::compute(plan, rows);
+    if let crate::input::sensitivity::Shapley::Permutation { permutations } = plan.spec.shapley {
+        let cpu = crate::engine::cpu::CpuBackend::default();
+        stats.shapley = Some(crate::jobs::shapley::permutation_effects(plan, backend, Some(&cpu), permutations)?);
+    }
     let summary = tables::summary(&stats);
     let exceedance = tables::exceedance(&stats);
     let sensitivity = tables::sensitivity(&stats);
@@ -366,7 +371,7 @@ pub fn run_sweep(
     m.partial = Some(!whole);
     let tail = Instant::now();
     let stats = if whole {
-        Some(write_complete(&dir, plan, &outcome.rows, &outcome.bands, &info)?)
+        Some(write_complete(&dir, plan, &outcome.rows, &outcome.bands, &info, backend)?)
     } else {
         let mut buf = Vec::new();
         outcome.bands.write_to(&mut buf)?;
@@ -611,7 +616,7 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
     let failed = rows.iter().filter(|r| r.failure.is_some()).count();
     let vsps = plan.steps() as f64 * rows.len() as f64 / wall.max(1e-9);
     let info = run_info(&plan, &format!("{backend} ({adapter})"), format!("{wall:.2} s summed over {n} shards"));
-    let stats = write_complete(&dir, &plan, &rows, &bands, &info)?;
+    let stats = write_complete(&dir, &plan, &rows, &bands, &info, &crate::engine::cpu::CpuBackend::default())?;
     let fallback: Vec<String> = shards.iter().flat_map(|s| s.1.fallback_chunks.clone().unwrap_or_default()).collect();
     let mut m = manifest(&plan, "merge", &backend, &adapter, &sweep_files(&plan));
     m.wall_time_s = wall;

@@ -6,6 +6,7 @@ pub mod compare;
 pub mod rare;
 pub mod sensitivity;
 pub mod shapley;
+pub mod shapley_perm;
 pub mod sweep;
 pub mod time_indices;
 

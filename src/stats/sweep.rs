@@ -138,19 +138,30 @@ pub fn pooled_note(plan: &Plan) -> Option<String> {
 /// What the Shapley columns mean, for the report: `None` where the sweep
 /// does not ask for them.
 pub fn shapley_note(plan: &Plan) -> Option<String> {
-    plan.spec.shapley.then(|| {
+    use crate::input::sensitivity::Shapley;
+    plan.spec.shapley.is_on().then(|| {
         let corr = if plan.spec.rank_corr.is_some() {
             "This sweep's inputs are correlated ([[correlation]]), as it declares them: an input's effect includes what it explains through the inputs it is correlated with, shared between them, so a correlated pair can rank higher together than either would alone, and Sobol indices (which assume independence) would be undefined."
         } else {
             "The inputs are independent here, so each effect lies between the first-order and the total Sobol index."
         };
-        format!(
-            "Shapley effects (Owen 2014): the share of the variance of each peak temperature that each input accounts for, the variance explained by every group of inputs shared fairly among its members (an interaction's share split equally); they are non-negative and sum to one per node, whatever the dependence between the inputs. {corr} Estimated from the {} pooled runs themselves, without further model runs (nearest-neighbour estimator of Broto, Bachoc and Depecker 2020, {} neighbours, distances between normal scores of the ranks), with {}% intervals from {} random halvings of the runs; the intervals do not include the estimator's small nearest-neighbour bias.",
-            if plan.spec.method == Method::Saltelli { 2 * plan.spec.samples } else { plan.spec.samples },
-            crate::stats::shapley::NEIGHBOURS,
-            plan.spec.confidence * 100.0,
-            SHAPLEY_SPLITS
-        )
+        let what = "Shapley effects (Owen 2014): the share of the variance of each peak temperature that each input accounts for, the variance explained by every group of inputs shared fairly among its members (an interaction's share split equally); they sum to one per node, whatever the dependence between the inputs.";
+        let how = match plan.spec.shapley {
+            Shapley::Permutation { permutations } => format!(
+                "Estimated by {permutations} random permutations of the inputs (Song, Nelson and Staum 2016, one outer and {} inner conditional draws per position, {} runs of their own drawn through the sweep's Gaussian copula), unbiased, with {}% normal intervals from the spread of the permutations' increments; a small effect's estimate can be slightly negative.",
+                crate::stats::shapley_perm::INNER,
+                permutations * crate::stats::shapley_perm::PermutationDesign::runs_per_permutation(plan.spec.uncertain.len()),
+                plan.spec.confidence * 100.0
+            ),
+            _ => format!(
+                "Estimated from the {} pooled runs themselves, without further model runs (nearest-neighbour estimator of Broto, Bachoc and Depecker 2020, {} neighbours, distances between normal scores of the ranks), with {}% intervals from {} random halvings of the runs; the intervals do not include the estimator's nearest-neighbour bias, which pulls the effects toward the equal share 1/d (shapley = \"permutation\" has none).",
+                if plan.spec.method == Method::Saltelli { 2 * plan.spec.samples } else { plan.spec.samples },
+                crate::stats::shapley::NEIGHBOURS,
+                plan.spec.confidence * 100.0,
+                SHAPLEY_SPLITS
+            ),
+        };
+        format!("{what} {corr} {how}")
     })
 }
 
@@ -235,7 +246,8 @@ pub fn compute(plan: &Plan, rows: &[Row]) -> Stats {
     // Shapley effects from the pooled rows: every run of an mc, lhs or
     // sobol design (correlated or not), the independent A and B runs of a
     // Saltelli design.
-    let shapley = plan.spec.shapley.then(|| {
+    // The permutation estimator needs runs of its own: the job adds it.
+    let shapley = (plan.spec.shapley == crate::input::sensitivity::Shapley::GivenData).then(|| {
         let x: Vec<Vec<f64>> = (0..d).map(|j| ok.iter().map(|r| r.sampled[j]).collect()).collect();
         let y: Vec<Vec<f64>> = (0..n_nodes).map(|k| ok.iter().map(|r| r.peak_c[k]).collect()).collect();
         // Too few rows, or a node that does not vary: empty cells.

@@ -125,7 +125,7 @@ fn issue_12_estimators_meet_brute_force_monte_carlo_on_the_real_model() {
     assert!(f(mc, "probability") > 3e-4, "{mc:?}");
     for m in ["subset", "importance"] {
         let r = row(&rows, m);
-        assert_eq!(r["status"], "ok");
+        assert!(r["status"].starts_with("ok"), "{m}: {}", r["status"]);
         assert!(f(r, "ci_lo") <= hi && f(r, "ci_hi") >= lo, "{m} {r:?} against mc [{lo:e}, {hi:e}]");
         assert!(f(r, "runs") < 20_000.0, "{m} spent {}", r["runs"]);
     }

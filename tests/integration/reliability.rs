@@ -403,3 +403,77 @@ fn force_never_replaces_a_folder_that_is_not_results() {
     let o = run_in(dir.path(), &["run", &sweep, "--out", "r", "--force", "-q", "--samples", "5"]);
     assert!(o.status.success(), "{}", stderr(&o));
 }
+
+/// Under load (issue 19): eight runs at once on the machine's cores, six
+/// into folders of their own, two aimed at the same folder, two of the six
+/// killed (SIGKILL) at different times and then resumed (or run again
+/// where they died before their first checkpoint). Every folder ends
+/// whole and equal to a quiet run's, the second job on the shared folder
+/// is refused cleanly (exit 2), and nothing panics or is left behind.
+#[test]
+fn eight_runs_at_once_end_whole_and_equal_to_a_quiet_run() {
+    let dir = scratch();
+    let sweep = fixture("resume-sweep.toml");
+    let o = run_in(dir.path(), &["run", &sweep, "--out", "quiet", "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let outs = ["a", "b", "c", "d", "e", "f", "shared", "shared"];
+    let mut children: Vec<std::process::Child> = outs
+        .iter()
+        .map(|out| {
+            crate::common::bin()
+                .current_dir(dir.path())
+                .args(["run", &sweep, "--out", out, "-q", "--chunk", "32", "--checkpoint-every", "0"])
+                .stdout(std::process::Stdio::null())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for (k, delay_ms) in [(1, 900), (4, 700)] {
+        std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+        let _ = children[k].kill();
+    }
+    let mut shared = Vec::new();
+    for (k, child) in children.into_iter().enumerate() {
+        let o = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert!(!err.contains("panicked"), "{}: {err}", outs[k]);
+        if outs[k] == "shared" {
+            shared.push((o.status.code(), err));
+        } else if k != 1 && k != 4 {
+            assert!(o.status.success(), "{}: {err}", outs[k]);
+        }
+    }
+    // One of the two on the shared folder wrote it; the other was refused
+    // (busy while the first wrote it, or the folder existed by then).
+    shared.sort_by_key(|s| s.0);
+    assert_eq!(shared[0].0, Some(0), "{shared:?}");
+    assert_eq!(shared[1].0, Some(2), "{shared:?}");
+    assert!(
+        shared[1].1.contains("another eha-sweep job is writing") || shared[1].1.contains("the results folder exists"),
+        "{}",
+        shared[1].1
+    );
+    // The killed runs: resumed from their checkpoint, or run again.
+    for out in ["b", "e"] {
+        if dir.path().join(out).exists() {
+            continue;
+        }
+        let checkpoint = dir.path().join(format!(".{out}.incomplete/checkpoint.json")).exists();
+        let mut args = vec!["run", sweep.as_str(), "--out", out, "-q", "--chunk", "32"];
+        if checkpoint {
+            args.push("--resume");
+        }
+        let o = run_in(dir.path(), &args);
+        assert!(o.status.success(), "{out} (resume: {checkpoint}): {}", stderr(&o));
+    }
+    for out in ["a", "b", "c", "d", "e", "f", "shared"] {
+        same_files(&dir.path().join(out), &dir.path().join("quiet"));
+    }
+    let left: Vec<String> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(".incomplete"))
+        .collect();
+    assert!(left.is_empty(), "staging folders left: {left:?}");
+}

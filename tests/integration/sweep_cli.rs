@@ -63,23 +63,29 @@ fn sharded_then_merged_equals_unsharded() {
     assert_eq!(m["partial"], false);
 }
 
+/// A base case edited after the shards ran does not change what they
+/// merge into (merge reads the study from their manifests, issue 19); a
+/// shard run after the edit beside one from before is refused, naming the
+/// field where the studies differ.
 #[test]
-fn merge_refuses_shards_of_a_base_case_edited_since() {
+fn merge_reads_the_study_from_the_shards_and_refuses_a_mix() {
     let dir = scratch();
     let base = dir.path().join("base.toml");
     let small = root().join("tests/fixtures/small-sweep.toml");
     let base_text = |t0: f64| format!("base = {:?}\n\n[parameters]\nT_0 = {t0:?}\n", small.display().to_string());
     std::fs::write(&base, base_text(20.0)).unwrap();
     std::fs::write(dir.path().join("sweep.toml"), "name = \"edited\"\nbase = \"base.toml\"\n").unwrap();
+    run_ok(dir.path(), &["run", "sweep.toml", "--out", "whole", "-q"]);
     run_ok(dir.path(), &["run", "sweep.toml", "--shard", "1/2", "--out", "s1", "-q"]);
     run_ok(dir.path(), &["run", "sweep.toml", "--shard", "2/2", "--out", "s2", "-q"]);
     std::fs::write(&base, base_text(25.0)).unwrap();
-    let o = run_in(dir.path(), &["merge", "s1", "s2", "--out", "m"]);
-    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(stderr(&o).contains("parameters.T_0") && stderr(&o).contains("base case"), "{}", stderr(&o));
-    assert!(!dir.path().join("m").exists());
-    std::fs::write(&base, base_text(20.0)).unwrap();
     run_ok(dir.path(), &["merge", "s1", "s2", "--out", "m"]);
+    same_files(&dir.path().join("whole"), &dir.path().join("m"));
+    run_ok(dir.path(), &["run", "sweep.toml", "--shard", "2/2", "--out", "s2-after", "-q"]);
+    let o = run_in(dir.path(), &["merge", "s1", "s2-after", "--out", "mixed"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("`study`") && stderr(&o).contains("different sweeps"), "{}", stderr(&o));
+    assert!(!dir.path().join("mixed").exists());
 }
 
 #[test]
@@ -195,6 +201,47 @@ fn shapley_effects_honour_the_correlation_and_sum_to_one_issue_13() {
     assert!((sum - 1.0).abs() < 0.002, "the effects sum to {sum}");
     let html = std::fs::read_to_string(dir.path().join("s/report.html")).unwrap();
     assert!(html.contains("Shapley effects (Owen 2014)") && html.contains("correlated"));
+}
+
+/// `shapley = "permutation"` runs its own design through the engine: the
+/// columns are filled, each effect inside its interval, the report says
+/// which estimator, and the largest input is the given-data estimator's
+/// too. (The estimator's accuracy is tested against exact values in
+/// `stats::shapley_perm`.)
+#[test]
+fn permutation_shapley_effects_run_through_the_engine_issue_19() {
+    let dir = scratch();
+    let base = std::fs::read_to_string(fixture("small-sweep.toml")).unwrap().replace(
+        "base = \"../../sweeps/paper-fig6.toml\"",
+        &format!("base = {:?}", root().join("sweeps/paper-fig6.toml").display().to_string()),
+    );
+    let mut top = Vec::new();
+    for (name, key) in
+        [("perm", "shapley = \"permutation\"\nshapley_permutations = 1500"), ("given", "shapley = \"given-data\"")]
+    {
+        let text = base
+            .replace("samples = 67", "samples = 400")
+            .replace("band_interval_s = 10", &format!("band_interval_s = 10\n{key}"));
+        std::fs::write(dir.path().join(format!("{name}.toml")), text).unwrap();
+        let o = run_in(dir.path(), &["run", &format!("{name}.toml"), "--out", name, "--backend", "cpu", "-q"]);
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
+        let sens = std::fs::read_to_string(dir.path().join(name).join("sensitivity.csv")).unwrap();
+        let mut best = (String::new(), f64::NEG_INFINITY);
+        for l in sens.lines().skip(1).filter(|l| l.split(',').nth(1) == Some("pump_outlet")) {
+            let c: Vec<f64> = l.split(',').skip(10).map(|v| v.parse().unwrap()).collect();
+            assert!(c[1] <= c[0] && c[0] <= c[2] && c[2] - c[1] < 0.2, "{name}: {l}");
+            if c[0] > best.1 {
+                best = (l.split(',').next().unwrap().to_string(), c[0]);
+            }
+        }
+        top.push(best.0);
+        if name == "perm" {
+            assert!(stderr(&o).contains("shapley: 1500 permutations, 18000 runs"), "{}", stderr(&o));
+            let html = std::fs::read_to_string(dir.path().join("perm/report.html")).unwrap();
+            assert!(html.contains("random permutations"), "the report names the estimator");
+        }
+    }
+    assert_eq!(top[0], top[1], "the largest effect at the pump outlet");
 }
 
 /// The Saltelli fixture with 256 base samples and a convergence target.
@@ -409,6 +456,23 @@ fn bad_sweep_shapley_with_one_input_issue_13() {
         "sweep.shapley",
     );
     assert_bad_sweep(|t| t.replace("band_interval_s = 10", "band_interval_s = 10\nshapley = 1"), "sweep.shapley");
+    assert_bad_sweep(
+        |t| t.replace("band_interval_s = 10", "band_interval_s = 10\nshapley = \"exact\""),
+        "sweep.shapley",
+    );
+    assert_bad_sweep(
+        |t| t.replace("band_interval_s = 10", "band_interval_s = 10\nshapley = true\nshapley_permutations = 100"),
+        "sweep.shapley_permutations",
+    );
+    assert_bad_sweep(
+        |t| {
+            t.replace(
+                "band_interval_s = 10",
+                "band_interval_s = 10\nshapley = \"permutation\"\nshapley_permutations = 1",
+            )
+        },
+        "sweep.shapley_permutations",
+    );
 }
 
 #[test]
