@@ -90,3 +90,52 @@ fn committed_comparison_is_current() {
     let hint = format!("{folder} is stale: rerun `eha-sweep compare {a} {b} --out {folder} --force` and commit it");
     same_folder(&root().join(folder), &out, &hint);
 }
+
+/// Committed variants re-integrated independently (issue 19): the oracle
+/// of NETWORKS.md (`oracle.rs`, its own parser and RK4, nothing of the
+/// crate) runs each variant of `variants.csv` from the manifest's resolved
+/// study with the variant's sampled parameters set, at a step far below
+/// the study's, and every node's peak and final temperature agree within
+/// 0.05 K. The conventional pump's fast outlet mode is the case the
+/// accurate step was made for (its stable step of 0.2 s left peaks up to
+/// 0.21 K low).
+#[test]
+fn committed_variants_agree_with_an_independent_integration() {
+    let mut worst_all: f64 = 0.0;
+    for (folder, network, variants, dt) in [
+        ("results/conventional-pump", "models/conventional.toml", 12, 0.01),
+        ("results/certification-hot-day", "models/eha.toml", 3, 0.05),
+        ("results/electric-eha-hot-day", "models/electric-eha.toml", 2, 0.05),
+    ] {
+        let dir = root().join(folder);
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("manifest.json")).unwrap()).unwrap();
+        let study: toml::Table = m["study"].as_str().unwrap().parse().unwrap();
+        let net = std::fs::read_to_string(root().join(network)).unwrap();
+        let text = std::fs::read_to_string(dir.join("variants.csv")).unwrap();
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let first_output = header.iter().position(|h| h.starts_with("peak_")).unwrap();
+        let mut worst: f64 = 0.0;
+        for line in lines.take(variants) {
+            let cells: Vec<&str> = line.split(',').collect();
+            let mut case = study.clone();
+            let params = case.get_mut("parameters").and_then(|p| p.as_table_mut()).unwrap();
+            for (name, value) in header[1..first_output].iter().zip(&cells[1..first_output]) {
+                params.insert(name.to_string(), toml::Value::Float(value.parse().unwrap()));
+            }
+            let case_text = toml::to_string(&case).unwrap();
+            let o = crate::oracle::simulate(&net, &case_text, dt, 600.0).unwrap_or_else(|e| panic!("{folder}: {e}"));
+            for (k, node) in o.nodes.iter().enumerate() {
+                let col = |what: &str| header.iter().position(|h| *h == format!("{what}_{node}_c")).unwrap();
+                let (peak, last): (f64, f64) =
+                    (cells[col("peak")].parse().unwrap(), cells[col("final")].parse().unwrap());
+                worst = worst.max((peak - o.peak_c[k]).abs()).max((last - o.final_c[k]).abs());
+            }
+        }
+        eprintln!("{folder}: {variants} variants re-integrated at dt = {dt} s, worst {worst:.2e} K");
+        assert!(worst < 0.05, "{folder}: {worst} K");
+        worst_all = worst_all.max(worst);
+    }
+    assert!(worst_all > 0.0, "the comparison compared something");
+}
