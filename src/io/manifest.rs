@@ -344,6 +344,10 @@ pub struct Checkpoint {
     /// What must not change between the run and its resumption.
     pub fingerprint: String,
     pub rows: usize,
+    /// The study as resolved (as the manifest's `study`), so that a
+    /// refused resume can name the field that changed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub study: Option<String>,
 }
 
 impl Checkpoint {

@@ -257,13 +257,22 @@ fn fingerprint(plan: &Plan, backend: &dyn Backend) -> String {
 fn read_checkpoint(dir: &OutputDir, plan: &Plan, print: &str) -> Result<(Checkpoint, Resume)> {
     let cp = Checkpoint::read(&dir.path().join("checkpoint.json")).map_err(anyhow::Error::msg)?;
     if cp.fingerprint != print {
+        // Name the field of the study that changed, where the checkpoint
+        // records the study; else it is the seed, samples, shard or backend.
+        let now = toml::to_string(&plan.case.table).unwrap_or_default();
+        let changed = cp.study.as_deref().and_then(|then| {
+            let (a, b) = (then.parse::<toml::Table>().ok()?, now.parse::<toml::Table>().ok()?);
+            table_difference("", &a, &b)
+        });
+        let why = match changed {
+            Some((key, was, is)) => format!(
+                "`{key}` is {was} in the checkpoint and {is} now (the sweep file or a base case it inherits changed)"
+            ),
+            None => "its seed, sample count, shard, step or backend differ from this run's".to_string(),
+        };
         bail!(InputError::flag(
             "--resume",
-            format!(
-                "the checkpoint in {} is of another sweep (the file or a base case it inherits changed), \
-                 seed, sample count, shard or backend",
-                dir.path().display()
-            )
+            format!("the checkpoint in {} is of another study: {why}", dir.path().display())
         ));
     }
     let csv_path = dir.path().join("variants.csv");
@@ -336,6 +345,7 @@ pub fn run_sweep(
                     fallback_chunks: earlier_fallback.iter().chain(fallback).cloned().collect(),
                     fingerprint: print.clone(),
                     rows: rows_done,
+                    study: Some(toml::to_string(&plan.case.table).unwrap_or_default()),
                 };
                 dir.write_atomic("checkpoint.json", cp.to_json()).map_err(std::io::Error::other)?;
                 if let Some(old) = last_bands.replace(bands_name) {
@@ -487,6 +497,24 @@ fn first_difference(
             }
         }
         return Some((key.to_string(), format!("{x} in the folder, {y} now")));
+    }
+    None
+}
+
+/// The first key (as a dotted path) where two TOML tables differ, with
+/// both values (`absent` where one has none).
+fn table_difference(path: &str, a: &toml::Table, b: &toml::Table) -> Option<(String, String, String)> {
+    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    for k in keys {
+        let key = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+        match (a.get(k), b.get(k)) {
+            (Some(x), Some(y)) if x == y => {}
+            (Some(toml::Value::Table(x)), Some(toml::Value::Table(y))) => return table_difference(&key, x, y),
+            (x, y) => {
+                let show = |v: Option<&toml::Value>| v.map_or("absent".to_string(), |v| v.to_string());
+                return Some((key, show(x), show(y)));
+            }
+        }
     }
     None
 }

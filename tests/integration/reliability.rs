@@ -109,6 +109,8 @@ fn a_base_case_edited_before_the_resume_is_refused() {
     let o = run_in(dir.path(), &["run", &sweep, "--out", "r", "-q", "--chunk", "32", "--resume"]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("--resume") && stderr(&o).contains("base case"), "{}", stderr(&o));
+    // The refusal names the field that changed, with both values.
+    assert!(stderr(&o).contains("`parameters.T_0` is 40.0 in the checkpoint and 41.0 now"), "{}", stderr(&o));
     // A comment is not an edit of the case; the original value resumes.
     std::fs::write(&base, format!("# the same case\n{}", base_text(40.0))).unwrap();
     let o = run_in(dir.path(), &["run", &sweep, "--out", "r", "-q", "--chunk", "32", "--resume"]);
