@@ -4,6 +4,7 @@
 //! one.
 
 pub mod case;
+pub mod limit;
 pub mod network;
 pub mod rare;
 pub mod reference;

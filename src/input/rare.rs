@@ -19,7 +19,7 @@
 //! instead of the sweep's design: the inputs of `[uncertain]`, their
 //! `[[correlation]]` (a Gaussian copula) and the integrator stay as they are.
 
-use crate::input::sweep::Limit;
+use crate::input::limit::Limit;
 use crate::input::{closest, InputError, Section};
 use crate::model::Model;
 

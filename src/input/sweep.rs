@@ -82,15 +82,7 @@ pub struct SweepSpec {
     pub rare: Option<crate::input::rare::RareSpec>,
 }
 
-/// A temperature limit on one node of the model.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Limit {
-    /// The node's index in the model.
-    pub index: usize,
-    /// The node id.
-    pub node: String,
-    pub limit_c: f64,
-}
+pub use crate::input::limit::Limit;
 
 impl SweepSpec {
     /// The sweep sections of `case` (defaults where absent: a case file with

@@ -96,3 +96,151 @@ fn lib_and_design_name_every_layer_in_order() {
         last = at;
     }
 }
+
+/// The module path of a source file: `src/engine/cpu.rs` is
+/// `engine::cpu`, `src/engine/gpu/mod.rs` is `engine::gpu`.
+fn module_of(rel: &Path) -> Vec<String> {
+    let mut parts: Vec<String> = rel.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect();
+    let last = parts.pop().unwrap();
+    let stem = last.trim_end_matches(".rs");
+    if stem != "mod" {
+        parts.push(stem.to_string());
+    }
+    parts
+}
+
+/// The paths `code` names from `crate::`, `super::` and `self::` in
+/// module `at`, each as a full module path (its leading segments; the
+/// longest that is a file's module is taken later). `super::{a, b}` and
+/// `self::{..}` name each of their members.
+fn named_paths(code: &str, at: &[String]) -> Vec<Vec<String>> {
+    let ident = |s: &str| s.chars().take_while(|c| c.is_ascii_alphanumeric() || *c == '_').collect::<String>();
+    let segments = |s: &str| -> Vec<String> {
+        let mut out = Vec::new();
+        let mut rest = s;
+        loop {
+            let id = ident(rest);
+            if id.is_empty() {
+                break;
+            }
+            rest = &rest[id.len()..];
+            out.push(id);
+            match rest.strip_prefix("::") {
+                Some(r) => rest = r,
+                None => break,
+            }
+        }
+        out
+    };
+    let mut out = Vec::new();
+    for (prefix, base) in
+        [("crate::", Vec::new()), ("super::", at[..at.len().saturating_sub(1)].to_vec()), ("self::", at.to_vec())]
+    {
+        for (i, _) in code.match_indices(prefix) {
+            // Not the tail of a longer path (`crate::x::super::` is not Rust, but `a_self::` could be).
+            if i > 0 && code[..i].chars().last().is_some_and(|c| c.is_ascii_alphanumeric() || c == '_' || c == ':') {
+                continue;
+            }
+            let rest = &code[i + prefix.len()..];
+            let mut base = base.clone();
+            let mut rest = rest;
+            // `super::super::x`
+            while let Some(r) = rest.strip_prefix("super::") {
+                base.pop();
+                rest = r;
+            }
+            if let Some(group) = rest.strip_prefix('{') {
+                let inner = group.split('}').next().unwrap_or("");
+                for member in inner.split(',') {
+                    let mut p = base.clone();
+                    p.extend(segments(member.trim()));
+                    out.push(p);
+                }
+            } else {
+                let mut p = base.clone();
+                p.extend(segments(rest));
+                out.push(p);
+            }
+        }
+    }
+    out
+}
+
+/// Inside a layer, files depend on each other one way too: no cycle
+/// between two source files through `crate::`, `super::` or `self::`
+/// paths (a module and the modules inside it excepted: a `mod.rs` declares
+/// and re-exports its children).
+#[test]
+fn source_files_have_no_import_cycle() {
+    let src = root().join("src");
+    let mut files = Vec::new();
+    rust_files(&src, &mut files);
+    let modules: Vec<(Vec<String>, String)> = files
+        .iter()
+        .filter(|f| f.strip_prefix(&src).unwrap().components().count() > 1)
+        .map(|f| {
+            let rel = f.strip_prefix(&src).unwrap();
+            let text = std::fs::read_to_string(f).unwrap();
+            let code: String = text
+                .split("#[cfg(test)]")
+                .next()
+                .unwrap_or("")
+                .lines()
+                .filter(|l| !l.trim_start().starts_with("//"))
+                .collect::<Vec<_>>()
+                .join("\n");
+            (module_of(rel), code)
+        })
+        .collect();
+    let index = |path: &[String]| -> Option<usize> {
+        (1..=path.len()).rev().find_map(|n| modules.iter().position(|(m, _)| m.as_slice() == &path[..n]))
+    };
+    let n = modules.len();
+    let mut edges = vec![BTreeSet::new(); n];
+    for (i, (at, code)) in modules.iter().enumerate() {
+        for p in named_paths(code, at) {
+            let Some(j) = index(&p) else { continue };
+            let (a, b) = (&modules[i].0, &modules[j].0);
+            if i == j || a.starts_with(b) || b.starts_with(a) {
+                continue;
+            }
+            edges[i].insert(j);
+        }
+    }
+    assert!(edges.iter().map(BTreeSet::len).sum::<usize>() > 20, "found too few edges: is the scan broken?");
+    // A cycle: a path from j back to i for an edge i -> j.
+    let reaches = |from: usize, to: usize| -> Option<Vec<usize>> {
+        let mut prev = vec![usize::MAX; n];
+        let mut stack = vec![from];
+        prev[from] = from;
+        while let Some(x) = stack.pop() {
+            if x == to {
+                let mut path = vec![to];
+                let mut y = to;
+                while y != from {
+                    y = prev[y];
+                    path.push(y);
+                }
+                path.reverse();
+                return Some(path);
+            }
+            for &z in &edges[x] {
+                if prev[z] == usize::MAX {
+                    prev[z] = x;
+                    stack.push(z);
+                }
+            }
+        }
+        None
+    };
+    let mut cycles = Vec::new();
+    for i in 0..n {
+        for &j in &edges[i] {
+            if let Some(back) = reaches(j, i) {
+                let names: Vec<String> = std::iter::once(i).chain(back).map(|k| modules[k].0.join("::")).collect();
+                cycles.push(names.join(" -> "));
+            }
+        }
+    }
+    assert!(cycles.is_empty(), "import cycles between source files:\n{}", cycles.join("\n"));
+}
