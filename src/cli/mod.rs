@@ -525,12 +525,28 @@ fn time_backend(plan: &Plan, backend: &dyn Backend) -> Result<(f64, usize)> {
 /// compute every statistic.
 fn time_pipeline(path: &Path, ov: &Overrides, backend: &dyn Backend) -> Result<(f64, usize)> {
     let start = std::time::Instant::now();
+    let mut stages: Vec<(&str, f64)> = Vec::new();
+    let mut lap = start;
+    let mut mark = |name: &'static str| {
+        let now = std::time::Instant::now();
+        stages.push((name, (now - lap).as_secs_f64()));
+        lap = now;
+    };
     let (case, spec) = jobs::load_sweep(path, ov)?;
+    mark("load and check");
     let plan = Plan::new(case, spec, Shard::WHOLE)?;
+    mark("plan (step, stability, accuracy)");
     let out = crate::engine::driver::run_plan(&plan, backend, |_| Ok(()), |_| {})?;
+    mark("integration");
     let stats = crate::stats::sweep::compute(&plan, &out.rows);
     std::hint::black_box(&stats);
-    Ok((start.elapsed().as_secs_f64(), stats.failed))
+    mark("statistics");
+    let wall = start.elapsed().as_secs_f64();
+    // Each stage's share, so that the next bottleneck shows here.
+    for (name, s) in &stages {
+        println!("stage {name:<34} {s:>8.3} s  {:>5.1} %", 100.0 * s / wall);
+    }
+    Ok((wall, stats.failed))
 }
 
 /// Refuse, before any work, a results folder that cannot be written

@@ -675,6 +675,31 @@ fn bench_flags_pass_the_checks_of_the_file() {
     assert!(stderr(&o).contains("`--integrator`"), "{}", stderr(&o));
 }
 
+/// `bench --pipeline` reports each stage's time and share (issue 21), so
+/// that the next bottleneck shows from the command line.
+#[test]
+fn bench_pipeline_reports_each_stage_share() {
+    let dir = scratch();
+    let sweep = root().join("tests/fixtures/small-sweep.toml");
+    let o =
+        run_in(dir.path(), &["bench", sweep.to_str().unwrap(), "--pipeline", "--baseline", "0", "--backend", "cpu"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    let shares: Vec<(String, f64)> = out
+        .lines()
+        .filter_map(|l| l.strip_prefix("stage "))
+        .map(|l| {
+            let name = l.split("  ").next().unwrap().trim().to_string();
+            let pct: f64 = l.trim_end().trim_end_matches('%').split_whitespace().last().unwrap().parse().unwrap();
+            (name, pct)
+        })
+        .collect();
+    let names: Vec<&str> = shares.iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(names, ["load and check", "plan (step, stability, accuracy)", "integration", "statistics"], "{out}");
+    let total: f64 = shares.iter().map(|(_, p)| p).sum();
+    assert!((total - 100.0).abs() < 0.5, "the shares sum to {total}: {out}");
+}
+
 /// A CSV file as rows of column -> cell.
 fn csv_rows(path: &Path) -> Vec<std::collections::BTreeMap<String, String>> {
     let mut r = csv::Reader::from_path(path).unwrap();
