@@ -175,32 +175,44 @@ fn saltelli_design_writes_sobol_indices() {
     assert!(total > 0.0 && total < 1.5, "{row}");
 }
 
+/// Shapley effects honour `[[correlation]]` (issue 13; the sums-to-one
+/// and inside-its-interval checks this test had are identities of the
+/// estimators, issue 20): correlating `eta_v` with the dominant `eta_hm`
+/// (rank 0.4) moves variance share from `eta_hm` to `eta_v`, by either
+/// estimator, beyond both intervals (on the small sweep, 400 runs: `eta_v`
+/// about 0.30 correlated against 0.17 to 0.20 independent).
 #[test]
-fn shapley_effects_honour_the_correlation_and_sum_to_one_issue_13() {
+fn shapley_effects_honour_the_correlation_issue_13() {
     let dir = scratch();
-    let text = std::fs::read_to_string(fixture("small-sweep.toml"))
-        .unwrap()
-        .replace(
-            "base = \"../../sweeps/paper-fig6.toml\"",
-            &format!("base = {:?}", root().join("sweeps/paper-fig6.toml").display().to_string()),
-        )
-        .replace("samples = 67", "samples = 400")
-        .replace("band_interval_s = 10", "band_interval_s = 10\nshapley = true");
-    std::fs::write(dir.path().join("sh.toml"), text).unwrap();
-    run_ok(dir.path(), &["run", "sh.toml", "--out", "s", "-q"]);
-    let sens = std::fs::read_to_string(dir.path().join("s/sensitivity.csv")).unwrap();
-    let mut lines = sens.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    assert_eq!(header[header.len() - 3..], ["shapley", "shapley_ci_lo", "shapley_ci_hi"]);
-    let mut sum = 0.0;
-    for l in lines.filter(|l| l.split(',').nth(1) == Some("pump_outlet")) {
+    let base = std::fs::read_to_string(fixture("small-sweep.toml")).unwrap().replace(
+        "base = \"../../sweeps/paper-fig6.toml\"",
+        &format!("base = {:?}", root().join("sweeps/paper-fig6.toml").display().to_string()),
+    );
+    let (a, b) = (base.find("[[correlation]]").unwrap(), base.find("[limits]").unwrap());
+    let independent = format!("{}{}", &base[..a], &base[b..]);
+    // (effect, ci_lo, ci_hi) of `input` at the pump outlet.
+    let effect = |folder: &str, input: &str| -> (f64, f64, f64) {
+        let sens = std::fs::read_to_string(dir.path().join(folder).join("sensitivity.csv")).unwrap();
+        let l = sens.lines().find(|l| l.starts_with(&format!("{input},pump_outlet,"))).unwrap();
         let c: Vec<f64> = l.split(',').skip(10).map(|v| v.parse().unwrap()).collect();
-        assert!(c[1] <= c[0] && c[0] <= c[2], "{l}");
-        sum += c[0];
+        (c[0], c[1], c[2])
+    };
+    for key in ["shapley = true", "shapley = \"permutation\"\nshapley_permutations = 1500"] {
+        for (name, text) in [("corr", &base), ("indep", &independent)] {
+            let text = text
+                .replace("samples = 67", "samples = 400")
+                .replace("band_interval_s = 10", &format!("band_interval_s = 10\n{key}"));
+            std::fs::write(dir.path().join(format!("{name}.toml")), text).unwrap();
+            let _ = std::fs::remove_dir_all(dir.path().join(name));
+            run_ok(dir.path(), &["run", &format!("{name}.toml"), "--out", name, "-q", "--backend", "cpu"]);
+        }
+        let (vc, vi) = (effect("corr", "eta_v"), effect("indep", "eta_v"));
+        let (hc, hi) = (effect("corr", "eta_hm"), effect("indep", "eta_hm"));
+        assert!(vc.1 > vi.2, "{key}: eta_v correlated {vc:?} should lie above independent {vi:?}");
+        assert!(hc.0 < hi.0, "{key}: eta_hm correlated {hc:?} should fall below independent {hi:?}");
+        let html = std::fs::read_to_string(dir.path().join("corr/report.html")).unwrap();
+        assert!(html.contains("Shapley effects (Owen 2014)") && html.contains("correlated"));
     }
-    assert!((sum - 1.0).abs() < 0.002, "the effects sum to {sum}");
-    let html = std::fs::read_to_string(dir.path().join("s/report.html")).unwrap();
-    assert!(html.contains("Shapley effects (Owen 2014)") && html.contains("correlated"));
 }
 
 /// `shapley = "permutation"` runs its own design through the engine: the
@@ -311,10 +323,24 @@ fn time_resolved_indices_are_the_same_from_shards_and_show_the_convergence_issue
     assert_eq!(late.len(), 5);
     let totals: Vec<f64> = late.iter().map(|r| r[3]).collect();
     assert!(totals.iter().all(|v| v.is_finite()) && totals.iter().sum::<f64>() > 0.5, "{totals:?}");
-    // Every measure inside its interval.
-    for r in &late {
-        for m in 0..4 {
-            assert!(r[3 * m + 1] <= r[3 * m] && r[3 * m] <= r[3 * m + 2], "{r:?}");
+    // On this 10-minute heating every variant's pump-outlet peak is its
+    // temperature at 600 s, so the streaming indices at the last band time
+    // must agree with the peak's in sensitivity.csv, estimated from the
+    // whole sample (issue 20: this replaces an "inside its interval" check,
+    // an identity of symmetric intervals).
+    let variants = csv_rows(&dir.path().join("w/variants.csv"));
+    assert!(variants.iter().all(|r| r["t_peak_pump_outlet_s"] == "600.000"), "the peak is not at the end");
+    let peak = csv_rows(&dir.path().join("w/sensitivity.csv"));
+    let params: Vec<String> = whole
+        .lines()
+        .filter(|l| l.starts_with("600.000,pump_outlet,"))
+        .map(|l| l.split(',').nth(2).unwrap().to_string())
+        .collect();
+    for (r, p) in late.iter().zip(&params) {
+        let row = peak.iter().find(|x| x["parameter"] == *p && x["node"] == "pump_outlet").unwrap();
+        for (m, col) in [(0, "sobol_first"), (1, "sobol_total"), (2, "spearman")] {
+            let want: f64 = row[col].parse().unwrap();
+            assert!((r[3 * m] - want).abs() < 2e-3, "{p} {col}: {} over time, {want} of the peak", r[3 * m]);
         }
     }
     for f in ["sensitivity_time.png", "sensitivity_time.svg", "convergence.png", "convergence.svg"] {
