@@ -184,3 +184,73 @@ fn a_figure_and_the_report_match_their_golden_files() {
     let html = report::report_html(&plan, &s, &[("summary.csv", &a), ("exceedance.csv", &b)], &[fig], &info);
     golden("report.html", html.as_bytes());
 }
+
+/// `compare.csv` of a hand-made comparison: a node with limits in both
+/// studies, one without (empty cells), a NaN margin.
+#[test]
+fn compare_csv_matches_its_golden_file() {
+    use eha_sweep::stats::compare::{Comparison, NodeComparison};
+    let node = |name: &str, limit: (Option<f64>, Option<f64>)| NodeComparison {
+        node: name.to_string(),
+        pairs: 98,
+        mean: (80.125, 81.5),
+        diff: 1.375,
+        diff_ci: (1.25, 1.5),
+        diff_sd: 0.625,
+        p50: (80.0, 81.25),
+        p99: (84.5, 86.0),
+        limit,
+        p_exceed: if limit.0.is_some() { (0.02, 0.05) } else { (f64::NAN, f64::NAN) },
+        p_diff: if limit.0.is_some() { 0.03 } else { f64::NAN },
+        p_diff_ci: if limit.0.is_some() { (0.001, 0.0712) } else { (f64::NAN, f64::NAN) },
+        margin: if limit.0.is_some() { (2.5, f64::NAN) } else { (f64::NAN, f64::NAN) },
+        diff_quantiles: (0..100).map(|i| 1.0 + i as f64 / 100.0).collect(),
+    };
+    let c = Comparison {
+        a: "results/a".into(),
+        b: "results/b".into(),
+        confidence: 0.95,
+        excluded: 2,
+        nodes: vec![node("outlet", (Some(87.5), Some(87.5))), node("inlet", (None, None))],
+    };
+    golden("compare.csv", &eha_sweep::io::compare::table(&c).to_csv());
+}
+
+/// `timeseries.csv` and `steady_state.csv` of a hand-made simulation: an
+/// EHA-like trace with a steady state and a conventional one without.
+#[test]
+fn simulation_csvs_match_their_golden_files() {
+    use eha_sweep::engine::simulate::{Simulation, Trace};
+    let trace = |network: &str, steady: bool| Trace {
+        network: network.to_string(),
+        nodes: vec!["inlet".into(), "outlet".into()],
+        time_s: vec![0.0, 10.0, 20.0],
+        temps_c: vec![vec![20.0, 20.0], vec![21.25, 23.5], vec![22.0, 24.125]],
+        extremes: eha_sweep::integrate::Extremes {
+            peak: vec![295.15, 297.275],
+            t_peak: vec![20.0, 20.0],
+            last: vec![295.15, 297.275],
+        },
+        steady_c: steady.then(|| vec![25.0, 27.5]),
+        steady_error: (!steady).then(|| "no steady state".to_string()),
+        rise_63_s: vec![Some(12.5), None],
+        rise_90_s: vec![None, None],
+    };
+    let sim = Simulation {
+        primary: trace("eha", true),
+        conventional: Some(trace("conventional", false)),
+        dt_s: 0.2,
+        stable_step_s: 0.4,
+        steps: 100,
+        step_check: eha_sweep::engine::accuracy::StepCheck {
+            dt: 0.2,
+            halving_change_k: 1e-5,
+            tolerance_k: 0.01,
+            stable_dt: 0.2,
+            fixed: false,
+            compared: 1,
+        },
+    };
+    golden("timeseries.csv", eha_sweep::io::timeseries::timeseries_csv(&sim.primary).as_bytes());
+    golden("steady_state.csv", eha_sweep::io::timeseries::steady_state_csv(&sim).as_bytes());
+}
