@@ -664,16 +664,17 @@ fn cmd_rerun(folder: &Path, out: &Path, backend: Option<BackendChoice>, force: b
             .into());
         }
     }
+    let compared = data_files(&m);
     let mut differ = Vec::new();
-    for f in data_files(&m) {
-        let (a, b) = (std::fs::read(folder.join(&f)), std::fs::read(out.join(&f)));
+    for f in &compared {
+        let (a, b) = (std::fs::read(folder.join(f)), std::fs::read(out.join(f)));
         match (a, b) {
             (Ok(a), Ok(b)) if a == b => {}
-            _ => differ.push(f),
+            _ => differ.push(f.as_str()),
         }
     }
     if differ.is_empty() {
-        eprintln!("rerun of {}: every data file is byte-identical ({})", folder.display(), data_files(&m).join(", "));
+        eprintln!("rerun of {}: every data file is byte-identical ({})", folder.display(), compared.join(", "));
         Ok(())
     } else {
         anyhow::bail!(

@@ -365,6 +365,13 @@ impl Case {
         Ok(case)
     }
 
+    /// The case as resolved (the file with its `base` chain applied and the
+    /// command line's values set), as one TOML table: what defines the
+    /// study, comments and layout aside.
+    pub fn resolved_text(&self) -> String {
+        toml::to_string(&self.table).unwrap_or_else(|_| self.text.clone())
+    }
+
     /// The system of parameters `p` (the case's model).
     pub fn system(&self, p: &Params) -> Affine {
         self.model.system(p)

@@ -28,15 +28,6 @@ impl Shapley {
     pub fn is_on(self) -> bool {
         self != Shapley::Off
     }
-
-    /// The name in the sweep file's syntax.
-    pub fn name(self) -> &'static str {
-        match self {
-            Shapley::Off => "off",
-            Shapley::GivenData => "given-data",
-            Shapley::Permutation { .. } => "permutation",
-        }
-    }
 }
 
 /// Default permutations of `shapley = "permutation"`.

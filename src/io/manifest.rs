@@ -277,7 +277,7 @@ impl Manifest {
             stable_step_s: None,
             step_accuracy: None,
             steps,
-            study: Some(toml::to_string(&case.table).unwrap_or_default()),
+            study: Some(case.resolved_text()),
             sweep_file: case.file.clone(),
             sweep_file_text: case.text.clone(),
             t_end_s: case.simulation.t_end_s,

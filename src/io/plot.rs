@@ -113,14 +113,15 @@ fn bounds(panel: &Panel) -> (f64, f64, f64, f64) {
     if !x0.is_finite() {
         return (0.0, 1.0, 0.0, 1.0);
     }
+    let x1 = if x1 > x0 { x1 } else { x0 + 1.0 };
     if !y0.is_finite() {
         // Nothing to draw on the y axis (every value undefined): a unit range.
-        return (x0, if x1 > x0 { x1 } else { x0 + 1.0 }, 0.0, 1.0);
+        return (x0, x1, 0.0, 1.0);
     }
     // 6 % of the span on either side (a flat series: of its value, or 0.5):
     // a fixed minimum would dwarf an index or a share in [0, 1].
     let pad = if y1 > y0 { (y1 - y0) * 0.06 } else { (y0.abs() * 0.06).max(0.5) };
-    (x0, if x1 > x0 { x1 } else { x0 + 1.0 }, y0 - pad, y1 + pad)
+    (x0, x1, y0 - pad, y1 + pad)
 }
 
 fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) -> Result<(), String> {

@@ -234,8 +234,7 @@ fn fnv1a(s: &str) -> u64 {
 /// the case as resolved (the sweep file with every base it inherits and
 /// the command line's values, so an edit of a base file counts and a
 /// comment does not), the design, the step, the shard and the backend.
-fn fingerprint(plan: &Plan, backend: &dyn Backend) -> String {
-    let resolved = toml::to_string(&plan.case.table).unwrap_or_else(|_| plan.case.text.clone());
+fn fingerprint(plan: &Plan, resolved: &str, backend: &dyn Backend) -> String {
     format!(
         "{:016x}",
         fnv1a(&format!(
@@ -254,14 +253,13 @@ fn fingerprint(plan: &Plan, backend: &dyn Backend) -> String {
 }
 
 /// The rows, bands and notes of an interrupted run, from its checkpoint.
-fn read_checkpoint(dir: &OutputDir, plan: &Plan, print: &str) -> Result<(Checkpoint, Resume)> {
+fn read_checkpoint(dir: &OutputDir, plan: &Plan, study: &str, print: &str) -> Result<(Checkpoint, Resume)> {
     let cp = Checkpoint::read(&dir.path().join("checkpoint.json")).map_err(anyhow::Error::msg)?;
     if cp.fingerprint != print {
         // Name the field of the study that changed, where the checkpoint
         // records the study; else it is the seed, samples, shard or backend.
-        let now = toml::to_string(&plan.case.table).unwrap_or_default();
         let changed = cp.study.as_deref().and_then(|then| {
-            let (a, b) = (then.parse::<toml::Table>().ok()?, now.parse::<toml::Table>().ok()?);
+            let (a, b) = (then.parse::<toml::Table>().ok()?, study.parse::<toml::Table>().ok()?);
             table_difference("", &a, &b)
         });
         let why = match changed {
@@ -300,9 +298,11 @@ pub fn run_sweep(
 ) -> Result<RunReport> {
     let dir = OutputDir::resumable(out, opts.force, opts.resume)?;
     let csv_path = dir.path().join("variants.csv");
-    let print = fingerprint(plan, backend);
+    // The resolved study, once: the fingerprint and every checkpoint carry it.
+    let study = plan.case.resolved_text();
+    let print = fingerprint(plan, &study, backend);
     let (mut earlier_fallback, mut last_bands, resume) = if opts.resume {
-        let (cp, r) = read_checkpoint(&dir, plan, &print)?;
+        let (cp, r) = read_checkpoint(&dir, plan, &study, &print)?;
         (cp.fallback_chunks, Some(cp.bands), Some(r))
     } else {
         (Vec::new(), None, None)
@@ -345,7 +345,7 @@ pub fn run_sweep(
                     fallback_chunks: earlier_fallback.iter().chain(fallback).cloned().collect(),
                     fingerprint: print.clone(),
                     rows: rows_done,
-                    study: Some(toml::to_string(&plan.case.table).unwrap_or_default()),
+                    study: Some(study.clone()),
                 };
                 dir.write_atomic("checkpoint.json", cp.to_json()).map_err(std::io::Error::other)?;
                 if let Some(old) = last_bands.replace(bands_name) {

@@ -710,8 +710,7 @@ where
         let g_tol = (FORM_G_TOL * g_origin.abs()).max(1e-9);
         if step < FORM_U_TOL && g.abs() < g_tol {
             let alpha: Vec<f64> = grad.iter().map(|gk| -gk / norm).collect();
-            let r: f64 = u.iter().map(|x| x * x).sum::<f64>().sqrt();
-            let beta = if g_origin < 0.0 { -r } else { r };
+            let beta = if g_origin < 0.0 { -radius } else { radius };
             let dp = DesignPoint { u: u.clone(), alpha, response: y[0], iterations: it + 1 };
             return Ok((est(Status::Ok, beta, ev.runs), Some(dp)));
         }
@@ -719,7 +718,7 @@ where
         // the one of the steps 1, 1/2, ..., 1/16 (one batch) with the lowest
         // merit `|u|^2 / 2 + c |g|`, `c = 2 |u| / |grad g| + 10` (as
         // FERUM); plain HL-RF zigzags on the EHA's curved peak surface.
-        let c = 2.0 * u.iter().map(|x| x * x).sum::<f64>().sqrt() / norm + 10.0;
+        let c = 2.0 * radius / norm + 10.0;
         let merit = |v: &[f64], gv: f64| 0.5 * v.iter().map(|x| x * x).sum::<f64>() + c * gv.abs();
         let m0 = merit(&u, g);
         let trials: Vec<Point> = (0..FORM_LINE_STEPS)

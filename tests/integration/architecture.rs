@@ -20,17 +20,22 @@ fn rust_files(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
     }
 }
 
-/// The top-level modules `text` names as `crate::<module>`, before its
-/// `#[cfg(test)]` part (tests may reach anywhere).
-fn uses(text: &str) -> BTreeSet<String> {
-    let code: String = text
-        .split("#[cfg(test)]")
+/// A source file's code before its `#[cfg(test)]` part (tests may reach
+/// anywhere), comment lines left out.
+fn code_of(text: &str) -> String {
+    text.split("#[cfg(test)]")
         .next()
         .unwrap_or("")
         .lines()
         .filter(|l| !l.trim_start().starts_with("//"))
         .collect::<Vec<_>>()
-        .join("\n");
+        .join("\n")
+}
+
+/// The top-level modules `text` names as `crate::<module>`, before its
+/// `#[cfg(test)]` part.
+fn uses(text: &str) -> BTreeSet<String> {
+    let code = code_of(text);
     let mut out = BTreeSet::new();
     for (i, _) in code.match_indices("crate::") {
         let rest = &code[i + "crate::".len()..];
@@ -180,16 +185,7 @@ fn source_files_have_no_import_cycle() {
         .filter(|f| f.strip_prefix(&src).unwrap().components().count() > 1)
         .map(|f| {
             let rel = f.strip_prefix(&src).unwrap();
-            let text = std::fs::read_to_string(f).unwrap();
-            let code: String = text
-                .split("#[cfg(test)]")
-                .next()
-                .unwrap_or("")
-                .lines()
-                .filter(|l| !l.trim_start().starts_with("//"))
-                .collect::<Vec<_>>()
-                .join("\n");
-            (module_of(rel), code)
+            (module_of(rel), code_of(&std::fs::read_to_string(f).unwrap()))
         })
         .collect();
     let index = |path: &[String]| -> Option<usize> {
