@@ -226,7 +226,11 @@ with rare.repeats above 1 the coefficient is the spread of that many independent
 Importance sampling around FORM's design point (its runs include FORM's). FORM: Phi(-beta), no sampling error. \
 Plain Monte Carlo: Clopper-Pearson.",
         ),
-        ("Subset levels", "rare_levels.csv", "The thresholds, each level's conditional probability and P(peak > threshold)."),
+        (
+            "Subset levels",
+            "rare_levels.csv",
+            "The thresholds, each level's conditional probability and P(peak > threshold); with rare.repeats above 1 they are the first run's, so the last level's probability is that run's estimate, not the mean of the repeats in the table above.",
+        ),
         (
             "FORM design point",
             "rare_design_points.csv",
