@@ -14,6 +14,7 @@
 //! convergence_target = 0.02 # saltelli: stop once every total index's
 //!                          # interval half-width is below it
 //! time_resolved = true     # indices at every band time (sensitivity_time.csv)
+//! required_probability = 1e-3  # the most P(exceed) each limit may have: the report's pass/fail
 //!
 //! [uncertain]
 //! k_fwp = { dist = "uniform", min = 800, max = 1200 }
@@ -46,6 +47,7 @@ const SWEEP_KEYS: &[&str] = &[
     "shapley_permutations",
     "convergence_target",
     "time_resolved",
+    "required_probability",
 ];
 const DIST_NAMES: &[&str] = &["uniform", "relative", "normal", "truncnormal", "lognormal", "triangular"];
 
@@ -73,6 +75,10 @@ pub struct SweepSpec {
     pub convergence_target: Option<f64>,
     /// Whether to write the indices at every band sample time.
     pub time_resolved: bool,
+    /// The most probability of exceeding each limit that the study's
+    /// requirement allows: the report says pass, fail or undecided against
+    /// it (the exit status does not change).
+    pub required_probability: Option<f64>,
     /// In MODEL.md order.
     pub uncertain: Vec<Uncertain>,
     /// Full Spearman matrix over `uncertain`, if any pair is correlated.
@@ -133,6 +139,12 @@ impl SweepSpec {
         let shapley = crate::input::sensitivity::parse_shapley(&sw, uncertain.len())?;
         let convergence_target = crate::input::sensitivity::convergence_target(&sw, method)?;
         let time_resolved = sw.bool_opt("time_resolved")?.unwrap_or(false);
+        let required_probability = sw.f64_opt("required_probability")?;
+        if let Some(p) = required_probability {
+            if !(p > 0.0 && p < 1.0) {
+                return Err(sw.err("required_probability", format!("{p}: must be a probability in (0, 1)")));
+            }
+        }
         if method == Method::Saltelli {
             if uncertain.is_empty() {
                 return Err(sw.err("method", "\"saltelli\" needs at least one [uncertain] parameter"));
@@ -166,6 +178,7 @@ impl SweepSpec {
             shapley,
             convergence_target,
             time_resolved,
+            required_probability,
             uncertain,
             rank_corr,
             limits,

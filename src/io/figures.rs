@@ -88,10 +88,10 @@ pub fn figures(plan: &Plan, rows: &[Row], s: &Stats, bands: &Bands) -> Result<Ve
     // The three drawings are independent: render them at once.
     let tornado_h = 90 + 34 * plan.spec.uncertain.len() as u32;
     let (bands_fig, (hist_fig, tornado_fig)) = rayon::join(
-        || plot::render("bands", &band_items, 4, 480, 340),
+        || plot::render("bands", &band_items, 3, 480, 340),
         || {
             rayon::join(
-                || (!ok.is_empty()).then(|| plot::render("peaks_histogram", &hist_items, 4, 420, 300)).transpose(),
+                || (!ok.is_empty()).then(|| plot::render("peaks_histogram", &hist_items, 3, 440, 300)).transpose(),
                 || tornado.as_ref().map(|t| plot::render_tornado("tornado", t, 760, tornado_h)).transpose(),
             )
         },
@@ -140,5 +140,5 @@ pub fn simulation_figure(case: &crate::input::case::Case, sim: &Simulation) -> R
         panels.push(panel(c, title(c)));
     }
     let items: Vec<Item> = panels.iter().map(Item::Lines).collect();
-    plot::render("temperatures", &items, items.len(), 760, 520)
+    plot::render("temperatures", &items, items.len(), 960, 520)
 }

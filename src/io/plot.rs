@@ -124,7 +124,85 @@ fn bounds(panel: &Panel) -> (f64, f64, f64, f64) {
     (x0, x1, y0 - pad, y1 + pad)
 }
 
+/// One entry of a panel's legend: its label, colour and whether its line
+/// is dashed (a reference line).
+struct Entry {
+    label: String,
+    color: RGBColor,
+    dashed: bool,
+}
+
+/// The legend of a panel, drawn beside the plotting area (never over the
+/// data): every band and series when there is more than one curve, and the
+/// reference lines when there are several (a single one is labelled on the
+/// plot, where it cannot collide with another).
+fn legend(panel: &Panel) -> Vec<Entry> {
+    let mut out = Vec::new();
+    if !panel.series.is_empty() || panel.bands.len() > 1 {
+        for (i, b) in panel.bands.iter().enumerate() {
+            out.push(Entry { label: b.label.clone(), color: color(i), dashed: false });
+        }
+        for (i, s) in panel.series.iter().enumerate() {
+            out.push(Entry { label: s.label.clone(), color: color(i + panel.bands.len()), dashed: false });
+        }
+    }
+    if panel.hlines.len() > 1 {
+        for (i, h) in panel.hlines.iter().enumerate() {
+            out.push(Entry { label: h.label.clone(), color: hline_color(panel, i), dashed: true });
+        }
+    }
+    out
+}
+
+/// The colour of reference line `i`: black when it is the only one (its
+/// label is on the plot), else the next colours after the curves'.
+fn hline_color(panel: &Panel, i: usize) -> RGBColor {
+    if panel.hlines.len() > 1 {
+        color(panel.bands.len() + panel.series.len() + i)
+    } else {
+        BLACK
+    }
+}
+
+/// Pixels of legend column for `entries`: the longest label at about 6.6
+/// pixels a character at the legend's 13-pixel font, and the line sample.
+fn legend_width(entries: &[Entry]) -> u32 {
+    let chars = entries.iter().map(|e| e.label.chars().count()).max().unwrap_or(0) as f64;
+    (chars * 6.6 + 40.0).clamp(90.0, 240.0) as u32
+}
+
+fn draw_legend<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, entries: &[Entry]) -> Result<(), String> {
+    // Level with the top of the plotting area (below the caption).
+    let (x, mut y) = (6, 46);
+    for e in entries {
+        let style = e.color.stroke_width(2);
+        if e.dashed {
+            for k in 0..3 {
+                area.draw(&PathElement::new(vec![(x + 8 * k, y), (x + 8 * k + 5, y)], style))
+                    .map_err(|e| e.to_string())?;
+            }
+        } else {
+            area.draw(&PathElement::new(vec![(x, y), (x + 21, y)], style)).map_err(|e| e.to_string())?;
+        }
+        area.draw(&Text::new(e.label.clone(), (x + 28, y - 7), ("sans-serif", 13))).map_err(|e| e.to_string())?;
+        y += 19;
+    }
+    Ok(())
+}
+
 fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) -> Result<(), String> {
+    let entries = legend(panel);
+    if entries.is_empty() {
+        return draw_plot(area, panel);
+    }
+    let width = area.dim_in_pixel().0;
+    let (plot, side) = area.split_horizontally(width.saturating_sub(legend_width(&entries)));
+    draw_plot(&plot, panel)?;
+    draw_legend(&side, &entries)
+}
+
+/// The plotting area of a panel: axes, bands, series and reference lines.
+fn draw_plot<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) -> Result<(), String> {
     let (x0, x1, y0, y1) = bounds(panel);
     let mut chart = ChartBuilder::on(area)
         .caption(&panel.title, ("sans-serif", 20))
@@ -148,46 +226,31 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) 
         chart.draw_series(std::iter::once(Polygon::new(poly, c.mix(0.18).filled()))).map_err(|e| e.to_string())?;
         chart
             .draw_series(LineSeries::new(b.x.iter().copied().zip(b.mid.iter().copied()), c.stroke_width(2)))
-            .map_err(|e| e.to_string())?
-            .label(&b.label)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+            .map_err(|e| e.to_string())?;
     }
     let offset = panel.bands.len();
     for (i, s) in panel.series.iter().enumerate() {
         let c = color(i + offset);
-        chart
-            .draw_series(LineSeries::new(s.points.iter().copied(), c.stroke_width(2)))
-            .map_err(|e| e.to_string())?
-            .label(&s.label)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+        chart.draw_series(LineSeries::new(s.points.iter().copied(), c.stroke_width(2))).map_err(|e| e.to_string())?;
     }
-    for h in &panel.hlines {
+    for (i, h) in panel.hlines.iter().enumerate() {
+        let c = hline_color(panel, i);
         let dashes = (0..60).map(|k| {
             let a = x0 + (x1 - x0) * (2 * k) as f64 / 120.0;
             let b = x0 + (x1 - x0) * (2 * k + 1) as f64 / 120.0;
-            PathElement::new(vec![(a, h.y), (b, h.y)], BLACK.stroke_width(1))
+            PathElement::new(vec![(a, h.y), (b, h.y)], c.stroke_width(1))
         });
         chart.draw_series(dashes).map_err(|e| e.to_string())?;
-        chart
-            .draw_series(std::iter::once(Text::new(
-                h.label.clone(),
-                (x0 + (x1 - x0) * 0.01, h.y + (y1 - y0) * 0.012),
-                ("sans-serif", 13),
-            )))
-            .map_err(|e| e.to_string())?;
+        if panel.hlines.len() == 1 {
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    h.label.clone(),
+                    (x0 + (x1 - x0) * 0.01, h.y + (y1 - y0) * 0.012),
+                    ("sans-serif", 13),
+                )))
+                .map_err(|e| e.to_string())?;
+        }
     }
-    if panel.series.is_empty() && panel.bands.len() <= 1 {
-        // A single band: the title says what it is; no legend over the data.
-        return Ok(());
-    }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK.mix(0.4))
-        .label_font(("sans-serif", 13))
-        .draw()
-        .map_err(|e| e.to_string())?;
     Ok(())
 }
 

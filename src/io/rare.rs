@@ -7,7 +7,7 @@
 use crate::engine::plan::Plan;
 use crate::input::sweep::Limit;
 use crate::io::plot::{render, Figure, HLine, Item, Panel, Series};
-use crate::io::report::{html_escape, html_table, inline_svg, page_start, run_rows, uncertain_section};
+use crate::io::report::{html_escape, inline_svg, page_start, run_rows, uncertain_section};
 use crate::io::tables::{num, Table};
 use crate::sampling::Uncertain;
 use crate::stats::rare::{LimitResult, Settings, Status};
@@ -200,51 +200,192 @@ pub fn levels_figure(results: &[LimitResult]) -> Result<Figure, String> {
         })
         .collect();
     let items: Vec<Item> = panels.iter().map(Item::Lines).collect();
-    render("rare_levels", &items, items.len().clamp(1, 2), 640, 420)
+    render("rare_levels", &items, items.len().clamp(1, 2), 820, 420)
 }
 
-/// `report.html` of a rare-event study: the run, the inputs, the tables
-/// and the figure, on one page.
-pub fn report_html(plan: &Plan, tables: &[(&str, &Table)], fig: &Figure, run_info: &[(String, String)]) -> String {
+/// The long name of a method, for the report.
+fn method_title(m: crate::input::rare::RareMethod) -> &'static str {
+    use crate::input::rare::RareMethod;
+    match m {
+        RareMethod::Subset => "subset simulation",
+        RareMethod::Importance => "importance sampling",
+        RareMethod::Form => "FORM",
+        RareMethod::Mc => "plain Monte Carlo",
+    }
+}
+
+/// The estimate of `l` that resolves its probability best: the finished
+/// sampling estimate with the narrowest interval (by the ratio of its
+/// ends), else FORM's where it finished.
+pub fn best_estimate(l: &LimitResult) -> Option<&crate::stats::rare::Estimate> {
+    let sampled = l
+        .estimates
+        .iter()
+        .filter(|e| e.status == Status::Ok && e.probability > 0.0 && e.ci.0 > 0.0 && e.ci.1.is_finite())
+        .min_by(|a, b| (a.ci.1 / a.ci.0).total_cmp(&(b.ci.1 / b.ci.0)));
+    sampled.or_else(|| {
+        l.estimates.iter().find(|e| {
+            e.method == crate::input::rare::RareMethod::Form && e.status == Status::Ok && e.probability.is_finite()
+        })
+    })
+}
+
+/// The verdict at the head of a rare-event report: per limit, the best
+/// resolved estimate in one sentence, then every method's estimate, and
+/// pass or fail against the study's required probability where it has one.
+fn verdict_section(plan: &Plan, results: &[LimitResult], settings: &dyn Fn(&Limit) -> Settings) -> String {
+    use crate::stats::verdict::Verdict;
+    let conf = crate::io::report::percent(plan.spec.confidence);
+    let req = plan.spec.required_probability;
+    let mut h = String::from("<section class=\"verdict\">\n<h2>Verdict</h2>\n");
+    for l in results {
+        let what = format!("P({} &gt; {} &deg;C)", html_escape(&l.limit.node), l.limit.limit_c);
+        let head = match best_estimate(l) {
+            None => format!("{what}: no method reached the limit; see the status of each below."),
+            Some(e) => {
+                let mut t = format!(
+                    "{what} = {} by {}",
+                    crate::io::report::probability_text(e.probability, e.ci),
+                    method_title(e.method)
+                );
+                if e.ci.0.is_finite() {
+                    let _ = write!(t, ", its {conf} interval");
+                } else {
+                    t.push_str(" (an approximation with no sampling interval)");
+                }
+                let _ = write!(t, "; reliability index {:.2}.", e.beta);
+                if let Some(r) = req {
+                    let v = if e.ci.0.is_finite() { Verdict::of(e.ci, r) } else { Verdict::Undecided };
+                    let _ = write!(t, " Against the required {r:e}: {}.", v.word());
+                }
+                t
+            }
+        };
+        let _ = writeln!(h, "<p class=\"head\">{head}</p>");
+        let _ = writeln!(
+            h,
+            "<table><tr><th class=\"t\">method</th><th>P(exceed) [{conf} interval]</th><th>cov</th><th>beta</th><th>runs</th>{}<th class=\"t\">status</th></tr>",
+            if req.is_some() { "<th>verdict</th>" } else { "" }
+        );
+        let set = settings(&l.limit);
+        for (i, e) in l.estimates.iter().enumerate() {
+            let verdict = req.map(|r| if e.ci.0.is_finite() { Verdict::of(e.ci, r) } else { Verdict::Undecided });
+            let class = verdict.map_or(String::new(), |v| format!(" class=\"{}\"", v.word()));
+            let cov = if e.cov.is_finite() { format!("{:.2}", e.cov) } else { "-".to_string() };
+            let beta = if e.beta.is_finite() { format!("{:.2}", e.beta) } else { "-".to_string() };
+            let _ = writeln!(
+                h,
+                "<tr{class}><td class=\"t\">{}</td><td>{}</td><td>{cov}</td><td>{beta}</td><td>{}</td>{}<td class=\"t\">{}</td></tr>",
+                method_title(e.method),
+                crate::io::report::probability_text(e.probability, e.ci),
+                e.runs,
+                verdict.map_or(String::new(), |v| format!("<td>{}</td>", v.word())),
+                html_escape(&status_text(l, i, &set))
+            );
+        }
+        h.push_str("</table>\n");
+    }
+    let _ = writeln!(
+        h,
+        "<p class=\"note\">Subset simulation: Au and Beck (2001) with conditional-sampling chains; with rare.repeats above 1 its coefficient of variation is the spread of that many independent runs, \
+else Au and Beck's, which leaves out the correlation between levels (a lower bound); its interval is lognormal. Importance sampling is centred on FORM's design point (its runs include FORM's). \
+FORM: Phi(-beta), an approximation with no sampling error and no interval. Plain Monte Carlo: Clopper-Pearson.{}</p>",
+        req.map_or(String::new(), |r| format!(
+            " A method passes when its whole interval is below the required {r:e}, fails when the whole interval is above, and is undecided otherwise (FORM, with no interval, never decides)."
+        ))
+    );
+    h.push_str("</section>\n");
+    h
+}
+
+/// Subset simulation's levels and FORM's design point, rounded.
+fn levels_and_design(results: &[LimitResult], uncertain: &[Uncertain]) -> String {
+    let mut h = String::new();
+    for l in results.iter().filter(|l| !l.levels.is_empty()) {
+        let _ = write!(
+            h,
+            "<h2>Subset levels: {}</h2>\n<table><tr><th>level</th><th>threshold (&deg;C)</th><th>conditional probability</th><th>P(peak &gt; threshold)</th><th>runs so far</th></tr>\n",
+            html_escape(&l.limit.node)
+        );
+        for (i, v) in l.levels.iter().enumerate() {
+            let _ = writeln!(
+                h,
+                "<tr><td>{i}</td><td>{:.2}</td><td>{:.3}</td><td>{:.2e}</td><td>{}</td></tr>",
+                v.threshold, v.conditional, v.probability, v.runs
+            );
+        }
+        h.push_str("</table>\n<p class=\"note\">With rare.repeats above 1 these are the first run's levels, so the last level's probability is that run's estimate, not the mean of the repeats in the verdict.</p>\n");
+    }
+    for l in results {
+        let Some((dp, x)) = &l.design else { continue };
+        let _ = write!(
+            h,
+            "<h2>FORM design point: {}</h2>\n<p class=\"note\">The most probable point of the limit surface (peak {:.2} &deg;C after {} iterations): each input's standard normal coordinate u, its value there and its importance factor alpha (the squares sum to one).</p>\n\
+<table><tr><th class=\"t\">parameter</th><th>u</th><th>value</th><th>alpha</th><th>alpha^2</th></tr>\n",
+            html_escape(&l.limit.node),
+            dp.response,
+            dp.iterations
+        );
+        let mut order: Vec<usize> = (0..uncertain.len().min(dp.u.len())).collect();
+        order.sort_by(|&a, &b| dp.alpha[b].abs().total_cmp(&dp.alpha[a].abs()).then(a.cmp(&b)));
+        for j in order {
+            let _ = writeln!(
+                h,
+                "<tr><td class=\"t\"><code>{}</code></td><td>{:.3}</td><td>{}</td><td>{:.3}</td><td>{:.3}</td></tr>",
+                html_escape(&uncertain[j].key),
+                dp.u[j],
+                significant(x[j], 5),
+                dp.alpha[j],
+                dp.alpha[j] * dp.alpha[j]
+            );
+        }
+        h.push_str("</table>\n");
+    }
+    h
+}
+
+/// `x` to `digits` significant digits, without a trailing exponent for
+/// ordinary magnitudes: `0.89072`, `1000.0`, `41.337`.
+fn significant(x: f64, digits: usize) -> String {
+    if !x.is_finite() || x == 0.0 {
+        return format!("{x}");
+    }
+    let mag = x.abs().log10().floor() as i32;
+    if !(-4..=6).contains(&mag) {
+        return format!("{:.*e}", digits.saturating_sub(1), x);
+    }
+    let decimals = (digits as i32 - 1 - mag).max(0) as usize;
+    format!("{x:.decimals$}")
+}
+
+/// `report.html` of a rare-event study: the verdict, the figure, the
+/// levels and design point, then the inputs and the run, on one page.
+pub fn report_html(
+    plan: &Plan,
+    results: &[LimitResult],
+    settings: &dyn Fn(&Limit) -> Settings,
+    fig: &Figure,
+    run_info: &[(String, String)],
+) -> String {
     let name = &plan.case.name;
     let mut h = page_start(
         &format!("eha-sweep: {name}"),
         &format!("Rare-event exceedance: {name}"),
         Some(&plan.case.description),
     );
+    h.push_str(&verdict_section(plan, results, settings));
+    let _ = writeln!(
+        h,
+        "<h2>Subset levels and estimates</h2>\n<p class=\"note\">log10 of P(peak &gt; threshold) at subset simulation's levels, with each method's estimate at the limit as a dashed line.</p>\n<div class=\"fig\">{}</div>",
+        inline_svg(&fig.svg)
+    );
+    h.push_str(&levels_and_design(results, &plan.spec.uncertain));
+    h.push_str(&uncertain_section(plan));
     h.push_str("<h2>Run</h2>\n<table>\n");
     run_rows(&mut h, run_info);
     h.push_str("</table>\n");
-    h.push_str(&uncertain_section(plan));
-    for (title, name, note) in [
-        (
-            "Exceedance probabilities",
-            "rare_events.csv",
-            "Subset simulation: Au and Beck (2001) with conditional-sampling chains; its coefficient of variation \
-includes the correlation along the chains but not between levels (a lower bound), its interval is lognormal; \
-with rare.repeats above 1 the coefficient is the spread of that many independent runs instead. \
-Importance sampling around FORM's design point (its runs include FORM's). FORM: Phi(-beta), no sampling error. \
-Plain Monte Carlo: Clopper-Pearson.",
-        ),
-        (
-            "Subset levels",
-            "rare_levels.csv",
-            "The thresholds, each level's conditional probability and P(peak > threshold); with rare.repeats above 1 they are the first run's, so the last level's probability is that run's estimate, not the mean of the repeats in the table above.",
-        ),
-        (
-            "FORM design point",
-            "rare_design_points.csv",
-            "The most probable point of the limit surface: each input's standard normal coordinate, value and importance factor.",
-        ),
-    ] {
-        if let Some((_, table)) = tables.iter().find(|f| f.0 == name) {
-            let _ = writeln!(h, "<h2>{title}</h2>\n<p>From <code>{name}</code>. {}</p>", html_escape(note));
-            h.push_str(&html_table(table, 80));
-        }
-    }
-    let _ = writeln!(h, "<h2>Subset levels and estimates</h2>\n<div class=\"fig\">");
-    h.push_str(inline_svg(&fig.svg));
-    h.push_str("</div>\n</body></html>\n");
+    h.push_str(&crate::io::report::files_section(&["rare_events.csv", "rare_levels.csv", "rare_design_points.csv"]));
+    h.push_str("</body></html>\n");
     h
 }
 
@@ -336,6 +477,15 @@ pump_outlet,92.0000,1,92.0000,0.2095,2.0950e-2,1.5000,0.1000,3800\n"
 pump_outlet,92.0000,eta_v,-1.500000,0.8907,-1.000000,4.9166,92.0000,7\n\
 pump_outlet,92.0000,T_a,0.000000,40,0.000000,4.9166,92.0000,7\n"
         );
+        // The verdict quotes the narrowest interval: subset's, not plain
+        // Monte Carlo's (no exceedance, an interval from zero) nor FORM's (none).
+        assert_eq!(best_estimate(&r[0]).map(|e| e.method), Some(RareMethod::Subset));
+        let mut form_only = r[0].clone();
+        form_only.estimates.retain(|e| e.method != RareMethod::Subset);
+        assert_eq!(best_estimate(&form_only).map(|e| e.method), Some(RareMethod::Form));
+        assert_eq!(significant(0.890717723338683, 5), "0.89072");
+        assert_eq!(significant(43.49512, 5), "43.495");
+        assert_eq!(significant(1000.0, 5), "1000.0");
         let fig = levels_figure(&r).unwrap();
         assert!(fig.svg.contains("pump_outlet") && fig.png.starts_with(b"\x89PNG"));
     }

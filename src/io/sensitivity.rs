@@ -91,7 +91,7 @@ pub fn sensitivity_time_figure(plan: &Plan, ti: &TimeIndices) -> Result<Figure, 
         })
         .collect();
     let items: Vec<Item> = panels.iter().map(Item::Lines).collect();
-    plot::render("sensitivity_time", &items, 4, 480, 340)
+    plot::render("sensitivity_time", &items, 2, 700, 340)
 }
 
 /// `convergence`: the first-order and total indices of the peak of `node`
@@ -123,5 +123,5 @@ pub fn convergence_figure(plan: &Plan, k: usize, stages: &[(usize, Vec<SobolIndi
     };
     let panels = [panel(true), panel(false)];
     let items: Vec<Item> = panels.iter().map(Item::Lines).collect();
-    plot::render("convergence", &items, 2, 560, 380)
+    plot::render("convergence", &items, 2, 680, 380)
 }

@@ -158,7 +158,7 @@ pub fn compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<CompareRep
     let fig = compare_io::figure(&cmp).map_err(anyhow::Error::msg)?;
     dir.write("compare.png", &fig.png)?;
     dir.write("compare.svg", &fig.svg)?;
-    dir.write("report.html", compare_io::report_html(&cmp, &table, &fig))?;
+    dir.write("report.html", compare_io::report_html(&cmp, &fig))?;
     let mut m = Manifest::base(&pb.case, "compare", &mb.backend, pb.dt, pb.steps());
     m.adapter = mb.adapter.clone();
     m.compared = Some(vec![a.display().to_string(), b.display().to_string()]);

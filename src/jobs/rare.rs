@@ -335,8 +335,7 @@ pub fn run_rare(
         ("step accuracy".to_string(), plan.step_check.describe()),
         ("wall time".to_string(), format!("{wall_s:.2} s for {runs} runs")),
     ];
-    let tables = [("rare_events.csv", &events), ("rare_levels.csv", &levels), ("rare_design_points.csv", &design)];
-    dir.write("report.html", rare_io::report_html(plan, &tables, &fig, &info))?;
+    dir.write("report.html", rare_io::report_html(plan, &results, &settings_of, &fig, &info))?;
     let mut m = Manifest::base(&plan.case, "run", backend.name(), plan.dt, plan.steps());
     m.adapter = Some(adapter);
     m.confidence = Some(plan.spec.confidence);

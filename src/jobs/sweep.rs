@@ -184,7 +184,12 @@ fn write_complete(
         dir.write(&format!("{}.png", f.stem), &f.png)?;
         dir.write(&format!("{}.svg", f.stem), &f.svg)?;
     }
-    dir.write("report.html", report::report_html(plan, &stats, &named, &figs, info))?;
+    let mut data_files = vec!["variants.csv"];
+    data_files.extend(named.iter().map(|(name, _)| *name));
+    if time_table.is_some() {
+        data_files.push("sensitivity_time.csv");
+    }
+    dir.write("report.html", report::report_html(plan, &stats, &data_files, &figs, info))?;
     Ok(stats)
 }
 

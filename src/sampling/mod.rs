@@ -55,23 +55,17 @@ fn std_normal() -> Normal {
 }
 
 impl Dist {
-    /// The distribution in the sweep file's syntax, as an inline TOML
-    /// table: `{ dist = "uniform", min = 700.0, max = 1300.0 }`.
-    pub fn to_toml(&self) -> String {
-        let (name, keys): (&str, Vec<(&str, f64)>) = match *self {
-            Dist::Uniform { min, max } => ("uniform", vec![("min", min), ("max", max)]),
-            Dist::Normal { mean, std } => ("normal", vec![("mean", mean), ("std", std)]),
-            Dist::TruncNormal { mean, std, min, max } => {
-                ("truncnormal", vec![("mean", mean), ("std", std), ("min", min), ("max", max)])
-            }
-            Dist::LogNormal { median, sigma } => ("lognormal", vec![("median", median), ("sigma", sigma)]),
-            Dist::Triangular { min, mode, max } => ("triangular", vec![("min", min), ("mode", mode), ("max", max)]),
-        };
-        let mut s = format!("{{ dist = \"{name}\"");
-        for (k, v) in keys {
-            s.push_str(&format!(", {k} = {v:?}"));
+    /// The distribution in the short notation of a report:
+    /// `U(min, max)`, `N(mean, std)`, `TN(mean, std; min, max)`,
+    /// `LN(median, sigma)` (of ln X), `Tri(min, mode, max)`.
+    pub fn short(&self) -> String {
+        match *self {
+            Dist::Uniform { min, max } => format!("U({min}, {max})"),
+            Dist::Normal { mean, std } => format!("N({mean}, {std})"),
+            Dist::TruncNormal { mean, std, min, max } => format!("TN({mean}, {std}; {min}, {max})"),
+            Dist::LogNormal { median, sigma } => format!("LN({median}, {sigma})"),
+            Dist::Triangular { min, mode, max } => format!("Tri({min}, {mode}, {max})"),
         }
-        s + " }"
     }
 
     /// The inverse CDF at `u` in (0, 1).
@@ -384,6 +378,18 @@ pub fn cholesky(a: &[Vec<f64>]) -> Option<Vec<Vec<f64>>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_distribution_reads_in_the_report_notation() {
+        assert_eq!(Dist::Uniform { min: 700.0, max: 1300.0 }.short(), "U(700, 1300)");
+        assert_eq!(
+            Dist::TruncNormal { mean: 0.92, std: 0.015, min: 0.86, max: 0.97 }.short(),
+            "TN(0.92, 0.015; 0.86, 0.97)"
+        );
+        assert_eq!(Dist::Normal { mean: 20.0, std: 3.0 }.short(), "N(20, 3)");
+        assert_eq!(Dist::LogNormal { median: 0.0006, sigma: 0.1 }.short(), "LN(0.0006, 0.1)");
+        assert_eq!(Dist::Triangular { min: 35.0, mode: 40.0, max: 45.0 }.short(), "Tri(35, 40, 45)");
+    }
 
     #[test]
     fn counter_uniforms_are_in_the_open_interval_and_spread() {

@@ -9,6 +9,7 @@ pub mod shapley;
 pub mod shapley_perm;
 pub mod sweep;
 pub mod time_indices;
+pub mod verdict;
 
 use statrs::distribution::{Beta, Binomial, ContinuousCDF, DiscreteCDF, Normal};
 

@@ -179,10 +179,37 @@ fn a_figure_and_the_report_match_their_golden_files() {
     .unwrap();
     let plan = eha_sweep::engine::plan::Plan::new(case, spec, eha_sweep::engine::plan::Shard::WHOLE).unwrap();
     let s = stats();
-    let (a, b) = (tables::summary(&s), tables::exceedance(&s));
     let info = vec![("sweep file".to_string(), "small-sweep.toml".to_string())];
-    let html = report::report_html(&plan, &s, &[("summary.csv", &a), ("exceedance.csv", &b)], &[fig], &info);
+    let html = report::report_html(&plan, &s, &["summary.csv", "exceedance.csv"], &[fig], &info);
     golden("report.html", html.as_bytes());
+}
+
+/// The report opens with the verdict: each limit's bound and margin, and
+/// against a required probability pass, fail or undecided as its interval
+/// (0.0062 to 0.085 for the outlet here) lies below, above or around it.
+#[test]
+fn the_report_opens_with_a_verdict_on_each_limit() {
+    let (case, spec) = eha_sweep::jobs::sweep::load_sweep(
+        &root().join("tests/fixtures/small-sweep.toml"),
+        &eha_sweep::jobs::sweep::Overrides::default(),
+    )
+    .unwrap();
+    let mut plan = eha_sweep::engine::plan::Plan::new(case, spec, eha_sweep::engine::plan::Shard::WHOLE).unwrap();
+    let s = stats();
+    let html = |plan: &eha_sweep::engine::plan::Plan| report::report_html(plan, &s, &[], &[], &[]);
+    let page = html(&plan);
+    let verdict = page.find("<h2>Verdict</h2>").expect("a verdict");
+    assert!(verdict < page.find("<h2>").unwrap() + 1, "the verdict is the first section");
+    // The outlet's limit 87.5 C against its Wilks bound 87.25 C: margin 0.25 K.
+    assert!(page.contains("<td>87.5</td><td>87.25</td><td>0.25</td>"), "{page}");
+    assert!(page.contains("3.0e-2 [6.2e-3, 8.5e-2]"), "{page}");
+    assert!(!page.contains("<th>verdict</th>"), "no requirement, no verdict column");
+    for (required, word) in [(0.1, "pass"), (0.005, "fail"), (0.05, "undecided")] {
+        plan.spec.required_probability = Some(required);
+        let page = html(&plan);
+        assert!(page.contains(&format!("<tr class=\"{word}\">")), "{required}: {word}\n{page}");
+        assert!(page.contains(&format!("<td>{word}</td></tr>")), "{required}: {word}");
+    }
 }
 
 /// `compare.csv` of a hand-made comparison: a node with limits in both

@@ -482,17 +482,23 @@ fn the_report_and_manifest_describe_the_network() {
     let net = eha_sweep::input::network::builtin("electric-eha").unwrap();
     for n in &net.nodes {
         assert!(
-            html.contains(&format!("<td><code>{}</code></td><td>{}</td>", n.id, if n.oil { "oil" } else { "solid" })),
+            html.contains(&format!(
+                "<td class=\"t\"><code>{}</code></td><td class=\"t\">{}</td>",
+                n.id,
+                if n.oil { "oil" } else { "solid" }
+            )),
             "{}",
             n.id
         );
     }
     assert!(html.contains(
-        "<td>heat</td><td><code>winding</code></td><td class=\"t\"><code>I^2*R_20*(1 + alpha_cu*(T(winding) - T_20))</code></td>"
+        "<td class=\"t\">heat</td><td class=\"t\"><code>winding</code></td><td class=\"t\"><code>I^2*R_20*(1 + alpha_cu*(T(winding) - T_20))</code></td>"
     ));
-    assert!(html.contains("<tr><td><code>I</code></td><td class=\"t\"><code>D*dp/(2*pi*eta_hm*k_t)</code></td></tr>"));
-    assert!(html.contains("<tr><td><code>R_20</code></td><td>0.31923</td><td>ohm</td>"));
-    assert!(html.contains("<tr><th>step accuracy</th><td>accurate: halving it moves"));
+    assert!(html.contains(
+        "<tr><td class=\"t\"><code>I</code></td><td class=\"t\"><code>D*dp/(2*pi*eta_hm*k_t)</code></td></tr>"
+    ));
+    assert!(html.contains("<tr><td class=\"t\"><code>R_20</code></td><td>0.31923</td><td>ohm</td>"));
+    assert!(html.contains("<tr><th>step accuracy</th><td class=\"t\">accurate: halving it moves"));
     let m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap()).unwrap();
     assert_eq!(m["network"]["name"], "electric-eha");

@@ -135,7 +135,7 @@ fn issue_12_estimators_meet_brute_force_monte_carlo_on_the_real_model() {
         assert!(out.join(name).is_file(), "{name}");
     }
     let report = std::fs::read_to_string(out.join("report.html")).unwrap();
-    assert!(report.contains("Exceedance probabilities") && report.contains("<svg"));
+    assert!(report.contains("<h2>Verdict</h2>") && report.contains("subset simulation") && report.contains("<svg"));
 }
 
 #[test]

@@ -265,6 +265,7 @@ fn bad_inputs_table() {
         ("confidence out of range", with_abs_base("[sweep]\nconfidence = 1.5"), vec!["run"], 2, "sweep.confidence"),
         ("coverage zero", with_abs_base("[sweep]\ncoverage = 0"), vec!["run"], 2, "sweep.coverage"),
         ("failed fraction above one", with_abs_base("[sweep]\nmax_failed_fraction = 2"), vec!["run"], 2, "sweep.max_failed_fraction"),
+        ("required probability of one", with_abs_base("[sweep]\nrequired_probability = 1.0"), vec!["run"], 2, "sweep.required_probability"),
         ("too many band samples", with_abs_base("[sweep]\nband_interval_s = 0.5"), vec!["run"], 2, "sweep.band_interval_s"),
         ("sample count beyond memory", with_abs_base("[sweep]\nsamples = 1000000000000"), vec!["run"], 2, "GiB"),
         ("sample count beyond this machine's memory", with_abs_base("[sweep]\nsamples = 90000000"), vec!["run"], 2, "GiB available"),

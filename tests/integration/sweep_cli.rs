@@ -160,7 +160,7 @@ fn files_columns_and_statistics_agree() {
     assert!(m["variant_steps_per_s"].as_f64().unwrap() > 0.0);
     assert_eq!(m["parameters"]["c_p"], 1674.8);
     let html = std::fs::read_to_string(r.join("report.html")).unwrap();
-    assert!(html.contains("<svg") && html.contains("Exceedance"));
+    assert!(html.contains("<svg") && html.contains("<h2>Verdict</h2>") && html.contains("P(exceed)"));
 }
 
 #[test]
