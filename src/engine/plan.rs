@@ -250,8 +250,14 @@ pub fn variant_params(case: &Case, spec: &SweepSpec, design: &Design, i: usize) 
     if spec.uncertain.is_empty() {
         return case.params.clone();
     }
-    let u = design.point(i);
-    let set: Vec<(usize, f64)> =
-        spec.uncertain.iter().enumerate().map(|(j, unc)| (unc.index, unc.dist.quantile(u[j]))).collect();
+    params_at(case, spec, &design.point(i))
+}
+
+/// The nominal parameters with the uncertain inputs at the unit point `u`
+/// (one coordinate per input, the copula applied): each input its
+/// distribution's quantile, the parameters that follow them recomputed.
+pub fn params_at(case: &Case, spec: &SweepSpec, u: &[f64]) -> Params {
+    let values = crate::sampling::values_at(&spec.uncertain, u);
+    let set: Vec<(usize, f64)> = spec.uncertain.iter().map(|unc| unc.index).zip(values).collect();
     case.variant(&set)
 }

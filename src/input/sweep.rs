@@ -191,7 +191,7 @@ impl SweepSpec {
     /// Total runs of the design.
     pub fn runs(&self) -> u64 {
         match self.method {
-            Method::Saltelli => self.samples * (self.uncertain.len() as u64 + 2),
+            Method::Saltelli => crate::sampling::SaltelliBlock { d: self.uncertain.len() }.runs(self.samples),
             _ => self.samples,
         }
     }

@@ -21,24 +21,12 @@ use crate::io::folder::OutputDir;
 use crate::io::manifest::{Manifest, UncertainRecord};
 use crate::io::rare as rare_io;
 use crate::model::params::{to_celsius, Params};
-use crate::sampling::{cholesky, normal_correlation};
+use crate::sampling::Copula;
 use crate::stats::rare::{self as rare, Estimate, LimitResult, Point, Settings};
 use anyhow::{anyhow, Result};
 use rayon::prelude::*;
-use statrs::distribution::{ContinuousCDF, Normal};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-
-/// The files of a rare-event folder.
-pub const RARE_FILES: &[&str] = &[
-    "rare_events.csv",
-    "rare_levels.csv",
-    "rare_design_points.csv",
-    "rare_levels.png",
-    "rare_levels.svg",
-    "report.html",
-    "manifest.json",
-];
 
 /// Points per call of plain Monte Carlo: bounds its memory.
 const MC_BATCH: usize = 1 << 16;
@@ -56,7 +44,7 @@ pub struct Evaluator<'a> {
     plan: &'a Plan,
     backend: &'a dyn Backend,
     fallback: Option<&'a dyn Backend>,
-    chol: Option<Vec<Vec<f64>>>,
+    copula: Copula,
     /// The node whose peak is the response.
     pub node: usize,
     /// Runs so far.
@@ -67,43 +55,25 @@ pub struct Evaluator<'a> {
 
 impl<'a> Evaluator<'a> {
     pub fn new(plan: &'a Plan, backend: &'a dyn Backend, fallback: Option<&'a dyn Backend>, node: usize) -> Self {
-        let chol = plan
-            .spec
-            .rank_corr
-            .as_ref()
-            .map(|r| cholesky(&normal_correlation(r)).expect("checked positive definite by the parser"));
-        Evaluator { plan, backend, fallback, chol, node, runs: 0, runaways: 0 }
+        let copula = Copula::of_ranks(plan.spec.uncertain.len(), plan.spec.rank_corr.as_deref());
+        Evaluator { plan, backend, fallback, copula, node, runs: 0, runaways: 0 }
     }
 
     /// The uncertain inputs' values (file units) at `u`.
     pub fn inputs(&self, u: &[f64]) -> Vec<f64> {
-        self.inputs_z(&self.z_of(u))
-    }
-
-    /// The copula's normal point `z = L u` of the standard normal point `u`.
-    fn z_of(&self, u: &[f64]) -> Vec<f64> {
-        match &self.chol {
-            None => u.to_vec(),
-            Some(l) => (0..u.len()).map(|j| (0..=j).map(|c| l[j][c] * u[c]).sum()).collect(),
-        }
+        self.inputs_z(&self.copula.correlate(u))
     }
 
     /// The uncertain inputs' values (file units) at the copula's normal
     /// point `z` (`z = L u`).
     pub fn inputs_z(&self, z: &[f64]) -> Vec<f64> {
-        let n = Normal::new(0.0, 1.0).expect("a standard normal");
-        let spec = &self.plan.spec;
-        (0..spec.uncertain.len())
-            .map(|j| spec.uncertain[j].dist.quantile(n.cdf(z[j]).clamp(1e-16, 1.0 - 1e-16)))
-            .collect()
+        crate::sampling::values_at(&self.plan.spec.uncertain, &Copula::unit_of_normal(z))
     }
 
     /// The variant's parameters at the normal point `z`, checked as a
     /// sweep's draws are.
     fn params_z(&self, z: &[f64]) -> Result<Params, InputError> {
-        let set: Vec<(usize, f64)> =
-            self.plan.spec.uncertain.iter().map(|unc| unc.index).zip(self.inputs_z(z)).collect();
-        let p = self.plan.case.variant(&set);
+        let p = crate::engine::plan::params_at(&self.plan.case, &self.plan.spec, &Copula::unit_of_normal(z));
         self.plan.case.model.validate(&p, &self.plan.case.schedule).map_err(|v| {
             InputError::new(
                 &self.plan.case.file,
@@ -167,7 +137,7 @@ impl<'a> Evaluator<'a> {
     /// The peak temperature (C) of the node at every standard normal point
     /// `u`, one batch; `+inf` for a run that ran away.
     pub fn eval(&mut self, pts: &[Point]) -> Result<Vec<f64>> {
-        let zs: Vec<Point> = pts.iter().map(|u| self.z_of(u)).collect();
+        let zs: Vec<Point> = pts.iter().map(|u| self.copula.correlate(u)).collect();
         let node = self.node;
         let mut out = Vec::with_capacity(pts.len());
         for o in self.run_z(&zs)? {
@@ -339,7 +309,7 @@ pub fn run_rare(
     let mut m = Manifest::base(&plan.case, "run", backend.name(), plan.dt, plan.steps());
     m.adapter = Some(adapter);
     m.confidence = Some(plan.spec.confidence);
-    m.files = RARE_FILES.iter().map(|f| f.to_string()).collect();
+    m.files = dir.listing("manifest.json");
     m.limits_c = Some(r.limits.iter().map(|l| (l.node.clone(), l.limit_c)).collect());
     m.method = Some(format!("rare: {}", r.methods.iter().map(|m| m.name()).collect::<Vec<_>>().join(", ")));
     m.model = Some(plan.model().name().to_string());

@@ -23,11 +23,9 @@ pub fn permutation_effects(
 ) -> Result<Vec<ShapleyEffects>> {
     let start = std::time::Instant::now();
     let d = plan.spec.uncertain.len();
-    let r = match &plan.spec.rank_corr {
-        Some(rank) => crate::sampling::normal_correlation(rank),
-        None => (0..d).map(|i| (0..d).map(|k| if i == k { 1.0 } else { 0.0 }).collect()).collect(),
-    };
-    let design = shapley_perm::design(d, permutations, &r, plan.spec.seed);
+    let r = crate::sampling::Copula::of_ranks(d, plan.spec.rank_corr.as_deref()).normal_correlation().to_vec();
+    let copula = crate::sampling::Copula::of_normal(r).expect("checked positive definite by the parser");
+    let design = shapley_perm::design(d, permutations, &copula, plan.spec.seed);
     let mut ev = Evaluator::new(plan, backend, fallback, 0);
     let nodes = plan.model().node_count();
     let mut y: Vec<Vec<f64>> = vec![Vec::with_capacity(design.points.len()); nodes];

@@ -23,7 +23,7 @@ pub fn time_indices(plan: &Plan, rows: &[Row]) -> Result<TimeIndices> {
     let n = plan.model().node_count();
     let times = plan.band_times.len();
     let saltelli = plan.spec.method == Method::Saltelli;
-    let block = if saltelli { d + 2 } else { 1 };
+    let block = if saltelli { crate::sampling::SaltelliBlock { d }.runs_per_base() } else { 1 };
     let mut acc = TimeAccumulator::new(times, n, d);
     // Chunks of whole Saltelli blocks, so a block is never split.
     let chunk = (CHUNK / block).max(1) * block;

@@ -194,8 +194,9 @@ pub struct Design {
     pub base: usize,
     pub seed: u64,
     lhs_perm: Vec<Vec<u32>>,
-    /// Cholesky factor of the normal-score correlation, if correlated.
-    chol: Option<Vec<Vec<f64>>>,
+    /// The rank correlation where a copula imposes it (independent where
+    /// the inputs are, and on a Latin hypercube, which reorders instead).
+    copula: Copula,
 }
 
 /// Largest Sobol dimension the scrambled sequence provides.
@@ -216,24 +217,24 @@ impl Design {
         };
         let mut lhs_perm: Vec<Vec<u32>> =
             if method == Method::Lhs { (0..dims).map(|j| shuffle(1000 + j as u64)).collect() } else { Vec::new() };
-        let mut chol = rank_corr.map(|r| cholesky(&normal_correlation(r)).expect("checked positive definite"));
+        let mut copula = Copula::of_ranks(dims, rank_corr);
         if method == Method::Lhs {
-            if let Some(target) = &chol {
+            if let Some(target) = copula.factor() {
                 // A copula would move the points out of their strata: the
                 // rank correlation is induced by reordering instead.
                 if let Some(p) = iman_conover(base, dims, target, &|j| shuffle(3000 + j as u64)) {
                     lhs_perm = p;
                 }
-                chol = None;
+                copula = Copula::of_ranks(dims, None);
             }
         }
-        Design { method, dims, base, seed, lhs_perm, chol }
+        Design { method, dims, base, seed, lhs_perm, copula }
     }
 
     /// Total number of runs.
     pub fn runs(&self) -> usize {
         match self.method {
-            Method::Saltelli => self.base * (self.dims + 2),
+            Method::Saltelli => SaltelliBlock { d: self.dims }.runs(self.base as u64) as usize,
             _ => self.base,
         }
     }
@@ -257,15 +258,14 @@ impl Design {
                 .collect(),
             Method::Sobol => (0..d).map(|j| sobol(i, j)).collect(),
             Method::Saltelli => {
-                let (b, r) = (i / (d + 2), i % (d + 2));
-                let a: Vec<f64> = (0..d).map(|j| sobol(b, j)).collect();
-                let bm: Vec<f64> = (0..d).map(|j| sobol(b, d + j)).collect();
-                match r {
-                    0 => a,
-                    1 => bm,
-                    k => {
-                        let mut ab = a;
-                        ab[k - 2] = bm[k - 2];
+                let (b, role) = SaltelliBlock { d }.of(i);
+                let a = || (0..d).map(|j| sobol(b, j)).collect::<Vec<f64>>();
+                match role {
+                    SaltelliRun::A => a(),
+                    SaltelliRun::B => (0..d).map(|j| sobol(b, d + j)).collect(),
+                    SaltelliRun::Ab(j) => {
+                        let mut ab = a();
+                        ab[j] = sobol(b, d + j);
                         ab
                     }
                 }
@@ -275,21 +275,134 @@ impl Design {
 
     /// The point of run `i` in (0, 1)^d with the rank correlation applied.
     pub fn point(&self, i: usize) -> Vec<f64> {
-        let u = self.unit_point(i);
-        match &self.chol {
-            None => u,
-            Some(l) => {
-                let n = std_normal();
-                let z: Vec<f64> = u.iter().map(|&x| n.inverse_cdf(x)).collect();
-                (0..self.dims)
-                    .map(|r| {
-                        let zr: f64 = (0..=r).map(|c| l[r][c] * z[c]).sum();
-                        n.cdf(zr).clamp(1e-16, 1.0 - 1e-16)
-                    })
-                    .collect()
+        self.copula.unit_point(self.unit_point(i))
+    }
+}
+
+/// The block of a Saltelli design: for each base sample, `d + 2` runs in
+/// this order: `A`, `B`, then `AB_j` (A with column j from B) for each of
+/// the `d` inputs. The one place that knows the layout.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SaltelliBlock {
+    pub d: usize,
+}
+
+/// A run's place in its Saltelli block.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SaltelliRun {
+    A,
+    B,
+    /// `AB_j`: A with column `j` from B.
+    Ab(usize),
+}
+
+impl SaltelliBlock {
+    /// Runs per base sample.
+    pub fn runs_per_base(self) -> usize {
+        self.d + 2
+    }
+
+    /// Runs of `base` base samples.
+    pub fn runs(self, base: u64) -> u64 {
+        base * self.runs_per_base() as u64
+    }
+
+    /// Run `i`'s base sample and its place in the block.
+    pub fn of(self, i: usize) -> (usize, SaltelliRun) {
+        let (b, r) = (i / self.runs_per_base(), i % self.runs_per_base());
+        let role = match r {
+            0 => SaltelliRun::A,
+            1 => SaltelliRun::B,
+            k => SaltelliRun::Ab(k - 2),
+        };
+        (b, role)
+    }
+
+    /// Whether run `i` is an independent draw (an `A` or a `B` run).
+    pub fn is_independent(self, i: usize) -> bool {
+        !matches!(self.of(i).1, SaltelliRun::Ab(_))
+    }
+}
+
+/// The Gaussian copula of the uncertain inputs: the normal-score
+/// correlation `R` and its lower Cholesky factor `L`, so that `z = L g` is
+/// normal with correlation `R` for `g` standard normal, and `Phi(z)` the
+/// unit point whose quantiles are the inputs. Independent inputs have no
+/// factor (`z = g`). The one place the sweep's design, the rare-event
+/// methods and the Shapley permutations map a point through the input
+/// model.
+#[derive(Clone, Debug)]
+pub struct Copula {
+    r: Vec<Vec<f64>>,
+    l: Option<Vec<Vec<f64>>>,
+}
+
+impl Copula {
+    /// The copula of `dims` inputs with the Spearman matrix `rank_corr`
+    /// (independent with none); the matrix was checked positive definite
+    /// by the parser.
+    pub fn of_ranks(dims: usize, rank_corr: Option<&[Vec<f64>]>) -> Copula {
+        match rank_corr {
+            None => Copula { r: identity(dims), l: None },
+            Some(rank) => {
+                let r = normal_correlation(rank);
+                let l = cholesky(&r).expect("checked positive definite by the parser");
+                Copula { r, l: Some(l) }
             }
         }
     }
+
+    /// The copula of the normal correlation `r` itself, or `None` where `r`
+    /// is not positive definite.
+    pub fn of_normal(r: Vec<Vec<f64>>) -> Option<Copula> {
+        let l = cholesky(&r)?;
+        Some(Copula { r, l: Some(l) })
+    }
+
+    /// `R`, the normal-score correlation (the identity when independent).
+    pub fn normal_correlation(&self) -> &[Vec<f64>] {
+        &self.r
+    }
+
+    /// `L`, where the inputs are correlated.
+    pub fn factor(&self) -> Option<&[Vec<f64>]> {
+        self.l.as_deref()
+    }
+
+    /// `z = L g`: the correlated normal point of the standard normal `g`.
+    pub fn correlate(&self, g: &[f64]) -> Vec<f64> {
+        match &self.l {
+            None => g.to_vec(),
+            Some(l) => (0..g.len()).map(|r| (0..=r).map(|c| l[r][c] * g[c]).sum()).collect(),
+        }
+    }
+
+    /// `Phi(z)`, kept inside (0, 1) so that every quantile is finite.
+    pub fn unit_of_normal(z: &[f64]) -> Vec<f64> {
+        let n = std_normal();
+        z.iter().map(|&x| n.cdf(x).clamp(1e-16, 1.0 - 1e-16)).collect()
+    }
+
+    /// `Phi(L Phi^-1(u))`: the independent unit point `u` given the rank
+    /// correlation (unchanged when independent).
+    pub fn unit_point(&self, u: Vec<f64>) -> Vec<f64> {
+        if self.l.is_none() {
+            return u;
+        }
+        let n = std_normal();
+        let g: Vec<f64> = u.iter().map(|&x| n.inverse_cdf(x)).collect();
+        Copula::unit_of_normal(&self.correlate(&g))
+    }
+}
+
+fn identity(d: usize) -> Vec<Vec<f64>> {
+    (0..d).map(|i| (0..d).map(|k| if i == k { 1.0 } else { 0.0 }).collect()).collect()
+}
+
+/// The uncertain inputs' values (file units) at the unit point `u`, one
+/// per input: each distribution's quantile.
+pub fn values_at(uncertain: &[Uncertain], u: &[f64]) -> Vec<f64> {
+    uncertain.iter().zip(u).map(|(unc, &x)| unc.dist.quantile(x)).collect()
 }
 
 /// Iman and Conover (1982): the order of each Latin-hypercube column that

@@ -25,7 +25,7 @@
 //! Every design point is marginally a draw of `X`, so `Var Y` is the
 //! sample variance over all of them.
 
-use crate::sampling::counter_uniform;
+use crate::sampling::{counter_uniform, Copula};
 use statrs::distribution::{ContinuousCDF, Normal};
 
 /// Inner draws per outer draw (Song et al.'s `N_I = 3`).
@@ -58,11 +58,10 @@ fn std_normal() -> Normal {
 }
 
 /// `z = L g` with `g` standard normal from the counter `(seed, stream, base + k)`.
-fn correlated(l: &[Vec<f64>], seed: u64, stream: u64, base: u64) -> Vec<f64> {
+fn correlated(copula: &Copula, d: usize, seed: u64, stream: u64, base: u64) -> Vec<f64> {
     let n = std_normal();
-    let d = l.len();
     let g: Vec<f64> = (0..d).map(|k| n.inverse_cdf(counter_uniform(seed, stream, base + k as u64))).collect();
-    (0..d).map(|r| (0..=r).map(|c| l[r][c] * g[c]).sum()).collect()
+    copula.correlate(&g)
 }
 
 /// `A = R_{J,-J} R_{-J,-J}^{-1}` (rows: `J`, columns: `-J`).
@@ -79,8 +78,8 @@ fn regression(r: &[Vec<f64>], j: &[usize], rest: &[usize]) -> Vec<Vec<f64>> {
 /// The design of `perms` random permutations of `d` inputs with normal
 /// correlation `r` (identity for independent inputs), counter-based from
 /// `seed`.
-pub fn design(d: usize, perms: usize, r: &[Vec<f64>], seed: u64) -> PermutationDesign {
-    let l = crate::sampling::cholesky(r).expect("checked positive definite by the parser");
+pub fn design(d: usize, perms: usize, copula: &Copula, seed: u64) -> PermutationDesign {
+    let r = copula.normal_correlation();
     let per = PermutationDesign::runs_per_permutation(d);
     let mut all_perms = Vec::with_capacity(perms);
     let mut points = Vec::with_capacity(perms * per);
@@ -94,9 +93,9 @@ pub fn design(d: usize, perms: usize, r: &[Vec<f64>], seed: u64) -> PermutationD
         for j in 1..d {
             let (set, rest) = (&pi[..j], &pi[j..]);
             let a = regression(r, set, rest);
-            let outer = correlated(&l, seed, STREAM_OUTER, ((p * d + j) * d) as u64);
+            let outer = correlated(copula, d, seed, STREAM_OUTER, ((p * d + j) * d) as u64);
             for h in 0..INNER {
-                let fresh = correlated(&l, seed, STREAM_INNER, (((p * d + j) * INNER + h) * d) as u64);
+                let fresh = correlated(copula, d, seed, STREAM_INNER, (((p * d + j) * INNER + h) * d) as u64);
                 let mut z = outer.clone();
                 for (ai, &i) in set.iter().enumerate() {
                     let mean_outer: f64 = rest.iter().zip(&a[ai]).map(|(&k, c)| c * outer[k]).sum();
@@ -209,12 +208,13 @@ mod tests {
         r[0][2] = 0.6;
         r[2][0] = 0.6;
         let exact = exact_linear(&b, &r);
+        let copula = Copula::of_normal(r.clone()).unwrap();
         assert!((exact.iter().sum::<f64>() - 1.0).abs() < 1e-12);
         let (seeds, perms) = (40, 2000);
         let (mut held, mut total) = (0, 0);
         let mut bias = vec![0.0; d];
         for seed in 0..seeds {
-            let des = design(d, perms, &r, 1000 + seed);
+            let des = design(d, perms, &copula, 1000 + seed);
             let y: Vec<f64> = des.points.iter().map(|z| b.iter().zip(z).map(|(c, x)| c * x).sum()).collect();
             let e = effects(&des, &y, 0.95);
             for i in 0..d {
@@ -254,7 +254,7 @@ mod tests {
     #[test]
     fn design_points_follow_the_copula() {
         let r = vec![vec![1.0, 0.7, 0.0], vec![0.7, 1.0, 0.2], vec![0.0, 0.2, 1.0]];
-        let des = design(3, 20_000, &r, 3);
+        let des = design(3, 20_000, &Copula::of_normal(r.clone()).unwrap(), 3);
         let n = des.points.len() as f64;
         for a in 0..3 {
             for c in 0..3 {

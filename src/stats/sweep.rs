@@ -119,8 +119,8 @@ pub fn pooled_rows<'a>(plan: &Plan, rows: &'a [Row]) -> Vec<&'a Row> {
 /// Whether run `index` of the design is one the pooled statistics may use
 /// (should it succeed): every run, or a Saltelli design's A and B runs.
 pub fn is_pooled(plan: &Plan, index: u64) -> bool {
-    let block = plan.spec.uncertain.len() + 2;
-    plan.spec.method != Method::Saltelli || (index as usize) % block < 2
+    plan.spec.method != Method::Saltelli
+        || crate::sampling::SaltelliBlock { d: plan.spec.uncertain.len() }.is_independent(index as usize)
 }
 
 /// What the pooled statistics are computed from, for the files and the
@@ -277,7 +277,7 @@ type SaltelliOutputs = (Vec<f64>, Vec<f64>, Vec<Vec<f64>>);
 /// the blocks dropped because one of their runs failed.
 pub fn saltelli(plan: &Plan, rows: &[Row]) -> (Option<Vec<SobolIndices>>, usize) {
     let d = plan.spec.uncertain.len();
-    let block = d + 2;
+    let block = crate::sampling::SaltelliBlock { d }.runs_per_base();
     let mut dropped = 0;
     let mut per_node: Vec<SaltelliOutputs> =
         (0..plan.model().node_count()).map(|_| (vec![], vec![], vec![vec![]; d])).collect();
@@ -307,7 +307,7 @@ pub fn saltelli(plan: &Plan, rows: &[Row]) -> (Option<Vec<SobolIndices>>, usize)
 /// for `N` = 32, 64, ... (powers of two, where the Sobol design is
 /// balanced) and the sweep's own count: how the indices converge.
 pub fn sobol_convergence(plan: &Plan, rows: &[Row]) -> Vec<(usize, Vec<SobolIndices>)> {
-    let block = plan.spec.uncertain.len() + 2;
+    let block = crate::sampling::SaltelliBlock { d: plan.spec.uncertain.len() }.runs_per_base();
     let full = rows.len() / block;
     let mut sizes: Vec<usize> =
         std::iter::successors(Some(32usize), |n| Some(2 * n)).take_while(|&n| n < full).collect();
