@@ -31,6 +31,9 @@ pub struct OutputDir {
     /// Keep the staging folder when dropped uncommitted (resumable runs).
     keep: bool,
     lock: Option<FolderLock>,
+    /// The folder's files, in the order they were written (the staging
+    /// files of a checkpoint are not among them): what the manifest lists.
+    written: std::sync::Mutex<Vec<String>>,
 }
 
 /// An exclusive lock on a results folder's name, held until dropped.
@@ -150,6 +153,18 @@ impl OutputDir {
         Ok((name, parent))
     }
 
+    fn new(target: &Path, staging: PathBuf, force: bool, keep: bool, lock: FolderLock) -> OutputDir {
+        OutputDir {
+            target: target.to_path_buf(),
+            staging,
+            force,
+            committed: false,
+            keep,
+            lock: Some(lock),
+            written: std::sync::Mutex::new(Vec::new()),
+        }
+    }
+
     /// Prepare to write `target`. An existing `target` is an error unless
     /// `force`, in which case it is replaced at commit.
     pub fn create(target: &Path, force: bool) -> Result<OutputDir, OutputError> {
@@ -162,7 +177,7 @@ impl OutputDir {
             let _ = std::fs::remove_dir_all(&staging);
         }
         std::fs::create_dir(&staging).map_err(|e| OutputError::Io(staging.clone(), e))?;
-        Ok(OutputDir { target: target.to_path_buf(), staging, force, committed: false, keep: false, lock: Some(lock) })
+        Ok(OutputDir::new(target, staging, force, false, lock))
     }
 
     /// Like [`create`](OutputDir::create), with a staging folder whose name
@@ -185,7 +200,7 @@ impl OutputDir {
             }
             std::fs::create_dir(&staging).map_err(|e| OutputError::Io(staging.clone(), e))?;
         }
-        Ok(OutputDir { target: target.to_path_buf(), staging, force, committed: false, keep: true, lock: Some(lock) })
+        Ok(OutputDir::new(target, staging, force, true, lock))
     }
 
     /// Write a file atomically inside the staging folder (temporary name,
@@ -210,7 +225,27 @@ impl OutputDir {
     /// Write one file into the staging folder.
     pub fn write(&self, name: &str, bytes: impl AsRef<[u8]>) -> Result<(), OutputError> {
         let p = self.staging.join(name);
-        std::fs::write(&p, bytes).map_err(|e| OutputError::Io(p, e))
+        std::fs::write(&p, bytes).map_err(|e| OutputError::Io(p, e))?;
+        self.adopt(name);
+        Ok(())
+    }
+
+    /// Count `name`, written through [`path`](OutputDir::path) (a file
+    /// streamed as the job runs), among the folder's files.
+    pub fn adopt(&self, name: &str) {
+        let mut w = self.written.lock().unwrap_or_else(|e| e.into_inner());
+        if !w.iter().any(|n| n == name) {
+            w.push(name.to_string());
+        }
+    }
+
+    /// The folder's files in the order written, then `last` (the manifest,
+    /// which lists them and so is written after them).
+    pub fn listing(&self, last: &str) -> Vec<String> {
+        let mut w = self.written.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        w.retain(|n| n != last);
+        w.push(last.to_string());
+        w
     }
 
     /// Move the finished folder into place (still under the lock).

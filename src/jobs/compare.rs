@@ -18,9 +18,6 @@ use crate::stats::sweep::{is_pooled, pooled_rows};
 use anyhow::{bail, Result};
 use std::path::{Path, PathBuf};
 
-/// The files of a comparison folder.
-pub const COMPARE_FILES: &[&str] = &["compare.csv", "compare.png", "compare.svg", "report.html", "manifest.json"];
-
 /// What a finished comparison wrote.
 pub struct CompareReport {
     pub out: PathBuf,
@@ -164,7 +161,7 @@ pub fn compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<CompareRep
     m.compared = Some(vec![a.display().to_string(), b.display().to_string()]);
     m.confidence = Some(conf);
     m.coverage = Some(pa.spec.coverage);
-    m.files = COMPARE_FILES.iter().map(|f| f.to_string()).collect();
+    m.files = dir.listing("manifest.json");
     m.limits_c = mb.limits_c.clone();
     m.method = mb.method.clone();
     m.model = mb.model.clone();

@@ -21,24 +21,21 @@ pub fn run_simulate(case: &Case, target: &Path, force: bool) -> Result<(PathBuf,
     let step = step_of(case).map_err(|m| InputError::new(&case.file, "simulation.dt_s", m))?;
     let sim = simulate_at(case, step).map_err(anyhow::Error::msg).context("simulation failed")?;
     let wall = start.elapsed().as_secs_f64();
-    let mut files = vec!["timeseries.csv"];
     dir.write("timeseries.csv", timeseries_csv(&sim.primary))?;
     if let Some(c) = &sim.conventional {
         dir.write("conventional_timeseries.csv", timeseries_csv(c))?;
-        files.push("conventional_timeseries.csv");
     }
     dir.write("steady_state.csv", steady_state_csv(&sim))?;
     let fig = simulation_figure(case, &sim).map_err(anyhow::Error::msg)?;
     dir.write("temperatures.png", &fig.png)?;
     dir.write("temperatures.svg", &fig.svg)?;
-    files.extend(["steady_state.csv", "temperatures.png", "temperatures.svg", "manifest.json"]);
     let mut m = Manifest::base(case, "simulate", "cpu", sim.dt_s, sim.steps);
     m.stable_step_s = Some(sim.stable_step_s);
     m.step_accuracy = Some(crate::io::manifest::StepAccuracy::of(&sim.step_check));
     m.models =
         Some(std::iter::once(&sim.primary).chain(sim.conventional.as_ref()).map(|t| t.network.clone()).collect());
     m.wall_time_s = wall;
-    m.files = files.iter().map(|f| f.to_string()).collect();
+    m.files = dir.listing("manifest.json");
     dir.write("manifest.json", m.to_json())?;
     Ok((dir.commit()?, sim))
 }

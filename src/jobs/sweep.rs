@@ -18,39 +18,6 @@ use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// The files of a complete sweep folder.
-pub const SWEEP_FILES: &[&str] = &[
-    "variants.csv",
-    "summary.csv",
-    "exceedance.csv",
-    "sensitivity.csv",
-    "bands.csv",
-    "bands.png",
-    "bands.svg",
-    "peaks_histogram.png",
-    "peaks_histogram.svg",
-    "tornado.png",
-    "tornado.svg",
-    "report.html",
-    "manifest.json",
-];
-
-/// The files of a complete sweep folder of `plan`: [`SWEEP_FILES`] and
-/// those its sensitivity keys add (issue 13).
-pub fn sweep_files(plan: &Plan) -> Vec<&'static str> {
-    let mut f = SWEEP_FILES.to_vec();
-    if plan.spec.method == crate::sampling::Method::Saltelli {
-        f.extend(["convergence.png", "convergence.svg"]);
-    }
-    if plan.spec.time_resolved {
-        f.extend(["sensitivity_time.csv", "sensitivity_time.png", "sensitivity_time.svg"]);
-    }
-    f
-}
-
-/// The files of one shard's folder.
-pub const SHARD_FILES: &[&str] = &["variants.csv", "bands.bin", "manifest.json"];
-
 /// Values from the command line that replace the sweep file's, set into
 /// the file's table before it is checked (so they pass the same checks).
 #[derive(Clone, Debug, Default)]
@@ -122,13 +89,12 @@ pub struct RunReport {
 }
 
 /// The manifest of a run (or a merge) of `plan`.
-fn manifest(plan: &Plan, command: &str, backend: &str, adapter: &str, files: &[&str]) -> Manifest {
+fn manifest(plan: &Plan, command: &str, backend: &str, adapter: &str) -> Manifest {
     let mut m = Manifest::base(&plan.case, command, backend, plan.dt, plan.steps());
     m.adapter = Some(adapter.to_string());
     m.band_interval_s = Some(plan.spec.band_interval_s);
     m.confidence = Some(plan.spec.confidence);
     m.coverage = Some(plan.spec.coverage);
-    m.files = files.iter().map(|f| f.to_string()).collect();
     m.limits_c = Some(plan.spec.limits.iter().map(|l| (l.node.clone(), l.limit_c)).collect());
     m.method = Some(plan.spec.method.name().to_string());
     m.model = Some(plan.model().name().to_string());
@@ -302,7 +268,9 @@ pub fn run_sweep(
     opts: RunOptions,
 ) -> Result<RunReport> {
     let dir = OutputDir::resumable(out, opts.force, opts.resume)?;
+    // Streamed as the chunks finish (appended to on --resume).
     let csv_path = dir.path().join("variants.csv");
+    dir.adopt("variants.csv");
     // The resolved study, once: the fingerprint and every checkpoint carry it.
     let study = plan.case.resolved_text();
     let print = fingerprint(plan, &study, backend);
@@ -377,8 +345,7 @@ pub fn run_sweep(
         format!("{:.2} s ({vsps:.3e} variant-steps/s)", outcome.wall_s),
     );
     let whole = plan.shard.is_whole();
-    let files = if whole { sweep_files(plan) } else { SHARD_FILES.to_vec() };
-    let mut m = manifest(plan, "run", backend.name(), &adapter, &files);
+    let mut m = manifest(plan, "run", backend.name(), &adapter);
     m.wall_time_s = outcome.wall_s;
     m.variant_steps_per_s = Some(vsps);
     m.failed_variants = Some(failed);
@@ -393,6 +360,7 @@ pub fn run_sweep(
         dir.write("bands.bin", buf)?;
         None
     };
+    m.files = dir.listing("manifest.json");
     dir.write("manifest.json", m.to_json())?;
     // Every file is written: the checkpoint and its bands go only now.
     let _ = std::fs::remove_file(dir.path().join("checkpoint.json"));
@@ -448,7 +416,7 @@ pub fn study_of_manifest(dir: &Path, m: &Manifest, ov: &Overrides) -> Result<(Ca
 /// from `plan`'s as resolved now (a base file the sweep inherits changed
 /// since), naming the first field that differs.
 pub fn check_resolved(dir: &Path, m: &Manifest, plan: &Plan) -> Result<()> {
-    let now = resolved(&manifest(plan, "check", "", "", &[]));
+    let now = resolved(&manifest(plan, "check", "", ""));
     if let Some((key, why)) = first_difference(&resolved(m), &now) {
         bail!(InputError::new(
             &dir.join("manifest.json").display().to_string(),
@@ -651,7 +619,8 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
     let info = run_info(&plan, &format!("{backend} ({adapter})"), format!("{wall:.2} s summed over {n} shards"));
     let stats = write_complete(&dir, &plan, &rows, &bands, &info, &crate::engine::cpu::CpuBackend::default())?;
     let fallback: Vec<String> = shards.iter().flat_map(|s| s.1.fallback_chunks.clone().unwrap_or_default()).collect();
-    let mut m = manifest(&plan, "merge", &backend, &adapter, &sweep_files(&plan));
+    let mut m = manifest(&plan, "merge", &backend, &adapter);
+    m.files = dir.listing("manifest.json");
     m.wall_time_s = wall;
     m.variant_steps_per_s = Some(vsps);
     m.failed_variants = Some(failed);

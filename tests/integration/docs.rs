@@ -23,9 +23,16 @@ fn readme_documents_every_command_and_every_file() {
         let name = sub.get_name();
         assert!(readme.contains(&format!("eha-sweep {name} ")), "README.md does not show `eha-sweep {name}`");
     }
-    // Every file a sweep or a shard writes, in the table of what a run writes.
-    let files = eha_sweep::jobs::sweep::SWEEP_FILES.iter().chain(eha_sweep::jobs::sweep::SHARD_FILES);
-    for f in files {
+    // Every file a committed study wrote (its manifest lists them), and a
+    // shard's, in the tables of what each command writes.
+    let mut files: Vec<String> = ["variants.csv", "bands.bin", "manifest.json"].map(String::from).to_vec();
+    for entry in std::fs::read_dir(root().join("results")).unwrap() {
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(entry.unwrap().path().join("manifest.json")).unwrap())
+                .unwrap();
+        files.extend(m["files"].as_array().unwrap().iter().map(|f| f.as_str().unwrap().to_string()));
+    }
+    for f in &files {
         let stem = f.split('.').next().unwrap();
         let documented = readme
             .lines()

@@ -112,3 +112,46 @@ fn moved_shards_merge_from_their_own_manifests() {
     let o = run_in(&moved, &["rerun", "s2", "--out", "s2-again", "-q"]);
     assert!(o.status.success() && stderr(&o).contains("byte-identical"), "{}", stderr(&o));
 }
+
+/// The manifest's `files` are the files the folder holds, no more: a
+/// study with nothing uncertain draws no tornado and lists none, a shard
+/// lists its rows, bands and manifest.
+#[test]
+fn the_manifest_lists_exactly_the_files_written() {
+    let dir = scratch();
+    let listed_and_present = |out: &Path| {
+        let m = manifest(out);
+        let mut listed: Vec<String> =
+            m["files"].as_array().unwrap().iter().map(|f| f.as_str().unwrap().to_string()).collect();
+        assert_eq!(listed.last().map(String::as_str), Some("manifest.json"), "the manifest comes last");
+        let mut present: Vec<String> =
+            std::fs::read_dir(out).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+        listed.sort();
+        present.sort();
+        assert_eq!(listed, present, "{}", out.display());
+        listed
+    };
+    let nominal = dir.path().join("nominal");
+    let o =
+        run_in(&root(), &["run", "sweeps/paper-fig6.toml", "--samples", "3", "--out", nominal.to_str().unwrap(), "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let files = listed_and_present(&nominal);
+    assert!(!files.iter().any(|f| f.starts_with("tornado")), "no uncertain input, no tornado: {files:?}");
+    let shard = dir.path().join("shard");
+    let o = run_in(
+        &root(),
+        &[
+            "run",
+            "sweeps/certification-hot-day.toml",
+            "--samples",
+            "40",
+            "--shard",
+            "1/2",
+            "--out",
+            shard.to_str().unwrap(),
+            "-q",
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(listed_and_present(&shard), ["bands.bin", "manifest.json", "variants.csv"]);
+}

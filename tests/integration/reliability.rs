@@ -350,9 +350,14 @@ fn two_runs_at_once_on_one_folder() {
         let summary = std::fs::read_to_string(out.join("summary.csv")).unwrap();
         let n: usize = summary.lines().nth(1).unwrap().split(',').nth(1).unwrap().parse().unwrap();
         assert_eq!(n, rows, "summary.csv counts another run's rows");
-        for f in eha_sweep::jobs::sweep::SWEEP_FILES {
-            assert!(out.join(f).exists(), "{f} missing");
-        }
+        // The manifest lists exactly the folder's files.
+        let mut listed: Vec<String> =
+            m["files"].as_array().unwrap().iter().map(|f| f.as_str().unwrap().to_string()).collect();
+        let mut present: Vec<String> =
+            std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+        listed.sort();
+        present.sort();
+        assert_eq!(listed, present);
         // No staging folder is left behind.
         let left: Vec<_> = std::fs::read_dir(dir.path())
             .unwrap()
