@@ -172,16 +172,21 @@ fn a_figure_and_the_report_match_their_golden_files() {
     let fig = render_tornado("tornado", &t, 400, 160).unwrap();
     golden("tornado.svg", fig.svg.as_bytes());
     assert!(fig.png.starts_with(b"\x89PNG\r\n\x1a\n"), "not a PNG");
+    let plan = small_plan();
+    let s = stats();
+    let info = vec![("sweep file".to_string(), "small-sweep.toml".to_string())];
+    let html = report::report_html(&plan, &s, &["summary.csv", "exceedance.csv"], &[fig], &info);
+    golden("report.html", html.as_bytes());
+}
+
+/// The plan of `tests/fixtures/small-sweep.toml`.
+fn small_plan() -> eha_sweep::engine::plan::Plan {
     let (case, spec) = eha_sweep::jobs::sweep::load_sweep(
         &root().join("tests/fixtures/small-sweep.toml"),
         &eha_sweep::jobs::sweep::Overrides::default(),
     )
     .unwrap();
-    let plan = eha_sweep::engine::plan::Plan::new(case, spec, eha_sweep::engine::plan::Shard::WHOLE).unwrap();
-    let s = stats();
-    let info = vec![("sweep file".to_string(), "small-sweep.toml".to_string())];
-    let html = report::report_html(&plan, &s, &["summary.csv", "exceedance.csv"], &[fig], &info);
-    golden("report.html", html.as_bytes());
+    eha_sweep::engine::plan::Plan::new(case, spec, eha_sweep::engine::plan::Shard::WHOLE).unwrap()
 }
 
 /// The report opens with the verdict: each limit's bound and margin, and
@@ -189,12 +194,7 @@ fn a_figure_and_the_report_match_their_golden_files() {
 /// (0.0062 to 0.085 for the outlet here) lies below, above or around it.
 #[test]
 fn the_report_opens_with_a_verdict_on_each_limit() {
-    let (case, spec) = eha_sweep::jobs::sweep::load_sweep(
-        &root().join("tests/fixtures/small-sweep.toml"),
-        &eha_sweep::jobs::sweep::Overrides::default(),
-    )
-    .unwrap();
-    let mut plan = eha_sweep::engine::plan::Plan::new(case, spec, eha_sweep::engine::plan::Shard::WHOLE).unwrap();
+    let mut plan = small_plan();
     let s = stats();
     let html = |plan: &eha_sweep::engine::plan::Plan| report::report_html(plan, &s, &[], &[], &[]);
     let page = html(&plan);
