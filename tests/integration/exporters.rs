@@ -179,6 +179,50 @@ fn a_figure_and_the_report_match_their_golden_files() {
     golden("report.html", html.as_bytes());
 }
 
+/// `sensitivity_time.csv` of hand-made indices on a plan of four nodes,
+/// two inputs and three band times: every kind of cell (a negative
+/// correlation, an index with no interval, a measure not defined).
+#[test]
+fn sensitivity_time_csv_matches_its_golden_file() {
+    use eha_sweep::stats::time_indices::TimeIndices;
+    let (case, spec) = eha_sweep::jobs::sweep::load_sweep(
+        &root().join("tests/fixtures/time-golden.toml"),
+        &eha_sweep::jobs::sweep::Overrides::default(),
+    )
+    .unwrap();
+    let plan = eha_sweep::engine::plan::Plan::new(case, spec, eha_sweep::engine::plan::Shard::WHOLE).unwrap();
+    let (times, nodes, d) = (plan.band_times.len(), plan.model().node_count(), plan.spec.uncertain.len());
+    assert_eq!((times, nodes, d), (3, 4, 2), "the fixture's shape");
+    let cells = times * nodes * d;
+    let value = |scale: f64| (0..cells).map(|i| scale * (i as f64 - 7.5) / 16.0).collect::<Vec<f64>>();
+    let ci = |v: &[f64]| v.iter().map(|x| (x - 0.0625, x + 0.125)).collect::<Vec<_>>();
+    let mut first = value(0.5);
+    first[0] = f64::NAN; // not defined at t = 0, where nothing varies yet
+    let total = value(1.0);
+    let spearman = value(-1.0);
+    let prcc = value(0.75);
+    let mut total_ci = ci(&total);
+    total_ci[5] = (f64::NAN, f64::NAN);
+    let ti = TimeIndices {
+        times,
+        nodes,
+        d,
+        first_ci: ci(&first),
+        total_ci,
+        spearman_ci: ci(&spearman),
+        prcc_ci: ci(&prcc),
+        first,
+        total,
+        spearman,
+        prcc,
+        groups: 4,
+        rank_rows: 16,
+        blocks: 8,
+    };
+    let csv = eha_sweep::io::sensitivity::sensitivity_time(&plan, &ti).to_csv();
+    golden("sensitivity_time.csv", &csv);
+}
+
 /// The plan of `tests/fixtures/small-sweep.toml`.
 fn small_plan() -> eha_sweep::engine::plan::Plan {
     let (case, spec) = eha_sweep::jobs::sweep::load_sweep(
