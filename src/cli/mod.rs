@@ -331,6 +331,23 @@ fn set_threads(threads: Option<usize>) -> Result<()> {
     Ok(())
 }
 
+/// The network, step and backend of a planned study, for the line that
+/// starts it: `network eha (8 nodes), rk4 dt = 0.2 s x 18000 steps
+/// (accurate: ...), backend cpu (...)`.
+pub(crate) fn study_line(plan: &Plan, backend: &dyn Backend) -> String {
+    format!(
+        "network {} ({} nodes), {} dt = {} s x {} steps ({}), backend {} ({})",
+        plan.model().name(),
+        plan.model().node_count(),
+        plan.case.simulation.integrator.name(),
+        plan.dt,
+        plan.steps(),
+        plan.step_check.describe(),
+        backend.name(),
+        backend.adapter()
+    )
+}
+
 /// The backend `choice` names, checked against what `plan` needs. `gpu`
 /// takes any adapter (llvmpipe too) and fails without one or when the GPU
 /// cannot run the plan; `auto` takes a hardware adapter that can, else the
@@ -417,25 +434,18 @@ fn run_study(
         None => plan,
     };
     if !quiet {
+        let part = if shard.is_whole() {
+            String::new()
+        } else {
+            format!(" of {} (shard {}/{})", plan.total_runs(), shard.k, shard.n)
+        };
         eprintln!(
-            "{}: {} runs{} of network {} ({} nodes; {} {}), {} dt = {} s x {} steps ({}), backend {} ({})",
+            "{}: {} runs{part} ({} {}) on {}",
             plan.case.name,
             plan.range.len(),
-            if shard.is_whole() {
-                String::new()
-            } else {
-                format!(" of {} (shard {}/{})", plan.total_runs(), shard.k, shard.n)
-            },
-            plan.model().name(),
-            plan.model().node_count(),
             plan.spec.method.name(),
             plan.spec.samples,
-            plan.case.simulation.integrator.name(),
-            plan.dt,
-            plan.steps(),
-            plan.step_check.describe(),
-            backend.name(),
-            backend.adapter()
+            study_line(&plan, backend.as_ref())
         );
     }
     if let Some(w) = plan.step_check.warning() {

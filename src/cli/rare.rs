@@ -1,6 +1,6 @@
 //! `run` on a sweep file with a `[rare]` section: the rare-event study.
 
-use super::{select_backend, BackendChoice};
+use super::{select_backend, study_line, BackendChoice};
 use crate::engine::cpu::CpuBackend;
 use crate::engine::plan::{Plan, Shard};
 use crate::input::case::Case;
@@ -39,18 +39,11 @@ pub fn cmd_rare(
     let r = plan.spec.rare.as_ref().expect("a [rare] section");
     if !opts.quiet {
         eprintln!(
-            "{}: rare-event study of {} limit(s) by {} on network {} ({} nodes), {} dt = {} s x {} steps ({}), backend {} ({})",
+            "{}: rare-event study of {} limit(s) by {} on {}",
             plan.case.name,
             r.limits.len(),
             r.methods.iter().map(|m| m.name()).collect::<Vec<_>>().join(", "),
-            plan.model().name(),
-            plan.model().node_count(),
-            plan.case.simulation.integrator.name(),
-            plan.dt,
-            plan.steps(),
-            plan.step_check.describe(),
-            backend.name(),
-            backend.adapter()
+            study_line(&plan, backend.as_ref())
         );
     }
     if let Some(w) = plan.step_check.warning() {

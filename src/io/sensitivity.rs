@@ -34,6 +34,20 @@ pub fn sensitivity_time(plan: &Plan, ti: &TimeIndices) -> Table {
     t
 }
 
+/// A series per uncertain input, labelled with its name, of the points
+/// `points(j)` gives input `j` (those whose value is not a number left out).
+fn per_input(plan: &Plan, points: impl Fn(usize) -> Vec<(f64, f64)>) -> Vec<Series> {
+    plan.spec
+        .uncertain
+        .iter()
+        .enumerate()
+        .map(|(j, u)| Series {
+            label: u.key.clone(),
+            points: points(j).into_iter().filter(|p| p.1.is_finite()).collect(),
+        })
+        .collect()
+}
+
 /// `sensitivity_time`: per node, each parameter's total index (Saltelli)
 /// or Spearman correlation against time, over the schedule's speed
 /// fraction shaded from 0.
@@ -63,22 +77,14 @@ pub fn sensitivity_time_figure(plan: &Plan, ti: &TimeIndices) -> Result<Figure, 
             title: format!("{node}: {what}"),
             x_label: "time (min)".into(),
             y_label: what.into(),
-            series: plan
-                .spec
-                .uncertain
-                .iter()
-                .enumerate()
-                .map(|(j, u)| Series {
-                    label: u.key.clone(),
-                    points: (0..minutes.len())
-                        .filter_map(|s| {
-                            let (_, tot, sp, _) = ti.get(s, k, j);
-                            let v = if saltelli { tot } else { sp };
-                            v.is_finite().then_some((minutes[s], v))
-                        })
-                        .collect(),
-                })
-                .collect(),
+            series: per_input(plan, |j| {
+                (0..minutes.len())
+                    .map(|s| {
+                        let (_, tot, sp, _) = ti.get(s, k, j);
+                        (minutes[s], if saltelli { tot } else { sp })
+                    })
+                    .collect()
+            }),
             bands: vec![Band {
                 label: "schedule: speed fraction".into(),
                 x: minutes.clone(),
@@ -103,20 +109,12 @@ pub fn convergence_figure(plan: &Plan, k: usize, stages: &[(usize, Vec<SobolIndi
         title: format!("{} index of peak {node}", if first { "first-order" } else { "total" }),
         x_label: "log2 of the base samples N".into(),
         y_label: "Sobol index".into(),
-        series: plan
-            .spec
-            .uncertain
-            .iter()
-            .enumerate()
-            .map(|(j, u)| Series {
-                label: u.key.clone(),
-                points: stages
-                    .iter()
-                    .map(|(n, s)| ((*n as f64).log2(), if first { s[k].first[j] } else { s[k].total[j] }))
-                    .filter(|p| p.1.is_finite())
-                    .collect(),
-            })
-            .collect(),
+        series: per_input(plan, |j| {
+            stages
+                .iter()
+                .map(|(n, s)| ((*n as f64).log2(), if first { s[k].first[j] } else { s[k].total[j] }))
+                .collect()
+        }),
         bands: vec![],
         hlines: vec![],
         x_span: None,
