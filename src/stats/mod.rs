@@ -11,6 +11,9 @@ pub mod sweep;
 pub mod time_indices;
 pub mod verdict;
 
+#[cfg(test)]
+pub(crate) mod ishigami;
+
 use statrs::distribution::{Beta, Binomial, ContinuousCDF, DiscreteCDF, Normal};
 
 /// The percentiles `summary.csv` reports, with their column names.

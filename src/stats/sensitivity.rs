@@ -160,7 +160,6 @@ pub fn sobol_indices(fa: &[f64], fb: &[f64], fab: &[Vec<f64>], resamples: usize,
 mod tests {
     use super::*;
     use crate::sampling::{Design, Method};
-    use std::f64::consts::PI;
 
     #[test]
     fn ranks_handle_ties() {
@@ -185,19 +184,12 @@ mod tests {
 
     #[test]
     fn sobol_indices_of_the_ishigami_function() {
-        // Ishigami and Homma 1990, a = 7, b = 0.1, x_i ~ U(-pi, pi).
-        let (a, b) = (7.0, 0.1);
-        let f = |x: &[f64]| x[0].sin() + a * x[1].sin().powi(2) + b * x[2].powi(4) * x[0].sin();
-        let v1 = 0.5 * (1.0 + b * PI.powi(4) / 5.0).powi(2);
-        let v2 = a * a / 8.0;
-        let v13 = b * b * PI.powi(8) * (1.0 / 18.0 - 1.0 / 50.0);
-        let v = v1 + v2 + v13;
-        let s_exact = [v1 / v, v2 / v, 0.0];
-        let st_exact = [(v1 + v13) / v, v2 / v, v13 / v];
+        use crate::stats::ishigami;
+        let (s_exact, st_exact) = ishigami::sobol();
 
         let n = 8192;
         let design = Design::new(Method::Saltelli, 3, n, 42, None);
-        let eval = |i: usize| f(&design.point(i).iter().map(|u| -PI + 2.0 * PI * u).collect::<Vec<_>>());
+        let eval = |i: usize| ishigami::f(&ishigami::point(&design.point(i)));
         let fa: Vec<f64> = (0..n).map(|i| eval(i * 5)).collect();
         let fb: Vec<f64> = (0..n).map(|i| eval(i * 5 + 1)).collect();
         let fab: Vec<Vec<f64>> = (0..3).map(|j| (0..n).map(|i| eval(i * 5 + 2 + j)).collect()).collect();

@@ -329,20 +329,15 @@ mod tests {
     #[test]
     fn shapley_effects_of_the_ishigami_function_lie_between_first_and_total() {
         // Independent inputs: Sh_i = S_i + half of V_13 for x1 and x3.
-        let (a, b) = (7.0, 0.1);
-        let v1 = 0.5 * (1.0 + b * PI.powi(4) / 5.0).powi(2);
-        let v2 = a * a / 8.0;
-        let v13 = b * b * PI.powi(8) * (1.0 / 18.0 - 1.0 / 50.0);
-        let v = v1 + v2 + v13;
-        let first = [v1 / v, v2 / v, 0.0];
-        let total = [(v1 + v13) / v, v2 / v, v13 / v];
+        use crate::stats::ishigami;
+        let (v1, v2, v13, v) = ishigami::variances();
+        let (first, total) = ishigami::sobol();
         let exact = [(v1 + v13 / 2.0) / v, v2 / v, v13 / 2.0 / v];
         let n = 10_000;
         let design = Design::new(Method::Mc, 3, n, 11, None);
-        let pts: Vec<Vec<f64>> = (0..n).map(|i| design.point(i).iter().map(|u| -PI + 2.0 * PI * u).collect()).collect();
+        let pts: Vec<Vec<f64>> = (0..n).map(|i| ishigami::point(&design.point(i))).collect();
         let x: Vec<Vec<f64>> = (0..3).map(|j| pts.iter().map(|p| p[j]).collect()).collect();
-        let y: Vec<f64> =
-            pts.iter().map(|p| p[0].sin() + a * p[1].sin().powi(2) + b * p[2].powi(4) * p[0].sin()).collect();
+        let y: Vec<f64> = pts.iter().map(|p| ishigami::f(p)).collect();
         let sh = &shapley_effects(&x, &[y], 10, 0.95, 3).unwrap()[0];
         for i in 0..3 {
             let (lo, hi) = sh.ci[i];
