@@ -473,6 +473,9 @@ fn run_block_isa(isa: Isa, job: &ChunkJob, vars: &[usize], clock: &StepClock, ra
 }
 
 /// [`run_block`] on the kernels of `N` nodes.
+/// Long: the AVX-512 RK4 kernel's hot loop, kept whole so that its loads and the lanes' state are placed by one
+/// function's register allocation (docs/PERFORMANCE.md on what a spilled frame cost); a split is to be measured
+/// with `bench` first.
 fn run_block_n<const N: usize>(
     isa: Isa,
     job: &ChunkJob,

@@ -275,6 +275,7 @@ impl Case {
         Case::from_table(file, text, &own, table, choice).map_err(|e| relabel(e, file, overrides))
     }
 
+    /// Long: the case file's sections in order, each check beside its key and its message.
     fn from_table(
         file: &str,
         text: &str,

@@ -129,6 +129,7 @@ fn entries<'a>(top: &Section<'a>, key: &str) -> Result<Vec<Section<'a>>, InputEr
 }
 
 /// The network file's sections, checked key by key.
+/// Long: the network file's tables in order, each check beside its key and its message.
 pub fn read(file: &str, table: &toml::Table) -> Result<NetworkDef, InputError> {
     let top = Section::new(file, "", table);
     top.only(TOP)?;

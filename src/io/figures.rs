@@ -16,17 +16,41 @@ fn limit_of(plan: &Plan, k: usize) -> Option<f64> {
 /// succeeded) and `tornado` (when a parameter is uncertain and a variant
 /// succeeded).
 pub fn figures(plan: &Plan, rows: &[Row], s: &Stats, bands: &Bands) -> Result<Vec<Figure>, String> {
-    let nodes = plan.model().nodes();
-    let minutes: Vec<f64> = plan.band_times.iter().map(|t| t / 60.0).collect();
     let ok = crate::stats::sweep::pooled_rows(plan, rows);
-    let panels: Vec<Panel> = nodes
+    let panels = band_panels(plan, bands, ok.is_empty());
+    let band_items: Vec<Item> = panels.iter().map(Item::Lines).collect();
+    let hists = histograms(plan, &ok);
+    let hist_items: Vec<Item> = hists.iter().map(Item::Bars).collect();
+    let tornado = (!plan.spec.uncertain.is_empty() && !ok.is_empty()).then(|| tornado(plan, rows, s));
+    // The three drawings are independent: render them at once.
+    let tornado_h = 90 + 34 * plan.spec.uncertain.len() as u32;
+    let (bands_fig, (hist_fig, tornado_fig)) = rayon::join(
+        || plot::render("bands", &band_items, 3, 480, 340),
+        || {
+            rayon::join(
+                || (!ok.is_empty()).then(|| plot::render("peaks_histogram", &hist_items, 3, 440, 300)).transpose(),
+                || tornado.as_ref().map(|t| plot::render_tornado("tornado", t, 760, tornado_h)).transpose(),
+            )
+        },
+    );
+    let mut out = vec![bands_fig?];
+    out.extend(hist_fig?);
+    out.extend(tornado_fig?);
+    Ok(out)
+}
+
+/// Per node, the p5-p95 band over time with its median and the node's
+/// limit; with no successful variant (`empty`) the panel says so, its axes
+/// and the limit kept so that the figure still reads.
+fn band_panels(plan: &Plan, bands: &Bands, empty: bool) -> Vec<Panel> {
+    let minutes: Vec<f64> = plan.band_times.iter().map(|t| t / 60.0).collect();
+    plan.model()
+        .nodes()
         .iter()
         .enumerate()
         .map(|(k, node)| {
             let q = |p: f64| (0..plan.band_times.len()).map(|i| bands.quantile(i, k, p)).collect::<Vec<_>>();
-            // With no successful variant there is no band: the panel says so
-            // (its axes and the limit stay, so the figure still reads).
-            let (title, band) = if ok.is_empty() {
+            let (title, band) = if empty {
                 (format!("{node}: no successful variant"), vec![])
             } else {
                 let band =
@@ -43,10 +67,14 @@ pub fn figures(plan: &Plan, rows: &[Row], s: &Stats, bands: &Bands) -> Result<Ve
                 x_span: minutes.first().zip(minutes.last()).map(|(a, b)| (*a, *b)),
             }
         })
-        .collect();
-    let band_items: Vec<Item> = panels.iter().map(Item::Lines).collect();
+        .collect()
+}
 
-    let hists: Vec<Bars> = nodes
+/// Per node, a 40-bin histogram of the peaks of the rows `ok`, with the
+/// node's limit.
+fn histograms(plan: &Plan, ok: &[&Row]) -> Vec<Bars> {
+    plan.model()
+        .nodes()
         .iter()
         .enumerate()
         .map(|(k, node)| {
@@ -70,36 +98,26 @@ pub fn figures(plan: &Plan, rows: &[Row], s: &Stats, bands: &Bands) -> Result<Ve
                 vline: limit_of(plan, k).map(|l| (l, format!("limit {l} C"))),
             }
         })
-        .collect();
-    let hist_items: Vec<Item> = hists.iter().map(Item::Bars).collect();
+        .collect()
+}
 
-    // Tornado: the node of the first limit (or the hottest).
+/// The tornado of the focus node (the first limit's, or the hottest): the
+/// total Sobol index where the design has it, else Spearman's correlation,
+/// largest first.
+fn tornado(plan: &Plan, rows: &[Row], s: &Stats) -> plot::Tornado {
     let k = crate::stats::sweep::focus_node(plan, rows);
-    let tornado = (!plan.spec.uncertain.is_empty() && !ok.is_empty()).then(|| {
-        let (what, values): (&str, Vec<f64>) = match &s.sobol {
-            Some(so) => ("Sobol total index", so[k].total.clone()),
-            None => ("Spearman rank correlation", s.rank.iter().map(|r| r[k].0).collect()),
-        };
-        let mut bars: Vec<(String, f64)> =
-            plan.spec.uncertain.iter().map(|u| u.key.clone()).zip(values).filter(|(_, v)| v.is_finite()).collect();
-        bars.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()).then(a.0.cmp(&b.0)));
-        plot::Tornado { title: format!("{what} of peak {} temperature", nodes[k]), x_label: what.into(), bars }
-    });
-    // The three drawings are independent: render them at once.
-    let tornado_h = 90 + 34 * plan.spec.uncertain.len() as u32;
-    let (bands_fig, (hist_fig, tornado_fig)) = rayon::join(
-        || plot::render("bands", &band_items, 3, 480, 340),
-        || {
-            rayon::join(
-                || (!ok.is_empty()).then(|| plot::render("peaks_histogram", &hist_items, 3, 440, 300)).transpose(),
-                || tornado.as_ref().map(|t| plot::render_tornado("tornado", t, 760, tornado_h)).transpose(),
-            )
-        },
-    );
-    let mut out = vec![bands_fig?];
-    out.extend(hist_fig?);
-    out.extend(tornado_fig?);
-    Ok(out)
+    let (what, values): (&str, Vec<f64>) = match &s.sobol {
+        Some(so) => ("Sobol total index", so[k].total.clone()),
+        None => ("Spearman rank correlation", s.rank.iter().map(|r| r[k].0).collect()),
+    };
+    let mut bars: Vec<(String, f64)> =
+        plan.spec.uncertain.iter().map(|u| u.key.clone()).zip(values).filter(|(_, v)| v.is_finite()).collect();
+    bars.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()).then(a.0.cmp(&b.0)));
+    plot::Tornado {
+        title: format!("{what} of peak {} temperature", plan.model().nodes()[k]),
+        x_label: what.into(),
+        bars,
+    }
 }
 
 /// The figure of a simulation, `temperatures`: the case's model (for the

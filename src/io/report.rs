@@ -129,94 +129,93 @@ pub(crate) fn files_section(names: &[&str]) -> String {
     )
 }
 
-/// The verdict at the head of a sweep's report: one line per limit with
-/// its tolerance bound, margin, exceedance probability and, where the
-/// study states a required probability, pass or fail against it.
+/// The verdict at the head of a sweep's report: its headline, then one
+/// line per limit with its tolerance bound, margin, exceedance probability
+/// and, where the study states a required probability, pass or fail.
 fn verdict_section(plan: &Plan, s: &Stats) -> String {
     let mut h = String::from("<section class=\"verdict\">\n<h2>Verdict</h2>\n");
-    let (cov, conf) = (percent(s.coverage), percent(s.confidence));
-    let n = s.ok + s.failed;
-    if s.exceedance.is_empty() {
-        let _ = writeln!(
-            h,
-            "<p class=\"head\">The study sets no limit ([limits]): nothing to certify; the peaks are below.</p>"
-        );
-    } else if s.ok == 0 {
-        let _ = writeln!(
-            h,
-            "<p class=\"head\">No variant succeeded ({} failed): the study shows nothing about its limits.</p>",
-            s.failed
-        );
-    } else {
-        let margin = |e: &crate::stats::sweep::Exceedance| e.wilks.map(|(_, b)| e.limit_c - b);
-        let met = s.exceedance.iter().filter(|e| margin(e).is_some_and(|m| m > 0.0)).count();
-        let tight = s.exceedance.iter().filter_map(|e| margin(e).map(|m| (e, m))).min_by(|a, b| a.1.total_cmp(&b.1));
-        let total = s.exceedance.len();
-        let mut head = if met == total {
-            format!("Every limit ({total}) is above the peak that {cov} of variants stay under, at {conf} confidence.")
-        } else {
-            format!(
-                "{met} of {total} limits are above the peak that {cov} of variants stay under, at {conf} confidence."
-            )
-        };
-        if let Some((e, m)) = tight {
-            let _ = write!(head, " The {} limit binds first: margin {m:.2} K.", e.node);
-        }
-        if let Some(req) = plan.spec.required_probability {
-            let verdicts: Vec<Verdict> = s.exceedance.iter().map(|e| Verdict::of(e.ci, req)).collect();
-            let count = |v: Verdict| verdicts.iter().filter(|&&x| x == v).count();
-            let _ = write!(
-                head,
-                " Against the required P(exceed) below {req:e}: {} pass, {} fail, {} undecided.",
-                count(Verdict::Meets),
-                count(Verdict::Exceeds),
-                count(Verdict::Undecided)
-            );
-        }
-        let _ = writeln!(h, "<p class=\"head\">{}</p>", html_escape(&head));
-    }
+    let _ = writeln!(h, "<p class=\"head\">{}</p>", html_escape(&verdict_headline(plan, s)));
     if s.failed > 0 {
         let _ = writeln!(
             h,
-            "<p>{} of {n} variants failed (see <code>variants.csv</code>, column <code>status</code>): the figures here are over the {} that succeeded.</p>",
-            s.failed, s.ok
+            "<p>{} of {} variants failed (see <code>variants.csv</code>, column <code>status</code>): the figures here are over the {} that succeeded.</p>",
+            s.failed,
+            s.ok + s.failed,
+            s.ok
         );
     }
-    if s.exceedance.is_empty() || s.ok == 0 {
-        h.push_str("</section>\n");
-        return h;
+    if !s.exceedance.is_empty() && s.ok > 0 {
+        h.push_str(&verdict_table(plan, s));
     }
+    h.push_str("</section>\n");
+    h
+}
+
+/// The verdict in a sentence or three: how many limits the tolerance
+/// bound clears, which binds first, and the count of pass / fail /
+/// undecided against a required probability.
+fn verdict_headline(plan: &Plan, s: &Stats) -> String {
+    let (cov, conf) = (percent(s.coverage), percent(s.confidence));
+    if s.exceedance.is_empty() {
+        return "The study sets no limit ([limits]): nothing to certify; the peak temperatures follow.".to_string();
+    }
+    if s.ok == 0 {
+        return format!("No variant succeeded ({} failed): the study shows nothing about its limits.", s.failed);
+    }
+    let margin = |e: &crate::stats::sweep::Exceedance| e.wilks.map(|(_, b)| e.limit_c - b);
+    let met = s.exceedance.iter().filter(|e| margin(e).is_some_and(|m| m > 0.0)).count();
+    let tight = s.exceedance.iter().filter_map(|e| margin(e).map(|m| (e, m))).min_by(|a, b| a.1.total_cmp(&b.1));
+    let total = s.exceedance.len();
+    let mut head = if met == total {
+        format!("Every limit ({total}) is above the peak that {cov} of variants stay under, at {conf} confidence.")
+    } else {
+        format!("{met} of {total} limits are above the peak that {cov} of variants stay under, at {conf} confidence.")
+    };
+    if let Some((e, m)) = tight {
+        let _ = write!(head, " The {} limit binds first: margin {m:.2} K.", e.node);
+    }
+    if let Some(req) = plan.spec.required_probability {
+        let verdicts: Vec<Verdict> = s.exceedance.iter().map(|e| Verdict::of(e.ci, req)).collect();
+        let count = |v: Verdict| verdicts.iter().filter(|&&x| x == v).count();
+        let _ = write!(
+            head,
+            " Against the required P(exceed) below {req:e}: {} pass, {} fail, {} undecided.",
+            count(Verdict::Meets),
+            count(Verdict::Exceeds),
+            count(Verdict::Undecided)
+        );
+    }
+    head
+}
+
+/// The verdict's table, a row per limit, and the note on how to read it.
+fn verdict_table(plan: &Plan, s: &Stats) -> String {
+    let (cov, conf) = (percent(s.coverage), percent(s.confidence));
     let req = plan.spec.required_probability;
-    let _ = write!(
-        h,
+    let mut h = format!(
         "<table><tr><th class=\"t\">node</th><th>limit (&deg;C)</th><th>{cov} / {conf} bound (&deg;C)</th><th>margin (K)</th>\
-<th>P(exceed) [{conf} interval]</th><th>variants over</th><th>first crossing, median (min)</th>"
+<th>P(exceed) [{conf} interval]</th><th>variants over</th><th>first crossing, median (min)</th>{}</tr>\n",
+        if req.is_some() { "<th>verdict</th>" } else { "" }
     );
-    if req.is_some() {
-        h.push_str("<th>verdict</th>");
-    }
-    h.push_str("</tr>\n");
     for e in &s.exceedance {
-        let class = req.map_or(String::new(), |r| format!(" class=\"{}\"", Verdict::of(e.ci, r).word()));
+        let verdict = req.map(|r| Verdict::of(e.ci, r).word());
+        let class = verdict.map_or(String::new(), |w| format!(" class=\"{w}\""));
         let (bound, margin) = match e.wilks {
             Some((_, b)) => (format!("{b:.2}"), format!("{:.2}", e.limit_c - b)),
             None => ("too few runs".to_string(), "-".to_string()),
         };
         let crossing = crate::stats::quantile_sorted(&e.cross_sorted, 0.5);
         let crossing = if crossing.is_finite() { format!("{:.1}", crossing / 60.0) } else { "-".to_string() };
-        let _ = write!(
+        let _ = writeln!(
             h,
-            "<tr{class}><td class=\"t\"><code>{}</code></td><td>{}</td><td>{bound}</td><td>{margin}</td><td>{}</td><td>{} of {}</td><td>{crossing}</td>",
+            "<tr{class}><td class=\"t\"><code>{}</code></td><td>{}</td><td>{bound}</td><td>{margin}</td><td>{}</td><td>{} of {}</td><td>{crossing}</td>{}</tr>",
             html_escape(&e.node),
             e.limit_c,
             probability_text(e.probability, e.ci),
             e.count,
-            e.n
+            e.n,
+            verdict.map_or(String::new(), |w| format!("<td>{w}</td>"))
         );
-        if let Some(r) = req {
-            let _ = write!(h, "<td>{}</td>", Verdict::of(e.ci, r).word());
-        }
-        h.push_str("</tr>\n");
     }
     h.push_str("</table>\n");
     let _ = writeln!(
@@ -228,7 +227,6 @@ the margin is the limit less the bound. P(exceed) has its Clopper-Pearson interv
 and is undecided otherwise (more runs, or a rare-event study, would tell)."
         ))
     );
-    h.push_str("</section>\n");
     h
 }
 

@@ -76,6 +76,8 @@ fn check_paired(pa: &Plan, ra: &[Row], pb: &Plan, rb: &[Row]) -> Result<(), Stri
 }
 
 /// Compare the complete sweeps in folders `a` and `b` into `out`.
+/// Long: reads and checks both folders, pairs their rows and computes each node's comparison in one pass,
+/// each check with its own message.
 pub fn compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<CompareReport> {
     crate::io::folder::check_not_input(out, &[a, b])?;
     let (_, pa, ra) = read_study(a)?;

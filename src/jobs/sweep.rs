@@ -260,6 +260,8 @@ fn read_checkpoint(dir: &OutputDir, plan: &Plan, study: &str, print: &str) -> Re
 /// Run a planned sweep (or one shard of it) on `backend` into `out`,
 /// checkpointing finished chunks so that an interrupted run can resume.
 /// A chunk the backend fails twice is computed on `fallback`.
+/// Long: the run's one sequence under one staging folder (resume, stream the rows, checkpoint, statistics and
+/// files, manifest, commit); each step that stands alone is a helper.
 pub fn run_sweep(
     plan: &Plan,
     backend: &dyn Backend,
@@ -525,6 +527,8 @@ fn progress_bar(total: u64, quiet: bool) -> indicatif::ProgressBar {
 }
 
 /// Join shard folders into the files an unsharded run writes.
+/// Long: one check after another on the shard folders (each with its own message), then the same writing as a
+/// run.
 pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Vec<Limit>)> {
     if dirs.is_empty() {
         bail!(InputError::flag("DIR", "give the shard folders to merge"));

@@ -135,6 +135,7 @@ pub struct Checker<'a> {
 
 impl Checker<'_> {
     /// The first rule parameters `p` break, if any ([`Model::validate`]).
+    /// Long: every rule a variant must meet, in the order of its message, each check beside its own wording.
     pub fn validate(&self, p: &Params) -> Result<(), ParamViolation> {
         let (m, schedule) = (self.model, self.schedule);
         let v = m.prim_values(p);

@@ -166,6 +166,8 @@ pub fn shapley_note(plan: &Plan) -> Option<String> {
 }
 
 /// Compute every statistic from the rows (failed rows excluded).
+/// Long: every statistic of the files from the same pooled rows, one after another (summary, exceedance, rank
+/// measures, Sobol, Shapley).
 pub fn compute(plan: &Plan, rows: &[Row]) -> Stats {
     let conf = plan.spec.confidence;
     let ok = pooled_rows(plan, rows);

@@ -202,6 +202,8 @@ impl TimeAccumulator {
     }
 
     /// The indices from what was added, with intervals at `confidence`.
+    /// Long: the four measures and their intervals at every (time, node, input) from the same accumulated
+    /// sums, in one loop over the cells.
     pub fn finish(&self, confidence: f64) -> TimeIndices {
         let (tk, d) = (self.times * self.nodes, self.d);
         let nan2 = (f64::NAN, f64::NAN);

@@ -240,3 +240,67 @@ fn source_files_have_no_import_cycle() {
     }
     assert!(cycles.is_empty(), "import cycles between source files:\n{}", cycles.join("\n"));
 }
+
+/// The longest a function may run (lines from its `fn` to its closing
+/// brace) without saying why in its doc comment, on a line starting
+/// `/// Long:`.
+const LONG_FN_LINES: usize = 80;
+
+/// The functions of `code` longer than [`LONG_FN_LINES`] with no `Long:`
+/// line in their doc comment, as `name (lines)`. rustfmt puts a body's
+/// closing brace alone at the indentation of its `fn`, which finds its end.
+fn unexplained_long_functions(code: &str) -> Vec<String> {
+    let lines: Vec<&str> = code.lines().collect();
+    let mut out = Vec::new();
+    for (i, line) in lines.iter().enumerate() {
+        let body = line.trim_start();
+        let indent = line.len() - body.len();
+        let rest = ["pub(crate) ", "pub(super) ", "pub "].iter().find_map(|p| body.strip_prefix(p)).unwrap_or(body);
+        let rest = rest.strip_prefix("const ").unwrap_or(rest);
+        let rest = rest.strip_prefix("unsafe ").unwrap_or(rest);
+        let Some(sig) = rest.strip_prefix("fn ") else { continue };
+        if line.trim_end().ends_with(';') {
+            continue;
+        }
+        let close = format!("{}}}", " ".repeat(indent));
+        let Some(end) = lines[i + 1..].iter().position(|l| *l == close) else { continue };
+        let len = end + 2;
+        if len <= LONG_FN_LINES {
+            continue;
+        }
+        let doc = lines[..i].iter().rev().take_while(|l| {
+            let t = l.trim_start();
+            t.starts_with("///") || t.starts_with("#[")
+        });
+        if !doc.into_iter().any(|l| l.trim_start().starts_with("/// Long:")) {
+            let name: String = sig.chars().take_while(|c| c.is_ascii_alphanumeric() || *c == '_').collect();
+            out.push(format!("{name} ({len} lines)"));
+        }
+    }
+    out
+}
+
+/// No function over about 80 lines without a reason in its comment (issue
+/// 20): every long function of `src/` says why it is one piece.
+#[test]
+fn long_functions_say_why() {
+    let mut found = Vec::new();
+    let mut files = Vec::new();
+    rust_files(&root().join("src"), &mut files);
+    for file in files {
+        let code = std::fs::read_to_string(&file).unwrap();
+        for f in unexplained_long_functions(&code) {
+            found.push(format!("{}: {f}", file.strip_prefix(root()).unwrap().display()));
+        }
+    }
+    assert!(
+        found.is_empty(),
+        "split these, or give each a `/// Long:` line saying why it is one piece:\n{}",
+        found.join("\n")
+    );
+    // The check itself finds a long function and honours the reason.
+    let long = format!("/// Doc.\nfn f() {{\n{}}}\n", "    x();\n".repeat(LONG_FN_LINES));
+    assert_eq!(unexplained_long_functions(&long), ["f (82 lines)"]);
+    let explained = long.replace("/// Doc.", "/// Doc.\n/// Long: one pass.");
+    assert!(unexplained_long_functions(&explained).is_empty());
+}

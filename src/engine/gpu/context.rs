@@ -336,6 +336,8 @@ impl GpuContext {
         out
     }
 
+    /// Long: one GPU submission in wgpu's order (buffers, bind group, dispatches per step map, copy, map,
+    /// read back), with each stage's error named.
     fn run_packed(
         &self,
         b: &mut Buffers,

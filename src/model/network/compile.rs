@@ -369,6 +369,10 @@ const SIZE_RULES: Rules = Rules { affine_t: false, no_r: true, no_channel: true 
 const POWER_RULES: Rules = Rules { affine_t: true, no_r: false, no_channel: false };
 
 /// Compile a network file.
+/// Long: the network's stages (parameters, nodes and boundaries, channels and lets, defaults, boundary
+/// temperatures, capacities, terms, checks, signal basis, structures; each opens with a `// ---` line) fill a
+/// dozen shared tables in order; a builder that carries them from stage to stage is the next step, not yet
+/// taken.
 pub fn compile(def: &NetworkDef) -> Result<Network, NetError> {
     if def.name.is_empty()
         || !def.name.chars().all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_' || c == '-')

@@ -29,6 +29,8 @@ pub const FORM_FAR: f64 = 8.0;
 /// the step is below `1e-4` and `|g|` below `1e-5` of `|g(0)|` (or 1e-9). `beta = +/-|u*|` (negative when the
 /// origin already exceeds the limit), `P = Phi(-beta)`; FORM has no
 /// sampling error and reports no interval.
+/// Long: the HL-RF iteration with its line search and its three ways out (converged, unreached, budget), as
+/// one loop whose state they share.
 pub fn form<F, E>(s: &Settings, eval: &mut F) -> Result<(Estimate, Option<DesignPoint>), E>
 where
     F: FnMut(&[Point]) -> Result<Vec<f64>, E>,

@@ -67,6 +67,8 @@ pub fn chain_gamma(ind: &[bool], chains: &[std::ops::Range<usize>]) -> f64 {
 /// close in their examples). The interval is lognormal with that
 /// coefficient, and the Clopper-Pearson interval when the limit is reached
 /// at level 0 (then the estimate is plain Monte Carlo).
+/// Long: the levels of Au and Beck's algorithm share the chain states, the run counter and the estimate; one
+/// loop per level reads as the paper does.
 pub fn subset<F, E>(s: &Settings, eval: &mut F) -> Result<SubsetResult, E>
 where
     F: FnMut(&[Point]) -> Result<Vec<f64>, E>,
