@@ -13,6 +13,7 @@ use crate::io::folder::OutputDir;
 use crate::io::manifest::{Checkpoint, Manifest, ShardRecord, UncertainRecord};
 use crate::io::variants::{read_variants, variants_csv, VariantsWriter};
 use crate::io::{figures, report, tables};
+use crate::jobs::identity::StudyIdentity;
 use crate::stats::sweep::{self as sweep_stats, Stats};
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
@@ -196,42 +197,15 @@ pub struct RunOptions {
     pub checkpoint_every_s: f64,
 }
 
-/// FNV-1a, to fingerprint what a checkpoint belongs to.
-fn fnv1a(s: &str) -> u64 {
-    s.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
-}
-
-/// What must not change between an interrupted run and its resumption:
-/// the case as resolved (the sweep file with every base it inherits and
-/// the command line's values, so an edit of a base file counts and a
-/// comment does not), the design, the step, the shard and the backend.
-fn fingerprint(plan: &Plan, resolved: &str, backend: &dyn Backend) -> String {
-    format!(
-        "{:016x}",
-        fnv1a(&format!(
-            "{}|{}|{}|{}|{}|{}/{}|{}|{}",
-            resolved,
-            plan.spec.seed,
-            plan.spec.samples,
-            plan.spec.method.name(),
-            plan.dt,
-            plan.shard.k,
-            plan.shard.n,
-            backend.name(),
-            env!("CARGO_PKG_VERSION")
-        ))
-    )
-}
-
 /// The rows, bands and notes of an interrupted run, from its checkpoint.
-fn read_checkpoint(dir: &OutputDir, plan: &Plan, study: &str, print: &str) -> Result<(Checkpoint, Resume)> {
+fn read_checkpoint(dir: &OutputDir, plan: &Plan, now: &StudyIdentity, print: &str) -> Result<(Checkpoint, Resume)> {
     let cp = Checkpoint::read(&dir.path().join("checkpoint.json")).map_err(anyhow::Error::msg)?;
     if cp.fingerprint != print {
         // Name the field of the study that changed, where the checkpoint
         // records the study; else it is the seed, samples, shard or backend.
-        let changed = cp.study.as_deref().and_then(|then| {
-            let (a, b) = (then.parse::<toml::Table>().ok()?, study.parse::<toml::Table>().ok()?);
-            table_difference("", &a, &b)
+        let changed = cp.study.as_ref().and_then(|then| {
+            let was = StudyIdentity { study: then.clone(), ..now.clone() };
+            was.difference(now).map(|d| (d.key, d.was, d.is))
         });
         let why = match changed {
             Some((key, was, is)) => format!(
@@ -274,10 +248,11 @@ pub fn run_sweep(
     let csv_path = dir.path().join("variants.csv");
     dir.adopt("variants.csv");
     // The resolved study, once: the fingerprint and every checkpoint carry it.
-    let study = plan.case.resolved_text();
-    let print = fingerprint(plan, &study, backend);
+    let identity = StudyIdentity::of_plan(plan);
+    let study = identity.study.clone();
+    let print = identity.fingerprint((plan.shard.k, plan.shard.n), backend.name());
     let (mut earlier_fallback, mut last_bands, resume) = if opts.resume {
-        let (cp, r) = read_checkpoint(&dir, plan, &study, &print)?;
+        let (cp, r) = read_checkpoint(&dir, plan, &identity, &print)?;
         (cp.fallback_chunks, Some(cp.bands), Some(r))
     } else {
         (Vec::new(), None, None)
@@ -476,24 +451,6 @@ fn first_difference(
     None
 }
 
-/// The first key (as a dotted path) where two TOML tables differ, with
-/// both values (`absent` where one has none).
-fn table_difference(path: &str, a: &toml::Table, b: &toml::Table) -> Option<(String, String, String)> {
-    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
-    for k in keys {
-        let key = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
-        match (a.get(k), b.get(k)) {
-            (Some(x), Some(y)) if x == y => {}
-            (Some(toml::Value::Table(x)), Some(toml::Value::Table(y))) => return table_difference(&key, x, y),
-            (x, y) => {
-                let show = |v: Option<&toml::Value>| v.map_or("absent".to_string(), |v| v.to_string());
-                return Some((key, show(x), show(y)));
-            }
-        }
-    }
-    None
-}
-
 /// The "Run" table of `report.html`.
 fn run_info(plan: &Plan, backend: &str, wall: String) -> Vec<(String, String)> {
     let sp = &plan.spec;
@@ -545,25 +502,22 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
     shards.sort_by_key(|s| s.2.k);
     let first = shards[0].1.clone();
     // Everything that defines the sweep must be the same in every shard.
-    let key_of = |m: &Manifest| {
-        (m.sweep_file_text.clone(), m.seed, m.samples, m.method.clone(), m.dt_s, m.runs, m.study.clone())
-    };
+    let want = StudyIdentity::of_manifest(&first);
     for (d, m, _) in &shards {
-        let (a, b) = (key_of(m), key_of(&first));
-        let differs = [
-            ("sweep_file_text", a.0 != b.0),
-            ("seed", a.1 != b.1),
-            ("samples", a.2 != b.2),
-            ("method", a.3 != b.3),
-            ("dt_s", a.4 != b.4),
-            ("runs", a.5 != b.5),
-            ("study", a.6 != b.6),
-        ];
-        if let Some((key, _)) = differs.iter().find(|(_, d)| *d) {
+        if let Some(diff) = want.difference(&StudyIdentity::of_manifest(m)) {
+            let design = ["seed", "samples", "method", "runs", "dt_s"].contains(&diff.key.as_str());
+            let (key, detail) = if design {
+                (diff.key.clone(), String::new())
+            } else {
+                ("study".to_string(), format!(" (`{}` is {} there and {} here)", diff.key, diff.was, diff.is))
+            };
             bail!(InputError::new(
                 &d.join("manifest.json").display().to_string(),
-                *key,
-                format!("differs from {}: the shards come from different sweeps (or flags)", shards[0].0.display())
+                &key,
+                format!(
+                    "differs from {}{detail}: the shards come from different sweeps (or flags)",
+                    shards[0].0.display()
+                )
             ));
         }
     }
