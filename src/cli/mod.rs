@@ -637,8 +637,9 @@ fn cmd_rerun(folder: &Path, out: &Path, backend: Option<BackendChoice>, force: b
         _ => BackendChoice::Auto,
     };
     let backend = backend.unwrap_or(recorded);
-    match m.command.as_str() {
-        "simulate" => {
+    use crate::io::manifest::FolderCommand;
+    match m.command {
+        FolderCommand::Simulate => {
             let files = m.recorded_inputs(folder)?;
             let case = crate::input::from_recorded(files, || Case::parse(&m.sweep_file, &m.sweep_file_text))?;
             let (done, sim) = crate::jobs::simulate::run_simulate(&case, out, force)?;
@@ -647,7 +648,7 @@ fn cmd_rerun(folder: &Path, out: &Path, backend: Option<BackendChoice>, force: b
             }
             eprintln!("wrote {}", done.display());
         }
-        "run" | "merge" => {
+        FolderCommand::Run | FolderCommand::Merge => {
             let ov = Overrides { samples: m.samples, seed: m.seed, ..Overrides::default() };
             let (case, spec) = crate::jobs::sweep::study_of_manifest(folder, &m, &ov)?;
             // A shard's folder is rerun as that shard; a merged one whole.
@@ -665,11 +666,11 @@ fn cmd_rerun(folder: &Path, out: &Path, backend: Option<BackendChoice>, force: b
                 eprintln!("note: {e}");
             }
         }
-        other => {
+        FolderCommand::Compare => {
             return Err(InputError::new(
                 &shown,
                 "command",
-                format!("{other:?}: only the folders of run, merge and simulate can be rerun (a comparison: rerun its two studies and compare them)"),
+                "\"compare\": only the folders of run, merge and simulate can be rerun (a comparison: rerun its two studies and compare them)",
             )
             .into());
         }

@@ -57,6 +57,60 @@ pub struct CorrelationRecord {
     pub rank: f64,
 }
 
+/// The command that wrote a results folder (`command` in its manifest).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FolderCommand {
+    Run,
+    Merge,
+    Simulate,
+    Compare,
+}
+
+/// How a study drew its variants (`method` in its manifest): a sampling
+/// design (`"lhs"`), or a rare-event study and its methods
+/// (`"rare: subset, importance"`).
+#[derive(Clone, Debug, PartialEq)]
+pub enum StudyMethod {
+    Design(crate::sampling::Method),
+    Rare(Vec<crate::input::rare::RareMethod>),
+}
+
+impl std::fmt::Display for StudyMethod {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            StudyMethod::Design(m) => f.write_str(m.name()),
+            StudyMethod::Rare(ms) => {
+                write!(f, "rare: {}", ms.iter().map(|m| m.name()).collect::<Vec<_>>().join(", "))
+            }
+        }
+    }
+}
+
+impl std::str::FromStr for StudyMethod {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<StudyMethod, String> {
+        if let Some(list) = s.strip_prefix("rare: ") {
+            let methods: Option<Vec<_>> = list.split(", ").map(crate::input::rare::RareMethod::parse).collect();
+            return methods.map(StudyMethod::Rare).ok_or_else(|| format!("{s:?}: an unknown rare-event method"));
+        }
+        crate::sampling::Method::parse(s).map(StudyMethod::Design).ok_or_else(|| format!("{s:?}: an unknown method"))
+    }
+}
+
+impl Serialize for StudyMethod {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+impl<'de> Deserialize<'de> for StudyMethod {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<StudyMethod, D::Error> {
+        String::deserialize(d)?.parse().map_err(serde::de::Error::custom)
+    }
+}
+
 /// `manifest.json` of `run`, `merge` and `simulate`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {
@@ -66,7 +120,7 @@ pub struct Manifest {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub band_interval_s: Option<f64>,
     pub case: String,
-    pub command: String,
+    pub command: FolderCommand,
     /// `compare`: the two results folders, a then b.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub compared: Option<Vec<String>>,
@@ -98,7 +152,7 @@ pub struct Manifest {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub merged_from: Option<Vec<String>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub method: Option<String>,
+    pub method: Option<StudyMethod>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub model: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -243,13 +297,13 @@ pub fn parameters(p: &Params) -> BTreeMap<String, f64> {
 
 impl Manifest {
     /// The fields every command writes, for `case` run by `command`.
-    pub fn base(case: &Case, command: &str, backend: &str, dt_s: f64, steps: usize) -> Manifest {
+    pub fn base(case: &Case, command: FolderCommand, backend: &str, dt_s: f64, steps: usize) -> Manifest {
         Manifest {
             adapter: None,
             backend: backend.to_string(),
             band_interval_s: None,
             case: case.name.clone(),
-            command: command.to_string(),
+            command,
             compared: None,
             confidence: None,
             correlations: correlations(case),
@@ -358,5 +412,25 @@ impl Checkpoint {
     pub fn read(path: &Path) -> Result<Checkpoint, String> {
         let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
         serde_json::from_str(&text).map_err(|e| format!("{}: unreadable checkpoint: {e}", path.display()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn method_and_command_read_back_as_written() {
+        for text in ["lhs", "saltelli", "rare: subset, importance, mc", "rare: form"] {
+            let m: StudyMethod = text.parse().unwrap();
+            assert_eq!(m.to_string(), text);
+            let json = serde_json::to_string(&m).unwrap();
+            assert_eq!(serde_json::from_str::<StudyMethod>(&json).unwrap(), m);
+        }
+        assert!(matches!("rare: subset".parse(), Ok(StudyMethod::Rare(_))));
+        assert!("rare: sorcery".parse::<StudyMethod>().unwrap_err().contains("rare-event"));
+        assert!("latin".parse::<StudyMethod>().is_err());
+        assert_eq!(serde_json::to_string(&FolderCommand::Simulate).unwrap(), "\"simulate\"");
+        assert!(serde_json::from_str::<FolderCommand>("\"check\"").is_err());
     }
 }

@@ -28,7 +28,7 @@ pub struct CompareReport {
 fn read_study(dir: &Path) -> Result<(Manifest, Plan, Vec<Row>)> {
     let m = Manifest::read(dir)?;
     let shown = dir.join("manifest.json").display().to_string();
-    if m.method.as_deref().is_some_and(|x| x.starts_with("rare")) {
+    if matches!(m.method, Some(crate::io::manifest::StudyMethod::Rare(_))) {
         bail!(InputError::new(&shown, "method", "a rare-event study has no variants to pair; compare two sweeps"));
     }
     if m.partial == Some(true) {
@@ -158,7 +158,7 @@ pub fn compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<CompareRep
     dir.write("compare.png", &fig.png)?;
     dir.write("compare.svg", &fig.svg)?;
     dir.write("report.html", compare_io::report_html(&cmp, &fig))?;
-    let mut m = Manifest::base(&pb.case, "compare", &mb.backend, pb.dt, pb.steps());
+    let mut m = Manifest::base(&pb.case, crate::io::manifest::FolderCommand::Compare, &mb.backend, pb.dt, pb.steps());
     m.adapter = mb.adapter.clone();
     m.compared = Some(vec![a.display().to_string(), b.display().to_string()]);
     m.confidence = Some(conf);

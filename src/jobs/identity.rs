@@ -48,7 +48,7 @@ impl StudyIdentity {
             study: m.study.clone().unwrap_or_else(|| m.sweep_file_text.clone()),
             seed: m.seed,
             samples: m.samples,
-            method: m.method.clone(),
+            method: m.method.as_ref().map(|x| x.to_string()),
             runs: m.runs,
             dt_s: m.dt_s,
         }

@@ -306,12 +306,13 @@ pub fn run_rare(
         ("wall time".to_string(), format!("{wall_s:.2} s for {runs} runs")),
     ];
     dir.write("report.html", rare_io::report_html(plan, &results, &settings_of, &fig, &info))?;
-    let mut m = Manifest::base(&plan.case, "run", backend.name(), plan.dt, plan.steps());
+    let mut m =
+        Manifest::base(&plan.case, crate::io::manifest::FolderCommand::Run, backend.name(), plan.dt, plan.steps());
     m.adapter = Some(adapter);
     m.confidence = Some(plan.spec.confidence);
     m.files = dir.listing("manifest.json");
     m.limits_c = Some(r.limits.iter().map(|l| (l.node.clone(), l.limit_c)).collect());
-    m.method = Some(format!("rare: {}", r.methods.iter().map(|m| m.name()).collect::<Vec<_>>().join(", ")));
+    m.method = Some(crate::io::manifest::StudyMethod::Rare(r.methods.clone()));
     m.model = Some(plan.model().name().to_string());
     m.step_accuracy = Some(crate::io::manifest::StepAccuracy::of(&plan.step_check));
     m.runs = Some(runs as usize);

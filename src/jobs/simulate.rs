@@ -29,7 +29,7 @@ pub fn run_simulate(case: &Case, target: &Path, force: bool) -> Result<(PathBuf,
     let fig = simulation_figure(case, &sim).map_err(anyhow::Error::msg)?;
     dir.write("temperatures.png", &fig.png)?;
     dir.write("temperatures.svg", &fig.svg)?;
-    let mut m = Manifest::base(case, "simulate", "cpu", sim.dt_s, sim.steps);
+    let mut m = Manifest::base(case, crate::io::manifest::FolderCommand::Simulate, "cpu", sim.dt_s, sim.steps);
     m.stable_step_s = Some(sim.stable_step_s);
     m.step_accuracy = Some(crate::io::manifest::StepAccuracy::of(&sim.step_check));
     m.models =

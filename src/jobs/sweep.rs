@@ -10,7 +10,7 @@ use crate::input::case::{relabel, Case, Override};
 use crate::input::sweep::{Limit, SweepSpec};
 use crate::input::InputError;
 use crate::io::folder::OutputDir;
-use crate::io::manifest::{Checkpoint, Manifest, ShardRecord, UncertainRecord};
+use crate::io::manifest::{Checkpoint, FolderCommand, Manifest, ShardRecord, StudyMethod, UncertainRecord};
 use crate::io::variants::{read_variants, variants_csv, VariantsWriter};
 use crate::io::{figures, report, tables};
 use crate::jobs::identity::StudyIdentity;
@@ -90,14 +90,14 @@ pub struct RunReport {
 }
 
 /// The manifest of a run (or a merge) of `plan`.
-fn manifest(plan: &Plan, command: &str, backend: &str, adapter: &str) -> Manifest {
+fn manifest(plan: &Plan, command: FolderCommand, backend: &str, adapter: &str) -> Manifest {
     let mut m = Manifest::base(&plan.case, command, backend, plan.dt, plan.steps());
     m.adapter = Some(adapter.to_string());
     m.band_interval_s = Some(plan.spec.band_interval_s);
     m.confidence = Some(plan.spec.confidence);
     m.coverage = Some(plan.spec.coverage);
     m.limits_c = Some(plan.spec.limits.iter().map(|l| (l.node.clone(), l.limit_c)).collect());
-    m.method = Some(plan.spec.method.name().to_string());
+    m.method = Some(StudyMethod::Design(plan.spec.method));
     m.model = Some(plan.model().name().to_string());
     m.runs = Some(plan.total_runs());
     m.step_accuracy = Some(crate::io::manifest::StepAccuracy::of(&plan.step_check));
@@ -322,7 +322,7 @@ pub fn run_sweep(
         format!("{:.2} s ({vsps:.3e} variant-steps/s)", outcome.wall_s),
     );
     let whole = plan.shard.is_whole();
-    let mut m = manifest(plan, "run", backend.name(), &adapter);
+    let mut m = manifest(plan, FolderCommand::Run, backend.name(), &adapter);
     m.wall_time_s = outcome.wall_s;
     m.variant_steps_per_s = Some(vsps);
     m.failed_variants = Some(failed);
@@ -393,7 +393,7 @@ pub fn study_of_manifest(dir: &Path, m: &Manifest, ov: &Overrides) -> Result<(Ca
 /// from `plan`'s as resolved now (a base file the sweep inherits changed
 /// since), naming the first field that differs.
 pub fn check_resolved(dir: &Path, m: &Manifest, plan: &Plan) -> Result<()> {
-    let now = resolved(&manifest(plan, "check", "", ""));
+    let now = resolved(&manifest(plan, FolderCommand::Run, "", ""));
     if let Some((key, why)) = first_difference(&resolved(m), &now) {
         bail!(InputError::new(
             &dir.join("manifest.json").display().to_string(),
@@ -577,7 +577,7 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
     let info = run_info(&plan, &format!("{backend} ({adapter})"), format!("{wall:.2} s summed over {n} shards"));
     let stats = write_complete(&dir, &plan, &rows, &bands, &info, &crate::engine::cpu::CpuBackend::default())?;
     let fallback: Vec<String> = shards.iter().flat_map(|s| s.1.fallback_chunks.clone().unwrap_or_default()).collect();
-    let mut m = manifest(&plan, "merge", &backend, &adapter);
+    let mut m = manifest(&plan, FolderCommand::Merge, &backend, &adapter);
     m.files = dir.listing("manifest.json");
     m.wall_time_s = wall;
     m.variant_steps_per_s = Some(vsps);
