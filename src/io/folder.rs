@@ -230,6 +230,36 @@ impl OutputDir {
         Ok(())
     }
 
+    /// `name` opened to append to (created if absent), and counted among
+    /// the folder's files: a file streamed as the job runs.
+    pub fn append(&self, name: &str) -> Result<File, OutputError> {
+        let p = self.staging.join(name);
+        let f = std::fs::OpenOptions::new().create(true).append(true).open(&p).map_err(|e| OutputError::Io(p, e))?;
+        self.adopt(name);
+        Ok(f)
+    }
+
+    /// The size of `name` in bytes.
+    pub fn size(&self, name: &str) -> Result<u64, OutputError> {
+        let p = self.staging.join(name);
+        std::fs::metadata(&p).map(|m| m.len()).map_err(|e| OutputError::Io(p, e))
+    }
+
+    /// Cut `name` back to its first `len` bytes (a resumed run drops the
+    /// rows written after its checkpoint).
+    pub fn truncate(&self, name: &str, len: u64) -> Result<(), OutputError> {
+        let p = self.staging.join(name);
+        let f = std::fs::OpenOptions::new().write(true).open(&p).map_err(|e| OutputError::Io(p.clone(), e))?;
+        f.set_len(len).map_err(|e| OutputError::Io(p, e))
+    }
+
+    /// Delete the staging file `name` (a superseded checkpoint's); one that
+    /// is already gone is no error.
+    pub fn remove(&self, name: &str) {
+        let _ = std::fs::remove_file(self.staging.join(name));
+        self.written.lock().unwrap_or_else(|e| e.into_inner()).retain(|n| n != name);
+    }
+
     /// Count `name`, written through [`path`](OutputDir::path) (a file
     /// streamed as the job runs), among the folder's files.
     pub fn adopt(&self, name: &str) {

@@ -218,11 +218,8 @@ fn read_checkpoint(dir: &OutputDir, plan: &Plan, now: &StudyIdentity, print: &st
             format!("the checkpoint in {} is of another study: {why}", dir.path().display())
         ));
     }
-    let csv_path = dir.path().join("variants.csv");
-    let f = std::fs::OpenOptions::new().write(true).open(&csv_path)?;
-    f.set_len(cp.csv_bytes)?;
-    drop(f);
-    let rows = read_variants(&csv_path, plan.model(), &plan.spec).map_err(anyhow::Error::msg)?;
+    dir.truncate("variants.csv", cp.csv_bytes)?;
+    let rows = read_variants(&dir.path().join("variants.csv"), plan.model(), &plan.spec).map_err(anyhow::Error::msg)?;
     if rows.len() != cp.rows {
         bail!("{}: the checkpoint and variants.csv disagree; run without --resume", dir.path().display());
     }
@@ -244,9 +241,6 @@ pub fn run_sweep(
     opts: RunOptions,
 ) -> Result<RunReport> {
     let dir = OutputDir::resumable(out, opts.force, opts.resume)?;
-    // Streamed as the chunks finish (appended to on --resume).
-    let csv_path = dir.path().join("variants.csv");
-    dir.adopt("variants.csv");
     // The resolved study, once: the fingerprint and every checkpoint carry it.
     let identity = StudyIdentity::of_plan(plan);
     let study = identity.study.clone();
@@ -258,11 +252,7 @@ pub fn run_sweep(
         (Vec::new(), None, None)
     };
     let resumed_rows = resume.as_ref().map_or(0, |r| r.rows.len());
-    let file = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&csv_path)
-        .with_context(|| csv_path.display().to_string())?;
+    let file = dir.append("variants.csv")?;
     let mut csv = VariantsWriter::new(std::io::BufWriter::new(file), plan.model(), &plan.spec, resume.is_none())?;
     let bar = progress_bar(plan.range.len() as u64, opts.quiet);
     let mut rows_done = resumed_rows;
@@ -281,7 +271,7 @@ pub fn run_sweep(
             let last = rows_done == plan.range.len();
             if last || last_cp.elapsed().as_secs_f64() >= opts.checkpoint_every_s {
                 csv.flush()?;
-                let csv_bytes = std::fs::metadata(&csv_path)?.len();
+                let csv_bytes = dir.size("variants.csv").map_err(std::io::Error::other)?;
                 // The bands of this checkpoint go to a file of their own, named
                 // in the checkpoint: a kill between the two writes leaves the
                 // previous checkpoint and its own bands intact.
@@ -299,7 +289,7 @@ pub fn run_sweep(
                 };
                 dir.write_atomic("checkpoint.json", cp.to_json()).map_err(std::io::Error::other)?;
                 if let Some(old) = last_bands.replace(bands_name) {
-                    let _ = std::fs::remove_file(dir.path().join(old));
+                    dir.remove(&old);
                 }
                 last_cp = Instant::now();
             }
@@ -340,9 +330,9 @@ pub fn run_sweep(
     m.files = dir.listing("manifest.json");
     dir.write("manifest.json", m.to_json())?;
     // Every file is written: the checkpoint and its bands go only now.
-    let _ = std::fs::remove_file(dir.path().join("checkpoint.json"));
+    dir.remove("checkpoint.json");
     if let Some(b) = last_bands {
-        let _ = std::fs::remove_file(dir.path().join(b));
+        dir.remove(&b);
     }
     let out = dir.commit()?;
     Ok(RunReport {
