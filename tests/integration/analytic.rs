@@ -72,12 +72,12 @@ fn decay_network(n: usize, rates: &[f64]) -> String {
 fn uncoupled_nodes_decay_exponentially() {
     // dT_k/dt = -l_k (T_k - T_a): T_k(t) = T_a + (T_0 - T_a) exp(-l_k t).
     let rates = [0.5, 0.2, 0.1, 0.05, 0.02, 0.01, 0.005, 0.001];
-    let (case, _dir) = network_case(&decay_network(8, &rates), "[simulation]\nt_end_s = 100.0\n");
+    let (case, _dir) = network_case(&decay_network(rates.len(), &rates), "[simulation]\nt_end_s = 100.0\n");
     let ta = 300.0;
     let grid = TimeGrid::new(&case.schedule, 100.0, 0.05);
     for (b, tol) in backends() {
-        let out = run(b.as_ref(), &case, &[380.0; 8], &grid, &[]);
-        for k in 0..8 {
+        let out = run(b.as_ref(), &case, &vec![380.0; rates.len()], &grid, &[]);
+        for k in 0..rates.len() {
             let exact = ta + 80.0 * (-rates[k] * 100.0f64).exp();
             assert!((out.last[k] - exact).abs() < tol, "{} node {k}: {} vs {exact}", b.name(), out.last[k]);
             // The peak of a decay is the start.

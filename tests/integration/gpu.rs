@@ -93,7 +93,8 @@ fn chunk_boundaries_two_to_the_k_plus_minus_one() {
                 case.system(&p)
             })
             .collect();
-        let y0: Vec<f64> = (0..nv).flat_map(|i| vec![to_kelvin(20.0 + (i % 5) as f64); 8]).collect();
+        let n = systems[0].n;
+        let y0: Vec<f64> = (0..nv).flat_map(|i| vec![to_kelvin(20.0 + (i % 5) as f64); n]).collect();
         let j = job(&systems, &y0, &sched, &grid, &bands, &[]);
         let a = small.run(&j).unwrap();
         let b = CpuBackend::default().run(&j).unwrap();

@@ -48,7 +48,7 @@ fn simulate_agrees_with_an_independent_integration_of_the_law() {
             i += 1;
             if i % every == 0 {
                 let row = &sim.primary.temps_c[i / every];
-                for k in 0..8 {
+                for k in 0..row.len() {
                     worst = worst.max((row[k] - (y[k] - 273.15)).abs());
                 }
             }
@@ -94,7 +94,7 @@ fn newton_steady_state_is_the_long_time_state() {
     let sched = Schedule::constant(case.model.net.basis.clone());
     let grid = TimeGrid::new(&sched, 6.0 * 3600.0, 0.1);
     let e = integrate(&a, &sched, &grid, &case.initial_state(&case.params), |_, _, _| {}).unwrap();
-    for k in 0..8 {
+    for k in 0..case.model.node_count() {
         assert!((e.last[k] - ss[k]).abs() < 1e-3, "node {k}: {} vs {}", e.last[k], ss[k]);
     }
     // The law's feedback moves the steady state above the constant-property one.

@@ -56,7 +56,7 @@ fn the_built_in_networks_are_model_md() {
             &case.initial_state(p),
             |op, y| oracle.eha_rhs(op, y),
             |_, y| {
-                for k in 0..8 {
+                for k in 0..case.model.node_count() {
                     worst = worst.max((y[k] - ours[i][k]).abs());
                 }
                 i += 1;
@@ -71,7 +71,7 @@ fn the_built_in_networks_are_model_md() {
     let (conv, p, s) = case.conventional().expect("paper-fig6 runs the conventional pump");
     let a = conv.system(&p);
     let grid = TimeGrid::new(&s, 600.0, 0.05);
-    let y0 = vec![conv.t0_k(&p); 4];
+    let y0 = vec![conv.t0_k(&p); conv.node_count()];
     let mut ours = Vec::new();
     integrate(&a, &s, &grid, &y0, |_, _, y| ours.push(y.to_vec())).unwrap();
     let oracle = Md::of(&p);
@@ -83,7 +83,7 @@ fn the_built_in_networks_are_model_md() {
         &y0,
         |op, y| oracle.conventional_rhs(op, y),
         |_, y| {
-            for k in 0..4 {
+            for k in 0..y0.len() {
                 worst = worst.max((y[k] - ours[i][k]).abs());
             }
             i += 1;
@@ -180,7 +180,7 @@ fn long_time_state_equals_steady_solve() {
     let s = Schedule::constant(case.model.net.basis.clone());
     let end = run(&case, &case.params, &s, 4.0 * 3600.0, 0.2);
     let ss = steady(&case, &case.params);
-    for k in 0..8 {
+    for k in 0..case.model.node_count() {
         assert!((end[k] - ss[k]).abs() < 0.01, "node {k}: {} vs {}", end[k], ss[k]);
     }
 }
@@ -190,7 +190,7 @@ fn order_ratio(case: &Case, sched: &Schedule, t_end: f64) -> Vec<f64> {
     let reference = run(case, p, sched, t_end, 0.1 / 32.0);
     let err = |dt: f64| {
         let y = run(case, p, sched, t_end, dt);
-        (0..8).map(|k| (y[k] - reference[k]).abs()).fold(0.0, f64::max)
+        y.iter().zip(&reference).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max)
     };
     let e: Vec<f64> = [0.1, 0.05, 0.025].iter().map(|&h| err(h)).collect();
     vec![e[0] / e[1], e[1] / e[2]]
@@ -250,8 +250,9 @@ fn ideal_machine_keeps_nodes_at_ambient() {
     let mut no_expansion = ideal.to_vec();
     no_expansion.push(("alpha_p", 0.0));
     let ss = steady(&case, &with(&case, &no_expansion));
-    for k in 0..8 {
-        assert!((ss[k] - to_kelvin(20.0)).abs() < 1e-6, "node {k}: {}", ss[k]);
+    assert_eq!(ss.len(), case.model.node_count());
+    for (k, t) in ss.iter().enumerate() {
+        assert!((t - to_kelvin(20.0)).abs() < 1e-6, "node {k}: {t}");
     }
     // With expansion the outlet carries the compression heating of the
     // liquid, alpha_p*T*dp/(rho*c_p) (about 3.5 K), which the cylinder's
@@ -264,8 +265,8 @@ fn ideal_machine_keeps_nodes_at_ambient() {
     assert!(to_ambient.abs() < BALANCE_TOL * shaft, "heat to ambient {to_ambient} W");
     let v = |k: &str| p.value(k);
     let bound = v("alpha_p") * to_kelvin(25.0) * (v("p_high") - v("p_low")) / (v("rho") * v("c_p"));
-    for k in 0..8 {
-        assert!((ss[k] - to_kelvin(20.0)).abs() <= bound, "node {k}: {} K from ambient", ss[k] - to_kelvin(20.0));
+    for (k, t) in ss.iter().enumerate() {
+        assert!((t - to_kelvin(20.0)).abs() <= bound, "node {k}: {} K from ambient", t - to_kelvin(20.0));
     }
 }
 
@@ -278,7 +279,7 @@ fn no_flow_decays_monotonically_to_ambient() {
     let ta = to_kelvin(20.0);
     let mut prev = case.initial_state(&p);
     integrate(&a, &sched, &TimeGrid::new(&sched, 40.0 * 3600.0, 1.0), &prev.clone(), |_, _, y| {
-        for k in 0..8 {
+        for k in 0..prev.len() {
             assert!(y[k] <= prev[k] + 1e-12, "node {k} rose");
             assert!(y[k] >= ta - 1e-9, "node {k} fell below ambient");
         }

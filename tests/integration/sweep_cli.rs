@@ -314,8 +314,9 @@ fn time_resolved_indices_are_the_same_from_shards_and_show_the_convergence_issue
         "time_s,node,parameter,sobol_first,sobol_first_ci_lo,sobol_first_ci_hi,sobol_total,sobol_total_ci_lo,\
          sobol_total_ci_hi,spearman,spearman_ci_lo,spearman_ci_hi,prcc,prcc_ci_lo,prcc_ci_hi"
     );
-    // 61 band times (10 min every 10 s) x 8 nodes x 5 parameters.
-    assert_eq!(lines.clone().count(), 61 * 8 * 5);
+    // 61 band times (10 min every 10 s) x the model's nodes x 5 parameters.
+    let nodes = eha_sweep::input::network::builtin("eha").unwrap().nodes.len();
+    assert_eq!(lines.clone().count(), 61 * nodes * 5);
     let late: Vec<Vec<f64>> = lines
         .filter(|l| l.starts_with("600.000,pump_outlet,"))
         .map(|l| l.split(',').skip(3).map(|v| v.parse().unwrap()).collect())
@@ -748,7 +749,7 @@ fn compare_pairs_the_variants_and_agrees_with_each_folder() {
     let out = run_ok(dir.path(), &["compare", "a", "b", "--out", "c"]);
     assert!(out.contains("pump_outlet") && out.contains("mean b-a"), "{out}");
     let rows = csv_rows(&dir.path().join("c/compare.csv"));
-    assert_eq!(rows.len(), 8);
+    assert_eq!(rows.len(), eha_sweep::input::network::builtin("eha").unwrap().nodes.len(), "a row per node");
     let va = csv_rows(&dir.path().join("a/variants.csv"));
     let vb = csv_rows(&dir.path().join("b/variants.csv"));
     let num = |r: &std::collections::BTreeMap<String, String>, c: &str| r[c].parse::<f64>().unwrap();
