@@ -192,6 +192,11 @@ pub enum BackendChoice {
 /// a results folder that exists, is busy or is a file), 1 otherwise.
 pub fn exit_status(err: &anyhow::Error) -> u8 {
     for cause in err.chain() {
+        // A job says its own status; the command line's own checks are
+        // input errors and folder errors.
+        if let Some(e) = cause.downcast_ref::<crate::jobs::error::JobError>() {
+            return e.exit_status();
+        }
         if cause.downcast_ref::<InputError>().is_some() {
             return 2;
         }

@@ -29,6 +29,23 @@ pub struct Outcome {
     pub wall_s: f64,
 }
 
+/// Why a planned run stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The backend cannot run the plan (its grid, its limits).
+    #[error("the {backend} backend cannot run this sweep: {why}")]
+    Unsupported { backend: String, why: String },
+    /// A chunk failed twice with no backend to fall back to.
+    #[error("runs {lo}..{hi}: {why} (twice; no fallback backend)")]
+    Failed { lo: usize, hi: usize, why: String },
+    /// The fallback backend failed too.
+    #[error(transparent)]
+    Backend(#[from] super::BackendError),
+    /// The sink could not take the rows (a write of variants.csv).
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+}
+
 /// Run the plan's shard on `backend`, reporting progress through `progress`
 /// (variants done), streaming rows to `sink` in index order.
 pub fn run_plan(
@@ -36,7 +53,7 @@ pub fn run_plan(
     backend: &dyn Backend,
     mut sink: impl FnMut(&[Row]) -> std::io::Result<()> + Send,
     progress: impl Fn(u64) + Sync,
-) -> Result<Outcome, anyhow::Error> {
+) -> Result<Outcome, RunError> {
     run_plan_from(plan, backend, Some(&CpuBackend::default()), None, None, |rows, _, _| sink(rows), progress)
 }
 
@@ -63,11 +80,11 @@ pub fn run_plan_from(
     chunk: Option<usize>,
     mut sink: impl FnMut(&[Row], &Bands, &[String]) -> std::io::Result<()> + Send,
     progress: impl Fn(u64) + Sync,
-) -> Result<Outcome, anyhow::Error> {
+) -> Result<Outcome, RunError> {
     let start = std::time::Instant::now();
     backend
         .supports(&plan.grid, plan.limits_k.len())
-        .map_err(|why| anyhow::anyhow!("the {} backend cannot run this sweep: {why}", backend.name()))?;
+        .map_err(|why| RunError::Unsupported { backend: backend.name().to_string(), why })?;
     let n = plan.model().node_count();
     let (rows_all, bands) = match resume {
         Some(r) => (r.rows, r.bands),
@@ -253,7 +270,7 @@ pub fn run_with_fallback(
     job: &ChunkJob,
     lo: usize,
     hi: usize,
-) -> Result<(Vec<VariantOutput>, Option<String>), anyhow::Error> {
+) -> Result<(Vec<VariantOutput>, Option<String>), RunError> {
     let n = job.systems.len();
     let why = match backend.run(job) {
         Ok(o) if o.len() == n => return Ok((o, None)),
@@ -264,8 +281,8 @@ pub fn run_with_fallback(
         (Ok(o), _) if o.len() == n => Ok((o, None)),
         (_, Some(fb)) => {
             let note = format!("runs {lo}..{hi}: {why}; computed on the {} backend", fb.name());
-            Ok((fb.run(job).map_err(anyhow::Error::from)?, Some(note)))
+            Ok((fb.run(job)?, Some(note)))
         }
-        (_, None) => Err(anyhow::anyhow!("runs {lo}..{hi}: {why} (twice; no fallback backend)")),
+        (_, None) => Err(RunError::Failed { lo, hi, why }),
     }
 }

@@ -12,10 +12,10 @@ use crate::io::compare as compare_io;
 use crate::io::folder::OutputDir;
 use crate::io::manifest::Manifest;
 use crate::io::variants::read_variants;
+use crate::jobs::error::{JobError, Result};
 use crate::jobs::sweep::{check_resolved, plan_of_manifest};
 use crate::stats::compare::{paired_mean, paired_proportion_difference, Comparison, NodeComparison};
 use crate::stats::sweep::{is_pooled, pooled_rows};
-use anyhow::{bail, Result};
 use std::path::{Path, PathBuf};
 
 /// What a finished comparison wrote.
@@ -29,13 +29,21 @@ fn read_study(dir: &Path) -> Result<(Manifest, Plan, Vec<Row>)> {
     let m = Manifest::read(dir)?;
     let shown = dir.join("manifest.json").display().to_string();
     if matches!(m.method, Some(crate::io::manifest::StudyMethod::Rare(_))) {
-        bail!(InputError::new(&shown, "method", "a rare-event study has no variants to pair; compare two sweeps"));
+        return Err(JobError::from(InputError::new(
+            &shown,
+            "method",
+            "a rare-event study has no variants to pair; compare two sweeps",
+        )));
     }
     if m.partial == Some(true) {
-        bail!(InputError::new(&shown, "partial", "a shard's folder: merge the shards first, then compare"));
+        return Err(JobError::from(InputError::new(
+            &shown,
+            "partial",
+            "a shard's folder: merge the shards first, then compare",
+        )));
     }
     if m.shard.is_none() {
-        bail!(InputError::new(&shown, "shard", "missing: not a sweep's results folder"));
+        return Err(JobError::from(InputError::new(&shown, "shard", "missing: not a sweep's results folder")));
     }
     let plan = plan_of_manifest(dir, &m)?;
     check_resolved(dir, &m, &plan)?;
@@ -43,11 +51,11 @@ fn read_study(dir: &Path) -> Result<(Manifest, Plan, Vec<Row>)> {
     let rows = read_variants(&path, plan.model(), &plan.spec)
         .map_err(|e| InputError::new(&path.display().to_string(), "", format!("not this sweep's variants: {e}")))?;
     if rows.len() != plan.total_runs() {
-        bail!(InputError::new(
+        return Err(JobError::from(InputError::new(
             &path.display().to_string(),
             "",
-            format!("{} variants where the sweep has {}: an incomplete folder", rows.len(), plan.total_runs())
-        ));
+            format!("{} variants where the sweep has {}: an incomplete folder", rows.len(), plan.total_runs()),
+        )));
     }
     Ok((m, plan, rows))
 }
@@ -148,13 +156,13 @@ pub fn compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<CompareRep
         });
     }
     if nodes.is_empty() {
-        bail!(InputError::new("compare", "", "the two models have no node in common"));
+        return Err(JobError::from(InputError::new("compare", "", "the two models have no node in common")));
     }
     let dir = OutputDir::create(out, force)?;
     let cmp = Comparison { a: a.display().to_string(), b: b.display().to_string(), confidence: conf, excluded, nodes };
     let table = compare_io::table(&cmp);
     dir.write("compare.csv", table.to_csv())?;
-    let fig = compare_io::figure(&cmp).map_err(anyhow::Error::msg)?;
+    let fig = compare_io::figure(&cmp).map_err(JobError::Failed)?;
     dir.write("compare.png", &fig.png)?;
     dir.write("compare.svg", &fig.svg)?;
     dir.write("report.html", compare_io::report_html(&cmp, &fig))?;

@@ -16,7 +16,7 @@ use crate::engine::cpu::CpuBackend;
 use crate::engine::driver::{run_plan_from, Resume};
 use crate::engine::plan::{Plan, Shard};
 use crate::engine::Backend;
-use anyhow::Result;
+use crate::jobs::error::Result;
 
 /// Base samples of the first stage.
 pub const FIRST_STAGE: u64 = 32;

@@ -20,10 +20,10 @@ use crate::input::InputError;
 use crate::io::folder::OutputDir;
 use crate::io::manifest::{Manifest, UncertainRecord};
 use crate::io::rare as rare_io;
+use crate::jobs::error::{JobError, Result};
 use crate::model::params::{to_celsius, Params};
 use crate::sampling::Copula;
 use crate::stats::rare::{self as rare, Estimate, LimitResult, Point, Settings};
-use anyhow::{anyhow, Result};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -147,11 +147,11 @@ impl<'a> Evaluator<'a> {
                 continue;
             }
             if let Some(f) = &o.failure {
-                return Err(anyhow!("a variant of the rare-event study failed: {f}"));
+                return Err(JobError::failed(format!("a variant of the rare-event study failed: {f}")));
             }
             let peak = o.peak[node];
             if !peak.is_finite() {
-                return Err(anyhow!("a variant of the rare-event study has a non-finite peak"));
+                return Err(JobError::failed("a variant of the rare-event study has a non-finite peak"));
             }
             out.push(to_celsius(peak));
         }
@@ -166,7 +166,7 @@ impl<'a> Evaluator<'a> {
             .into_iter()
             .enumerate()
             .map(|(i, o)| match &o.failure {
-                Some(f) => Err(anyhow!("run {} of {what} failed: {f}", first + i as u64)),
+                Some(f) => Err(JobError::failed(format!("run {} of {what} failed: {f}", first + i as u64))),
                 None => Ok(o.peak.iter().map(|&k| to_celsius(k)).collect()),
             })
             .collect()
@@ -263,10 +263,10 @@ pub fn run_rare(
     out: &Path,
     force: bool,
 ) -> Result<RareReport> {
-    let r = plan.spec.rare.as_ref().ok_or_else(|| anyhow!("the sweep has no [rare] section"))?;
+    let r = plan.spec.rare.as_ref().ok_or_else(|| JobError::failed("the sweep has no [rare] section"))?;
     backend
         .supports(&plan.grid, plan.limits_k.len())
-        .map_err(|why| anyhow!("the {} backend cannot run this sweep: {why}", backend.name()))?;
+        .map_err(|why| crate::engine::driver::RunError::Unsupported { backend: backend.name().to_string(), why })?;
     let dir = OutputDir::create(out, force)?;
     let start = Instant::now();
     let mut results = Vec::new();
@@ -282,7 +282,7 @@ pub fn run_rare(
     dir.write("rare_events.csv", events.to_csv())?;
     dir.write("rare_levels.csv", levels.to_csv())?;
     dir.write("rare_design_points.csv", design.to_csv())?;
-    let fig = rare_io::levels_figure(&results).map_err(anyhow::Error::msg)?;
+    let fig = rare_io::levels_figure(&results).map_err(JobError::Failed)?;
     dir.write("rare_levels.png", &fig.png)?;
     dir.write("rare_levels.svg", &fig.svg)?;
     let adapter = backend.adapter();

@@ -5,10 +5,10 @@
 
 use crate::engine::plan::Plan;
 use crate::engine::Backend;
+use crate::jobs::error::Result;
 use crate::jobs::rare::Evaluator;
 use crate::stats::shapley::ShapleyEffects;
 use crate::stats::shapley_perm;
-use anyhow::Result;
 
 /// Points per batch: bounds the memory of a large design.
 const BATCH: usize = 1 << 16;

@@ -8,7 +8,7 @@ use crate::io::figures::simulation_figure;
 use crate::io::folder::OutputDir;
 use crate::io::manifest::Manifest;
 use crate::io::timeseries::{steady_state_csv, timeseries_csv};
-use anyhow::{Context, Result};
+use crate::jobs::error::{JobError, Result};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -19,14 +19,14 @@ pub fn run_simulate(case: &Case, target: &Path, force: bool) -> Result<(PathBuf,
     // No step (unstable dt_s, no accurate step within the caps) is the
     // case's to fix (exit 2); a failure on the way is the simulation's.
     let step = step_of(case).map_err(|m| InputError::new(&case.file, "simulation.dt_s", m))?;
-    let sim = simulate_at(case, step).map_err(anyhow::Error::msg).context("simulation failed")?;
+    let sim = simulate_at(case, step).map_err(|e| JobError::failed(format!("simulation failed: {e}")))?;
     let wall = start.elapsed().as_secs_f64();
     dir.write("timeseries.csv", timeseries_csv(&sim.primary))?;
     if let Some(c) = &sim.conventional {
         dir.write("conventional_timeseries.csv", timeseries_csv(c))?;
     }
     dir.write("steady_state.csv", steady_state_csv(&sim))?;
-    let fig = simulation_figure(case, &sim).map_err(anyhow::Error::msg)?;
+    let fig = simulation_figure(case, &sim).map_err(JobError::Failed)?;
     dir.write("temperatures.png", &fig.png)?;
     dir.write("temperatures.svg", &fig.svg)?;
     let mut m = Manifest::base(case, crate::io::manifest::FolderCommand::Simulate, "cpu", sim.dt_s, sim.steps);

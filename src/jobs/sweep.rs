@@ -13,9 +13,9 @@ use crate::io::folder::OutputDir;
 use crate::io::manifest::{Checkpoint, FolderCommand, Manifest, ShardRecord, StudyMethod, UncertainRecord};
 use crate::io::variants::{read_variants, variants_csv, VariantsWriter};
 use crate::io::{figures, report, tables};
+use crate::jobs::error::{JobError, Result};
 use crate::jobs::identity::StudyIdentity;
 use crate::stats::sweep::{self as sweep_stats, Stats};
-use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -142,7 +142,7 @@ fn write_complete(
     for (name, table) in &named {
         dir.write(name, table.to_csv())?;
     }
-    let mut figs = figures::figures(plan, rows, &stats, bands).map_err(anyhow::Error::msg)?;
+    let mut figs = figures::figures(plan, rows, &stats, bands).map_err(JobError::Failed)?;
     let time_table = extra_sensitivity(plan, rows, &mut figs)?;
     if let Some(t) = &time_table {
         dir.write("sensitivity_time.csv", t.to_csv())?;
@@ -173,14 +173,14 @@ fn extra_sensitivity(
         let stages = sweep_stats::sobol_convergence(plan, rows);
         let k = sweep_stats::focus_node(plan, rows);
         if !stages.is_empty() {
-            figs.push(sens::convergence_figure(plan, k, &stages).map_err(anyhow::Error::msg)?);
+            figs.push(sens::convergence_figure(plan, k, &stages).map_err(JobError::Failed)?);
         }
     }
     if !plan.spec.time_resolved {
         return Ok(None);
     }
     let ti = crate::jobs::time_sensitivity::time_indices(plan, rows)?;
-    figs.push(sens::sensitivity_time_figure(plan, &ti).map_err(anyhow::Error::msg)?);
+    figs.push(sens::sensitivity_time_figure(plan, &ti).map_err(JobError::Failed)?);
     Ok(Some(sens::sensitivity_time(plan, &ti)))
 }
 
@@ -199,7 +199,7 @@ pub struct RunOptions {
 
 /// The rows, bands and notes of an interrupted run, from its checkpoint.
 fn read_checkpoint(dir: &OutputDir, plan: &Plan, now: &StudyIdentity, print: &str) -> Result<(Checkpoint, Resume)> {
-    let cp = Checkpoint::read(&dir.path().join("checkpoint.json")).map_err(anyhow::Error::msg)?;
+    let cp = Checkpoint::read(&dir.path().join("checkpoint.json")).map_err(JobError::Failed)?;
     if cp.fingerprint != print {
         // Name the field of the study that changed, where the checkpoint
         // records the study; else it is the seed, samples, shard or backend.
@@ -213,18 +213,21 @@ fn read_checkpoint(dir: &OutputDir, plan: &Plan, now: &StudyIdentity, print: &st
             ),
             None => "its seed, sample count, shard, step or backend differ from this run's".to_string(),
         };
-        bail!(InputError::flag(
+        return Err(JobError::from(InputError::flag(
             "--resume",
-            format!("the checkpoint in {} is of another study: {why}", dir.path().display())
-        ));
+            format!("the checkpoint in {} is of another study: {why}", dir.path().display()),
+        )));
     }
     dir.truncate("variants.csv", cp.csv_bytes)?;
-    let rows = read_variants(&dir.path().join("variants.csv"), plan.model(), &plan.spec).map_err(anyhow::Error::msg)?;
+    let rows = read_variants(&dir.path().join("variants.csv"), plan.model(), &plan.spec).map_err(JobError::Failed)?;
     if rows.len() != cp.rows {
-        bail!("{}: the checkpoint and variants.csv disagree; run without --resume", dir.path().display());
+        return Err(JobError::failed(format!(
+            "{}: the checkpoint and variants.csv disagree; run without --resume",
+            dir.path().display()
+        )));
     }
     let mut bf = std::fs::File::open(dir.path().join(&cp.bands))?;
-    let bands = Bands::read_from(&mut bf).map_err(anyhow::Error::msg)?;
+    let bands = Bands::read_from(&mut bf).map_err(JobError::Failed)?;
     Ok((cp, Resume { rows, bands }))
 }
 
@@ -385,14 +388,14 @@ pub fn study_of_manifest(dir: &Path, m: &Manifest, ov: &Overrides) -> Result<(Ca
 pub fn check_resolved(dir: &Path, m: &Manifest, plan: &Plan) -> Result<()> {
     let now = resolved(&manifest(plan, FolderCommand::Run, "", ""));
     if let Some((key, why)) = first_difference(&resolved(m), &now) {
-        bail!(InputError::new(
+        return Err(JobError::from(InputError::new(
             &dir.join("manifest.json").display().to_string(),
             &key,
             format!(
                 "{why}: the folder ran another case than {} resolves to now (a base case it inherits changed)",
                 m.sweep_file
-            )
-        ));
+            ),
+        )));
     }
     Ok(())
 }
@@ -478,7 +481,7 @@ fn progress_bar(total: u64, quiet: bool) -> indicatif::ProgressBar {
 /// run.
 pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Vec<Limit>)> {
     if dirs.is_empty() {
-        bail!(InputError::flag("DIR", "give the shard folders to merge"));
+        return Err(JobError::from(InputError::flag("DIR", "give the shard folders to merge")));
     }
     crate::io::folder::check_not_input(out, &dirs.iter().map(PathBuf::as_path).collect::<Vec<_>>())?;
     let mut shards = Vec::new();
@@ -501,23 +504,27 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
             } else {
                 ("study".to_string(), format!(" (`{}` is {} there and {} here)", diff.key, diff.was, diff.is))
             };
-            bail!(InputError::new(
+            return Err(JobError::from(InputError::new(
                 &d.join("manifest.json").display().to_string(),
                 &key,
                 format!(
                     "differs from {}{detail}: the shards come from different sweeps (or flags)",
                     shards[0].0.display()
-                )
-            ));
+                ),
+            )));
         }
     }
     let n = shards[0].2.n;
     if shards.iter().any(|s| s.2.n != n) {
-        bail!(InputError::new("merge", "shard", "the shards were cut for different N"));
+        return Err(JobError::from(InputError::new("merge", "shard", "the shards were cut for different N")));
     }
     let ks: Vec<u64> = shards.iter().map(|s| s.2.k).collect();
     if ks != (1..=n).collect::<Vec<_>>() {
-        bail!(InputError::new("merge", "shard", format!("need each of the shards 1..={n} once, got {ks:?}")));
+        return Err(JobError::from(InputError::new(
+            "merge",
+            "shard",
+            format!("need each of the shards 1..={n} once, got {ks:?}"),
+        )));
     }
     // Re-make the plan from the sweep file as it was run, with the step
     // the shards used (an automatic step is the same for all).
@@ -533,19 +540,20 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
         let r = read_variants(&path, plan.model(), &plan.spec)
             .map_err(|e| InputError::new(&path.display().to_string(), "", format!("not this sweep's shard: {e}")))?;
         rows.extend(r);
-        let mut f = std::fs::File::open(d.join("bands.bin")).with_context(|| format!("{}/bands.bin", d.display()))?;
-        let b = Bands::read_from(&mut f).map_err(|e| anyhow::anyhow!("{}/bands.bin: {e}", d.display()))?;
+        let mut f = std::fs::File::open(d.join("bands.bin"))
+            .map_err(|e| JobError::failed(format!("{}/bands.bin: {e}", d.display())))?;
+        let b = Bands::read_from(&mut f).map_err(|e| JobError::failed(format!("{}/bands.bin: {e}", d.display())))?;
         match &mut bands {
             None => bands = Some(b),
-            Some(acc) => acc.merge(&b).map_err(anyhow::Error::msg)?,
+            Some(acc) => acc.merge(&b).map_err(JobError::Failed)?,
         }
     }
     if rows.iter().enumerate().any(|(i, r)| r.index != i as u64) || rows.len() != plan.total_runs() {
-        bail!(InputError::new(
+        return Err(JobError::from(InputError::new(
             "merge",
             "shard",
-            format!("the shards' variants do not tile 0..{}: a shard folder is incomplete", plan.total_runs())
-        ));
+            format!("the shards' variants do not tile 0..{}: a shard folder is incomplete", plan.total_runs()),
+        )));
     }
     let bands = bands.expect("at least one shard");
     dir.write("variants.csv", variants_csv(plan.model(), &plan.spec, &rows))?;

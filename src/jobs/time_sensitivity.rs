@@ -12,10 +12,10 @@ use crate::engine::cpu::CpuBackend;
 use crate::engine::plan::Plan;
 use crate::engine::row::Row;
 use crate::engine::{Backend, CHUNK};
+use crate::jobs::error::Result;
 use crate::model::params::KELVIN_OFFSET;
 use crate::sampling::Method;
 use crate::stats::time_indices::{TimeAccumulator, TimeIndices};
-use anyhow::Result;
 
 /// The time-resolved indices of a complete sweep whose rows are `rows`.
 pub fn time_indices(plan: &Plan, rows: &[Row]) -> Result<TimeIndices> {
