@@ -368,18 +368,93 @@ const STATE_RULES: Rules = Rules { affine_t: false, no_r: true, no_channel: fals
 const SIZE_RULES: Rules = Rules { affine_t: false, no_r: true, no_channel: true };
 const POWER_RULES: Rules = Rules { affine_t: true, no_r: false, no_channel: false };
 
-/// Compile a network file.
-/// Long: the network's stages (parameters, nodes and boundaries, channels and lets, defaults, boundary
-/// temperatures, capacities, terms, checks, signal basis, structures; each opens with a `// ---` line) fill a
-/// dozen shared tables in order; a builder that carries them from stage to stage is the next step, not yet
-/// taken.
+/// Compile a network file: its parameters, ids, channels and lets, the
+/// parameter table, boundary values, storage, the terms of every node's
+/// equation, the checks that need values and the two structures, one stage
+/// after another (each below).
 pub fn compile(def: &NetworkDef) -> Result<Network, NetError> {
     if def.name.is_empty()
         || !def.name.chars().all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_' || c == '-')
     {
         return Err(NetError::new("name", format!("{:?}: a network's name is [a-z0-9_-]+", def.name)));
     }
-    // --- parameters: the file's, then the oil law's it does not declare.
+    let decl_names = parameter_names(def)?;
+    let mut ctx = new_ctx(&decl_names);
+    declare_ids(def, &mut ctx)?;
+    let (columns, channels) = channels_and_lets(def, &mut ctx)?;
+    let (table, followers, t0) = parameter_table(def, &decl_names, &mut ctx)?;
+    let boundary_pressure = boundary_values(def, &mut ctx)?;
+    let mut checks = Checks::default();
+    let storage = storage(def, &mut ctx, &mut checks)?;
+    let mut eqs = Equations { eq: vec![Poly::zero(); def.nodes.len()], terms: Vec::new(), rates: Vec::new() };
+    flows(def, &mut ctx, &storage, &boundary_pressure, &mut eqs)?;
+    conductances(def, &mut ctx, &mut eqs)?;
+    heats(def, &mut ctx, &mut eqs)?;
+    compression(&ctx, &storage, &mut eqs);
+    let Equations { eq, terms, rates } = eqs;
+    let basis = signal_basis(columns, &eq, &rates);
+    let sig_index: HashMap<Signal, usize> = basis.signals.iter().cloned().enumerate().map(|(i, s)| (s, i)).collect();
+    let sig_of = |m: &Mono| sig_index[&Signal { cols: m.cols.clone(), slope: m.slope }];
+    value_checks(def, &ctx, &basis, &rates, &sig_of, &mut checks);
+    // The two structures: the affine one, and the general one with the
+    // flows whose rate carries the oil law (the runaway rule).
+    let id_of = |e: End| end_id(def, e);
+    let n = def.nodes.len();
+    let affine_eq: Vec<Poly> = eq.iter().map(|p| p.without_ratios()).collect();
+    let affine = structure(n, &basis, &affine_eq, &[], &sig_of);
+    let runaway: Vec<(String, Poly)> = rates
+        .iter()
+        .filter(|r| r.1.has_ratio())
+        .map(|(_, q, from, to)| (format!("{} -> {}", id_of(*from), id_of(*to)), q.clone()))
+        .collect();
+    let general = structure(n, &basis, &eq, &runaway, &sig_of);
+
+    Ok(Network {
+        name: def.name.clone(),
+        description: def.description.clone(),
+        table,
+        prims: ctx.prims,
+        basis,
+        channels,
+        nodes: def
+            .nodes
+            .iter()
+            .map(|nd| NodeInfo {
+                id: nd.id.clone(),
+                oil: matches!(nd.kind, NodeKindDef::Oil { .. }),
+                doc: nd.doc.clone(),
+            })
+            .collect(),
+        boundaries: def.boundaries.iter().map(|b| b.id.clone()).collect(),
+        lets: def.lets.clone(),
+        terms,
+        capacity: storage.capacity,
+        t0,
+        followers,
+        affine: Arc::new(affine),
+        general: Arc::new(general),
+        checks,
+    })
+}
+
+/// The equations as they are assembled: each node's right side (W), the
+/// terms as the report lists them, and every flow's rate with its key and
+/// ends (for the checks and the runaway rule).
+struct Equations {
+    eq: Vec<Poly>,
+    terms: Vec<TermInfo>,
+    rates: Vec<(String, Poly, End, End)>,
+}
+
+/// Every node's heat capacity, and an oil node's volume and pressure.
+struct Storage {
+    capacity: Vec<PPoly>,
+    volume: Vec<Option<PPoly>>,
+    pressure: Vec<Option<Poly>>,
+}
+
+/// The parameters: the file's, then the oil law's it does not declare.
+fn parameter_names(def: &NetworkDef) -> Result<Vec<String>, NetError> {
     let mut decl_names: Vec<String> = def.params.iter().map(|p| p.name.clone()).collect();
     for p in &def.params {
         if !is_ident(&p.name) {
@@ -400,8 +475,12 @@ pub fn compile(def: &NetworkDef) -> Result<Network, NetError> {
             decl_names.push(k.to_string());
         }
     }
+    Ok(decl_names)
+}
+
+fn new_ctx(decl_names: &[String]) -> Ctx {
     let params: HashMap<String, usize> = decl_names.iter().enumerate().map(|(i, n)| (n.clone(), i)).collect();
-    let mut ctx = Ctx {
+    Ctx {
         prims: Prims::new(decl_names.len()),
         params,
         channels: HashMap::new(),
@@ -413,9 +492,11 @@ pub fn compile(def: &NetworkDef) -> Result<Network, NetError> {
         oil: Vec::new(),
         boundaries: HashMap::new(),
         boundary_temp: Vec::new(),
-    };
+    }
+}
 
-    // --- nodes and boundaries (their ids are needed by every expression).
+/// Nodes and boundaries (their ids are needed by every expression).
+fn declare_ids(def: &NetworkDef, ctx: &mut Ctx) -> Result<(), NetError> {
     let count = def.nodes.len();
     if count == 0 || count > MAX_NODES {
         return Err(NetError::new("node", format!("{count} nodes: a network has 1 to {MAX_NODES}")));
@@ -449,8 +530,12 @@ pub fn compile(def: &NetworkDef) -> Result<Network, NetError> {
         ctx.boundaries.insert(b.id.clone(), i);
     }
     ctx.boundary_temp = vec![None; def.boundaries.len()];
+    Ok(())
+}
 
-    // --- channels and lets share the namespace of the parameters.
+/// Channels and lets, which share the namespace of the parameters: the
+/// schedule's columns and each channel's description.
+fn channels_and_lets(def: &NetworkDef, ctx: &mut Ctx) -> Result<(Vec<Column>, Vec<ChannelInfo>), NetError> {
     let mut columns = Vec::new();
     let mut channel_specs = Vec::new();
     for ch in &def.channels {
@@ -509,75 +594,24 @@ pub fn compile(def: &NetworkDef) -> Result<Network, NetError> {
         }
         ctx.lets.insert(name.clone(), parse_at(&key, text)?);
     }
+    Ok((columns, channel_specs))
+}
 
-    // --- parameter defaults and ranges (parameters only).
+/// Parameter defaults and ranges (parameters only), in dependency order
+/// (a cycle is an error): the table, the followers' order and `T_0`'s index.
+fn parameter_table(
+    def: &NetworkDef,
+    decl_names: &[String],
+    ctx: &mut Ctx,
+) -> Result<(Arc<ParamTable>, Vec<usize>, usize), NetError> {
     let mut decls = Vec::with_capacity(decl_names.len());
     let mut depends: Vec<Vec<usize>> = Vec::new();
     for (i, name) in decl_names.iter().enumerate() {
-        let Some(p) = def.params.get(i) else {
-            let (unit, doc) = law_key_spec(name).expect("an oil-law name");
-            decls.push(ParamDecl {
-                name: name.clone(),
-                unit: unit.to_string(),
-                doc: doc.to_string(),
-                default: Default::Unset,
-                min: None,
-                max: None,
-                min_exclusive: false,
-                max_exclusive: false,
-                declared: false,
-            });
-            depends.push(Vec::new());
-            continue;
+        let (decl, deps) = match def.params.get(i) {
+            Some(p) => declared_param(p, name, decl_names.len(), ctx)?,
+            None => (law_param(name), Vec::new()),
         };
-        let key = format!("parameters.{name}");
-        let mut deps = Vec::new();
-        let default = match &p.value {
-            NumOrExpr::Number(x) => Default::Number(*x),
-            NumOrExpr::Expr(t) => {
-                let poly = param_expr(&mut ctx, &format!("{key}.value"), t, decl_names.len(), &mut deps)?;
-                Default::Expr { text: t.clone(), poly }
-            }
-        };
-        let mut bound_deps = Vec::new();
-        let mut bound = |ctx: &mut Ctx, field: &str, v: &Option<NumOrExpr>| -> Result<Option<Bound>, NetError> {
-            Ok(match v {
-                None => None,
-                Some(NumOrExpr::Number(x)) => Some(Bound::Number(*x)),
-                Some(NumOrExpr::Expr(t)) => {
-                    let poly = param_expr(ctx, &format!("{key}.{field}"), t, decl_names.len(), &mut bound_deps)?;
-                    Some(Bound::Expr { text: t.clone(), poly })
-                }
-            })
-        };
-        let min = bound(&mut ctx, "min", &p.min)?;
-        let max = bound(&mut ctx, "max", &p.max)?;
-        let (min_exclusive, max_exclusive) = match p.exclusive.as_deref() {
-            None => (false, false),
-            Some("min") => (true, false),
-            Some("max") => (false, true),
-            Some("both") => (true, true),
-            Some(other) => {
-                return Err(NetError::new(
-                    format!("{key}.exclusive"),
-                    format!("{other:?}: must be \"min\", \"max\" or \"both\""),
-                ))
-            }
-        };
-        if (min_exclusive && min.is_none()) || (max_exclusive && max.is_none()) {
-            return Err(NetError::new(format!("{key}.exclusive"), "names a bound the parameter does not give"));
-        }
-        decls.push(ParamDecl {
-            name: name.clone(),
-            unit: p.unit.clone(),
-            doc: p.doc.clone(),
-            default,
-            min,
-            max,
-            min_exclusive,
-            max_exclusive,
-            declared: true,
-        });
+        decls.push(decl);
         depends.push(deps);
     }
     // The defaults that are expressions, in dependency order (a cycle is an error).
@@ -599,8 +633,82 @@ pub fn compile(def: &NetworkDef) -> Result<Network, NetError> {
             }
         }
     }
+    Ok((table, followers, t0))
+}
 
-    // --- boundaries' temperatures (no T(), no r()).
+/// An oil-law parameter the file does not declare.
+fn law_param(name: &str) -> ParamDecl {
+    let (unit, doc) = law_key_spec(name).expect("an oil-law name");
+    ParamDecl {
+        name: name.to_string(),
+        unit: unit.to_string(),
+        doc: doc.to_string(),
+        default: Default::Unset,
+        min: None,
+        max: None,
+        min_exclusive: false,
+        max_exclusive: false,
+        declared: false,
+    }
+}
+
+/// A declared parameter: its default and bounds (numbers or parameter
+/// expressions), and the parameters its default depends on.
+fn declared_param(p: &ParamDef, name: &str, params: usize, ctx: &mut Ctx) -> Result<(ParamDecl, Vec<usize>), NetError> {
+    let key = format!("parameters.{name}");
+    let mut deps = Vec::new();
+    let default = match &p.value {
+        NumOrExpr::Number(x) => Default::Number(*x),
+        NumOrExpr::Expr(t) => {
+            let poly = param_expr(ctx, &format!("{key}.value"), t, params, &mut deps)?;
+            Default::Expr { text: t.clone(), poly }
+        }
+    };
+    let mut bound_deps = Vec::new();
+    let mut bound = |ctx: &mut Ctx, field: &str, v: &Option<NumOrExpr>| -> Result<Option<Bound>, NetError> {
+        Ok(match v {
+            None => None,
+            Some(NumOrExpr::Number(x)) => Some(Bound::Number(*x)),
+            Some(NumOrExpr::Expr(t)) => {
+                let poly = param_expr(ctx, &format!("{key}.{field}"), t, params, &mut bound_deps)?;
+                Some(Bound::Expr { text: t.clone(), poly })
+            }
+        })
+    };
+    let min = bound(ctx, "min", &p.min)?;
+    let max = bound(ctx, "max", &p.max)?;
+    let (min_exclusive, max_exclusive) = match p.exclusive.as_deref() {
+        None => (false, false),
+        Some("min") => (true, false),
+        Some("max") => (false, true),
+        Some("both") => (true, true),
+        Some(other) => {
+            return Err(NetError::new(
+                format!("{key}.exclusive"),
+                format!("{other:?}: must be \"min\", \"max\" or \"both\""),
+            ))
+        }
+    };
+    if (min_exclusive && min.is_none()) || (max_exclusive && max.is_none()) {
+        return Err(NetError::new(format!("{key}.exclusive"), "names a bound the parameter does not give"));
+    }
+    let decl = ParamDecl {
+        name: name.to_string(),
+        unit: p.unit.clone(),
+        doc: p.doc.clone(),
+        default,
+        min,
+        max,
+        min_exclusive,
+        max_exclusive,
+        declared: true,
+    };
+    Ok((decl, deps))
+}
+
+/// Boundaries' temperatures (no T(), no r()) into `ctx`, and their
+/// pressures.
+fn boundary_values(def: &NetworkDef, ctx: &mut Ctx) -> Result<Vec<Option<Poly>>, NetError> {
     for (i, b) in def.boundaries.iter().enumerate() {
         let p = ctx.rule_key(
             &format!("boundary.{}.temperature", b.id),
@@ -610,8 +718,7 @@ pub fn compile(def: &NetworkDef) -> Result<Network, NetError> {
         )?;
         ctx.boundary_temp[i] = Some(p);
     }
-    let boundary_pressure: Vec<Option<Poly>> = def
-        .boundaries
+    def.boundaries
         .iter()
         .map(|b| {
             b.pressure
@@ -619,21 +726,26 @@ pub fn compile(def: &NetworkDef) -> Result<Network, NetError> {
                 .map(|t| ctx.rule_key(&format!("boundary.{}.pressure", b.id), t, "a pressure", STATE_RULES))
                 .transpose()
         })
-        .collect::<Result<_, _>>()?;
+        .collect()
+}
 
-    // --- nodes: capacities and pressures.
-    let prim = |name: &str, ctx: &Ctx| PPoly::prim(ctx.params[name] as u32);
+fn prim(ctx: &Ctx, name: &str) -> PPoly {
+    PPoly::prim(ctx.params[name] as u32)
+}
+
+/// Nodes: capacities, and an oil node's volume and pressure.
+fn storage(def: &NetworkDef, ctx: &mut Ctx, checks: &mut Checks) -> Result<Storage, NetError> {
+    let count = def.nodes.len();
     let mut capacity = Vec::with_capacity(count);
     let mut volume = vec![None; count];
     let mut pressure: Vec<Option<Poly>> = vec![None; count];
-    let mut checks = Checks::default();
     for (k, nd) in def.nodes.iter().enumerate() {
         match &nd.kind {
             NodeKindDef::Oil { volume: v, pressure: pr } => {
                 let key = format!("node.{}.volume", nd.id);
                 let vp = ctx.rule_key(&key, v, "a volume", SIZE_RULES)?.as_param_only().expect("checked");
                 let pp = ctx.rule_key(&format!("node.{}.pressure", nd.id), pr, "a pressure", STATE_RULES)?;
-                capacity.push(prim("rho", &ctx).mul(&prim("c_p", &ctx)).mul(&vp));
+                capacity.push(prim(ctx, "rho").mul(&prim(ctx, "c_p")).mul(&vp));
                 checks.positive.push((key, vp.clone()));
                 volume[k] = Some(vp);
                 pressure[k] = Some(pp);
@@ -646,30 +758,45 @@ pub fn compile(def: &NetworkDef) -> Result<Network, NetError> {
             }
         }
     }
+    Ok(Storage { capacity, volume, pressure })
+}
 
-    // --- the terms of each node's equation, in watts.
-    let mut eq: Vec<Poly> = vec![Poly::zero(); count];
-    let mut terms = Vec::new();
-    let mut rates: Vec<(String, Poly, End, End)> = Vec::new();
-    let end_at = |ctx: &Ctx, key: String, id: &str| -> Result<End, NetError> {
-        ctx.endpoint(id).ok_or_else(|| {
-            let ids: Vec<&str> = ctx.nodes.keys().chain(ctx.boundaries.keys()).map(|s| s.as_str()).collect();
-            NetError::new(key, format!("unknown node or boundary `{id}`{}", did_you_mean(id, ids)))
-        })
-    };
-    let id_of = |e: End| match e {
+/// The node or boundary `id` names, or an error at `key`.
+fn end_at(ctx: &Ctx, key: String, id: &str) -> Result<End, NetError> {
+    ctx.endpoint(id).ok_or_else(|| {
+        let ids: Vec<&str> = ctx.nodes.keys().chain(ctx.boundaries.keys()).map(|s| s.as_str()).collect();
+        NetError::new(key, format!("unknown node or boundary `{id}`{}", did_you_mean(id, ids)))
+    })
+}
+
+/// The id of an end.
+fn end_id(def: &NetworkDef, e: End) -> String {
+    match e {
         End::Node(k) => def.nodes[k].id.clone(),
         End::Boundary(b) => def.boundaries[b].id.clone(),
-    };
+    }
+}
+
+/// The flows: each moves enthalpy from its source into its target,
+/// `rho*Q*[c_p*(T_j - T_k) + (1 - alpha_p*(T_j + T_k)/2)*dp/rho]`.
+fn flows(
+    def: &NetworkDef,
+    ctx: &mut Ctx,
+    storage: &Storage,
+    boundary_pressure: &[Option<Poly>],
+    eqs: &mut Equations,
+) -> Result<(), NetError> {
+    let pressure = &storage.pressure;
+    let id_of = |e: End| end_id(def, e);
     let (rho_cp, half_alpha) = if ctx.oil.iter().any(|&o| o) {
-        (prim("rho", &ctx).mul(&prim("c_p", &ctx)), prim("alpha_p", &ctx).scale(0.5))
+        (prim(ctx, "rho").mul(&prim(ctx, "c_p")), prim(ctx, "alpha_p").scale(0.5))
     } else {
         (PPoly::zero(), PPoly::zero())
     };
     for (i, f) in def.flows.iter().enumerate() {
         let key = format!("flow[{}]", i + 1);
-        let from = end_at(&ctx, format!("{key}.from"), &f.from)?;
-        let to = end_at(&ctx, format!("{key}.to"), &f.to)?;
+        let from = end_at(ctx, format!("{key}.from"), &f.from)?;
+        let to = end_at(ctx, format!("{key}.to"), &f.to)?;
         if from == to {
             return Err(NetError::new(format!("{key}.to"), format!("`{}`: a flow's ends differ", f.to)));
         }
@@ -688,8 +815,8 @@ pub fn compile(def: &NetworkDef) -> Result<Network, NetError> {
             End::Node(k) => pressure[k].clone(),
             End::Boundary(b) => boundary_pressure[b].clone(),
         };
-        terms.push(TermInfo { kind: "flow", between: format!("{} -> {}", f.from, f.to), expr: f.rate.clone() });
-        rates.push((format!("{key}.rate"), q.clone(), from, to));
+        eqs.terms.push(TermInfo { kind: "flow", between: format!("{} -> {}", f.from, f.to), expr: f.rate.clone() });
+        eqs.rates.push((format!("{key}.rate"), q.clone(), from, to));
         let End::Node(k) = to else { continue };
         let dp = match &f.drop {
             Some(t) => ctx.rule_key(&format!("{key}.drop"), t, "a pressure drop", VALUE_RULES)?,
@@ -711,12 +838,17 @@ pub fn compile(def: &NetworkDef) -> Result<Network, NetError> {
         let heat = q.mul(&tj.sub(&tk)).expect("no slopes").scale(&rho_cp);
         let qdp = q.mul(&dp).expect("no slopes");
         let throttle = qdp.sub(&qdp.mul(&tj.add(&tk)).expect("no slopes").scale(&half_alpha));
-        eq[k] = eq[k].add(&heat).add(&throttle);
+        eqs.eq[k] = eqs.eq[k].add(&heat).add(&throttle);
     }
+    Ok(())
+}
+
+/// The conductances: `G*(T_b - T_a)` into `a`, the opposite into `b`.
+fn conductances(def: &NetworkDef, ctx: &mut Ctx, eqs: &mut Equations) -> Result<(), NetError> {
     for (i, c) in def.conductances.iter().enumerate() {
         let key = format!("conductance[{}]", i + 1);
-        let a = end_at(&ctx, format!("{key}.a"), &c.a)?;
-        let b = end_at(&ctx, format!("{key}.b"), &c.b)?;
+        let a = end_at(ctx, format!("{key}.a"), &c.a)?;
+        let b = end_at(ctx, format!("{key}.b"), &c.b)?;
         if a == b {
             return Err(NetError::new(
                 format!("{key}.b"),
@@ -732,16 +864,21 @@ pub fn compile(def: &NetworkDef) -> Result<Network, NetError> {
         let g = ctx.rule_key(&format!("{key}.value"), &c.value, "a conductance value", VALUE_RULES)?;
         let (ta, tb) = (ctx.temperature(a), ctx.temperature(b));
         if let End::Node(k) = a {
-            eq[k] = eq[k].add(&g.mul(&tb.sub(&ta)).expect("no slopes"));
+            eqs.eq[k] = eqs.eq[k].add(&g.mul(&tb.sub(&ta)).expect("no slopes"));
         }
         if let End::Node(k) = b {
-            eq[k] = eq[k].add(&g.mul(&ta.sub(&tb)).expect("no slopes"));
+            eqs.eq[k] = eqs.eq[k].add(&g.mul(&ta.sub(&tb)).expect("no slopes"));
         }
-        terms.push(TermInfo { kind: "conductance", between: format!("{} - {}", c.a, c.b), expr: c.value.clone() });
+        eqs.terms.push(TermInfo { kind: "conductance", between: format!("{} - {}", c.a, c.b), expr: c.value.clone() });
     }
+    Ok(())
+}
+
+/// The heat sources, each into its node.
+fn heats(def: &NetworkDef, ctx: &mut Ctx, eqs: &mut Equations) -> Result<(), NetError> {
     for (i, h) in def.heats.iter().enumerate() {
         let key = format!("heat[{}]", i + 1);
-        let k = match end_at(&ctx, format!("{key}.node"), &h.node)? {
+        let k = match end_at(ctx, format!("{key}.node"), &h.node)? {
             End::Node(k) => k,
             End::Boundary(_) => {
                 return Err(NetError::new(
@@ -751,29 +888,25 @@ pub fn compile(def: &NetworkDef) -> Result<Network, NetError> {
             }
         };
         let p = ctx.rule_key(&format!("{key}.power"), &h.power, "a power", POWER_RULES)?;
-        eq[k] = eq[k].add(&p);
-        terms.push(TermInfo { kind: "heat", between: h.node.clone(), expr: h.power.clone() });
+        eqs.eq[k] = eqs.eq[k].add(&p);
+        eqs.terms.push(TermInfo { kind: "heat", between: h.node.clone(), expr: h.power.clone() });
     }
+    Ok(())
+}
+
+fn compression(ctx: &Ctx, storage: &Storage, eqs: &mut Equations) {
     // Compression: alpha_p*T_k*volume_k*dP_k/dt for every oil node.
-    for k in 0..count {
-        let (Some(v), Some(p)) = (&volume[k], &pressure[k]) else { continue };
+    for k in 0..eqs.eq.len() {
+        let (Some(v), Some(p)) = (&storage.volume[k], &storage.pressure[k]) else { continue };
         let dp = p.derivative().expect("a pressure has no slope");
-        let c = prim("alpha_p", &ctx).mul(v);
-        eq[k] = eq[k].add(&dp.mul(&Poly::temperature(k as u16)).expect("one slope").scale(&c));
+        let c = prim(ctx, "alpha_p").mul(v);
+        eqs.eq[k] = eqs.eq[k].add(&dp.mul(&Poly::temperature(k as u16)).expect("one slope").scale(&c));
     }
+}
 
-    // --- checks that need the values: rates >= 0, mass balance.
-    let mut balance: Vec<(Poly, Vec<PPoly>)> = vec![(Poly::zero(), Vec::new()); count];
-    for (_, q, from, to) in &rates {
-        for (end, sign) in [(*to, 1.0), (*from, -1.0)] {
-            if let End::Node(k) = end {
-                balance[k].0 = balance[k].0.add(&q.scale(&PPoly::constant(sign)));
-                balance[k].1.extend(q.0.values().cloned());
-            }
-        }
-    }
-
-    // --- the signal basis: every monomial of the equations and the rates.
+/// The signal basis: every monomial of the equations and the rates, the
+/// constant first, then by slope, degree and columns.
+fn signal_basis(columns: Vec<Column>, eq: &[Poly], rates: &[(String, Poly, End, End)]) -> Arc<SignalBasis> {
     let mut sigset: BTreeSet<Signal> = BTreeSet::new();
     sigset.insert(Signal::one());
     for p in eq.iter().chain(rates.iter().map(|r| &r.1)) {
@@ -785,9 +918,29 @@ pub fn compile(def: &NetworkDef) -> Result<Network, NetError> {
     signals.sort_by(|a, b| {
         (a.slope.is_some(), a.degree(), &a.cols, a.slope).cmp(&(b.slope.is_some(), b.degree(), &b.cols, b.slope))
     });
-    let basis = Arc::new(SignalBasis { columns, signals });
-    let sig_index: HashMap<Signal, usize> = basis.signals.iter().cloned().enumerate().map(|(i, s)| (s, i)).collect();
-    let sig_of = |m: &Mono| sig_index[&Signal { cols: m.cols.clone(), slope: m.slope }];
+    Arc::new(SignalBasis { columns, signals })
+}
+
+/// The checks that need the values: every rate non-negative, and each oil
+/// node's mass balance.
+fn value_checks(
+    def: &NetworkDef,
+    ctx: &Ctx,
+    basis: &SignalBasis,
+    rates: &[(String, Poly, End, End)],
+    sig_of: &dyn Fn(&Mono) -> usize,
+    checks: &mut Checks,
+) {
+    let count = def.nodes.len();
+    let mut balance: Vec<(Poly, Vec<PPoly>)> = vec![(Poly::zero(), Vec::new()); count];
+    for (_, q, from, to) in rates {
+        for (end, sign) in [(*to, 1.0), (*from, -1.0)] {
+            if let End::Node(k) = end {
+                balance[k].0 = balance[k].0.add(&q.scale(&PPoly::constant(sign)));
+                balance[k].1.extend(q.0.values().cloned());
+            }
+        }
+    }
 
     checks.rates = rates
         .iter()
@@ -800,48 +953,9 @@ pub fn compile(def: &NetworkDef) -> Result<Network, NetError> {
         if !ctx.oil[k] || (res.is_zero() && scale.is_empty()) {
             continue;
         }
-        let residual = res.0.iter().map(|(m, c)| (mono_words(m, &basis, def), c.clone())).collect();
+        let residual = res.0.iter().map(|(m, c)| (mono_words(m, basis, def), c.clone())).collect();
         checks.balance.push(BalanceCheck { node: def.nodes[k].id.clone(), residual, scale });
     }
-
-    // --- the two structures.
-    let n = count;
-    let affine_eq: Vec<Poly> = eq.iter().map(|p| p.without_ratios()).collect();
-    let affine = structure(n, &basis, &affine_eq, &[], &sig_of);
-    let runaway: Vec<(String, Poly)> = rates
-        .iter()
-        .filter(|r| r.1.has_ratio())
-        .map(|(_, q, from, to)| (format!("{} -> {}", id_of(*from), id_of(*to)), q.clone()))
-        .collect();
-    let general = structure(n, &basis, &eq, &runaway, &sig_of);
-
-    let channels = channel_specs;
-    Ok(Network {
-        name: def.name.clone(),
-        description: def.description.clone(),
-        table,
-        prims: ctx.prims,
-        basis,
-        channels,
-        nodes: def
-            .nodes
-            .iter()
-            .map(|nd| NodeInfo {
-                id: nd.id.clone(),
-                oil: matches!(nd.kind, NodeKindDef::Oil { .. }),
-                doc: nd.doc.clone(),
-            })
-            .collect(),
-        boundaries: def.boundaries.iter().map(|b| b.id.clone()).collect(),
-        lets: def.lets.clone(),
-        terms,
-        capacity,
-        t0,
-        followers,
-        affine: Arc::new(affine),
-        general: Arc::new(general),
-        checks,
-    })
 }
 
 /// A monomial of the channels and `r()` in words, for the mass-balance message.
