@@ -2,7 +2,7 @@
 //! have) and the `compare` figure (the distribution of the paired
 //! differences of each node's peak).
 
-use crate::io::plot::{render, Figure, HLine, Item, Panel, Series};
+use crate::io::plot::{render, Figure, FigureError, HLine, Item, Panel, Series};
 use crate::io::report::{html_escape, inline_svg, page_start, run_rows};
 use crate::io::tables::{num, Table};
 use crate::stats::compare::{Comparison, NodeComparison};
@@ -74,7 +74,7 @@ pub fn table(c: &Comparison) -> Table {
 /// paired difference of its peak (b - a, K), a zero line: a curve left of
 /// zero is a node that runs cooler in b, and its spread is how unevenly
 /// the change acts across the variants.
-pub fn figure(c: &Comparison) -> Result<Figure, String> {
+pub fn figure(c: &Comparison) -> Result<Figure, FigureError> {
     let panel = Panel {
         title: format!("paired difference of the peak, {} - {}", c.b, c.a),
         x_label: "peak in b - peak in a (K)".into(),

@@ -5,7 +5,7 @@ use crate::engine::bands::Bands;
 use crate::engine::plan::Plan;
 use crate::engine::row::Row;
 use crate::engine::simulate::{Simulation, Trace};
-use crate::io::plot::{self, Band, Bars, Figure, HLine, Item, Panel, Series};
+use crate::io::plot::{self, Band, Bars, Figure, FigureError, HLine, Item, Panel, Series};
 use crate::stats::sweep::Stats;
 
 fn limit_of(plan: &Plan, k: usize) -> Option<f64> {
@@ -15,7 +15,7 @@ fn limit_of(plan: &Plan, k: usize) -> Option<f64> {
 /// The sweep's figures: `bands`, `peaks_histogram` (when a variant
 /// succeeded) and `tornado` (when a parameter is uncertain and a variant
 /// succeeded).
-pub fn figures(plan: &Plan, rows: &[Row], s: &Stats, bands: &Bands) -> Result<Vec<Figure>, String> {
+pub fn figures(plan: &Plan, rows: &[Row], s: &Stats, bands: &Bands) -> Result<Vec<Figure>, FigureError> {
     let ok = crate::stats::sweep::pooled_rows(plan, rows);
     let panels = band_panels(plan, bands, ok.is_empty());
     let band_items: Vec<Item> = panels.iter().map(Item::Lines).collect();
@@ -123,7 +123,7 @@ fn tornado(plan: &Plan, rows: &[Row], s: &Stats) -> plot::Tornado {
 /// The figure of a simulation, `temperatures`: the case's model (for the
 /// EHA the paper's Fig. 6) and the conventional pump beside it where asked
 /// (its Fig. 8), temperature against time in minutes.
-pub fn simulation_figure(case: &crate::input::case::Case, sim: &Simulation) -> Result<Figure, String> {
+pub fn simulation_figure(case: &crate::input::case::Case, sim: &Simulation) -> Result<Figure, FigureError> {
     let panel = |tr: &Trace, title: String| Panel {
         title,
         x_label: "time (min)".into(),

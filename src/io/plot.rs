@@ -317,6 +317,15 @@ fn draw_grid<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, items: &[Item], c
     Ok(())
 }
 
+/// A figure that could not be drawn: its file and why (the plotting
+/// library's message).
+#[derive(Debug, thiserror::Error)]
+#[error("{file}: {why}")]
+pub struct FigureError {
+    pub file: String,
+    pub why: String,
+}
+
 /// One figure, drawn twice: an SVG document and a PNG image, as bytes.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Figure {
@@ -333,14 +342,13 @@ impl Figure {
         size: (u32, u32),
         draw_svg: impl FnOnce(DrawingArea<SVGBackend, Shift>) -> Result<(), String>,
         draw_png: impl FnOnce(DrawingArea<BitMapBackend, Shift>) -> Result<(), String>,
-    ) -> Result<Figure, String> {
+    ) -> Result<Figure, FigureError> {
         register_font();
+        let failed = |ext: &'static str| move |why: String| FigureError { file: format!("{stem}.{ext}"), why };
         let mut svg = String::new();
-        draw_svg(SVGBackend::with_string(&mut svg, size).into_drawing_area())
-            .map_err(|e| format!("{stem}.svg: {e}"))?;
+        draw_svg(SVGBackend::with_string(&mut svg, size).into_drawing_area()).map_err(failed("svg"))?;
         let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
-        draw_png(BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area())
-            .map_err(|e| format!("{stem}.png: {e}"))?;
+        draw_png(BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area()).map_err(failed("png"))?;
         let mut png = Vec::new();
         image::ImageEncoder::write_image(
             image::codecs::png::PngEncoder::new(&mut png),
@@ -349,13 +357,13 @@ impl Figure {
             size.1,
             image::ColorType::Rgb8,
         )
-        .map_err(|e| format!("{stem}.png: {e}"))?;
+        .map_err(|e| failed("png")(e.to_string()))?;
         Ok(Figure { stem: stem.to_string(), svg, png })
     }
 }
 
 /// Draw `items` in a grid of `cols` columns, each panel `w x h` pixels.
-pub fn render(stem: &str, items: &[Item], cols: usize, w: u32, h: u32) -> Result<Figure, String> {
+pub fn render(stem: &str, items: &[Item], cols: usize, w: u32, h: u32) -> Result<Figure, FigureError> {
     let cols_u = cols.max(1) as u32;
     let rows = items.len().div_ceil(cols.max(1)).max(1) as u32;
     let size = (w * cols_u, h * rows);
@@ -417,6 +425,6 @@ fn draw_tornado<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, t: &Tornado) -
 }
 
 /// Draw a tornado chart of `w x h` pixels.
-pub fn render_tornado(stem: &str, t: &Tornado, w: u32, h: u32) -> Result<Figure, String> {
+pub fn render_tornado(stem: &str, t: &Tornado, w: u32, h: u32) -> Result<Figure, FigureError> {
     Figure::draw(stem, (w, h), |a| draw_tornado(a, t), |a| draw_tornado(a, t))
 }

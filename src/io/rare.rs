@@ -6,7 +6,7 @@
 
 use crate::engine::plan::Plan;
 use crate::input::sweep::Limit;
-use crate::io::plot::{render, Figure, HLine, Item, Panel, Series};
+use crate::io::plot::{render, Figure, FigureError, HLine, Item, Panel, Series};
 use crate::io::report::{html_escape, inline_svg, page_start, run_rows, uncertain_section};
 use crate::io::tables::{num, Table};
 use crate::sampling::Uncertain;
@@ -167,7 +167,7 @@ pub fn design_table(results: &[LimitResult], uncertain: &[Uncertain]) -> Table {
 /// The `rare_levels` figure: per limit, subset simulation's
 /// `log10 P(peak > threshold)` over the thresholds, up to the limit, with
 /// every method's estimate at the limit as a horizontal line.
-pub fn levels_figure(results: &[LimitResult]) -> Result<Figure, String> {
+pub fn levels_figure(results: &[LimitResult]) -> Result<Figure, FigureError> {
     let panels: Vec<Panel> = results
         .iter()
         .map(|l| {

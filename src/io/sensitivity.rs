@@ -4,7 +4,7 @@
 //! (indices against the base sample count).
 
 use crate::engine::plan::Plan;
-use crate::io::plot::{self, Band, Figure, Item, Panel, Series};
+use crate::io::plot::{self, Band, Figure, FigureError, Item, Panel, Series};
 use crate::io::tables::{num, Table};
 use crate::stats::sensitivity::SobolIndices;
 use crate::stats::time_indices::TimeIndices;
@@ -51,7 +51,7 @@ fn per_input(plan: &Plan, points: impl Fn(usize) -> Vec<(f64, f64)>) -> Vec<Seri
 /// `sensitivity_time`: per node, each parameter's total index (Saltelli)
 /// or Spearman correlation against time, over the schedule's speed
 /// fraction shaded from 0.
-pub fn sensitivity_time_figure(plan: &Plan, ti: &TimeIndices) -> Result<Figure, String> {
+pub fn sensitivity_time_figure(plan: &Plan, ti: &TimeIndices) -> Result<Figure, FigureError> {
     let saltelli = ti.blocks >= 2;
     let what = if saltelli { "Sobol total index" } else { "Spearman rank correlation" };
     let minutes: Vec<f64> = plan.band_times.iter().map(|t| t / 60.0).collect();
@@ -103,7 +103,7 @@ pub fn sensitivity_time_figure(plan: &Plan, ti: &TimeIndices) -> Result<Figure, 
 /// `convergence`: the first-order and total indices of the peak of `node`
 /// (index `k`) against the base sample count, from the stages `stages`
 /// (base samples, indices of every node).
-pub fn convergence_figure(plan: &Plan, k: usize, stages: &[(usize, Vec<SobolIndices>)]) -> Result<Figure, String> {
+pub fn convergence_figure(plan: &Plan, k: usize, stages: &[(usize, Vec<SobolIndices>)]) -> Result<Figure, FigureError> {
     let node = plan.model().nodes()[k];
     let panel = |first: bool| Panel {
         title: format!("{} index of peak {node}", if first { "first-order" } else { "total" }),

@@ -162,7 +162,7 @@ pub fn compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<CompareRep
     let cmp = Comparison { a: a.display().to_string(), b: b.display().to_string(), confidence: conf, excluded, nodes };
     let table = compare_io::table(&cmp);
     dir.write("compare.csv", table.to_csv())?;
-    let fig = compare_io::figure(&cmp).map_err(JobError::Failed)?;
+    let fig = compare_io::figure(&cmp)?;
     dir.write("compare.png", &fig.png)?;
     dir.write("compare.svg", &fig.svg)?;
     dir.write("report.html", compare_io::report_html(&cmp, &fig))?;

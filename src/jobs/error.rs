@@ -19,6 +19,9 @@ pub enum JobError {
     /// The run on the backend.
     #[error(transparent)]
     Run(#[from] RunError),
+    /// A figure that could not be drawn.
+    #[error(transparent)]
+    Figure(#[from] crate::io::plot::FigureError),
     /// A backend that failed on a chunk run outside the driver.
     #[error(transparent)]
     Backend(#[from] crate::engine::BackendError),

@@ -282,7 +282,7 @@ pub fn run_rare(
     dir.write("rare_events.csv", events.to_csv())?;
     dir.write("rare_levels.csv", levels.to_csv())?;
     dir.write("rare_design_points.csv", design.to_csv())?;
-    let fig = rare_io::levels_figure(&results).map_err(JobError::Failed)?;
+    let fig = rare_io::levels_figure(&results)?;
     dir.write("rare_levels.png", &fig.png)?;
     dir.write("rare_levels.svg", &fig.svg)?;
     let adapter = backend.adapter();

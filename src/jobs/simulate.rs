@@ -26,7 +26,7 @@ pub fn run_simulate(case: &Case, target: &Path, force: bool) -> Result<(PathBuf,
         dir.write("conventional_timeseries.csv", timeseries_csv(c))?;
     }
     dir.write("steady_state.csv", steady_state_csv(&sim))?;
-    let fig = simulation_figure(case, &sim).map_err(JobError::Failed)?;
+    let fig = simulation_figure(case, &sim)?;
     dir.write("temperatures.png", &fig.png)?;
     dir.write("temperatures.svg", &fig.svg)?;
     let mut m = Manifest::base(case, crate::io::manifest::FolderCommand::Simulate, "cpu", sim.dt_s, sim.steps);

@@ -142,7 +142,7 @@ fn write_complete(
     for (name, table) in &named {
         dir.write(name, table.to_csv())?;
     }
-    let mut figs = figures::figures(plan, rows, &stats, bands).map_err(JobError::Failed)?;
+    let mut figs = figures::figures(plan, rows, &stats, bands)?;
     let time_table = extra_sensitivity(plan, rows, &mut figs)?;
     if let Some(t) = &time_table {
         dir.write("sensitivity_time.csv", t.to_csv())?;
@@ -173,14 +173,14 @@ fn extra_sensitivity(
         let stages = sweep_stats::sobol_convergence(plan, rows);
         let k = sweep_stats::focus_node(plan, rows);
         if !stages.is_empty() {
-            figs.push(sens::convergence_figure(plan, k, &stages).map_err(JobError::Failed)?);
+            figs.push(sens::convergence_figure(plan, k, &stages)?);
         }
     }
     if !plan.spec.time_resolved {
         return Ok(None);
     }
     let ti = crate::jobs::time_sensitivity::time_indices(plan, rows)?;
-    figs.push(sens::sensitivity_time_figure(plan, &ti).map_err(JobError::Failed)?);
+    figs.push(sens::sensitivity_time_figure(plan, &ti)?);
     Ok(Some(sens::sensitivity_time(plan, &ti)))
 }
 
