@@ -77,7 +77,7 @@ pub const MAX_BUDGET: u64 = 1_000_000_000;
 impl RareSpec {
     /// The `[rare]` section of `top` (None without one), against the
     /// sweep's `limits` and `seed`.
-    /// Long: the [rare] keys in the file's order, each check beside its key and its message.
+    /// Long: the `[rare]` keys in the file's order, each check beside its key and its message.
     pub fn parse(
         top: &Section,
         model: &Model,

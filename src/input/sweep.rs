@@ -93,7 +93,7 @@ pub use crate::input::limit::Limit;
 impl SweepSpec {
     /// The sweep sections of `case` (defaults where absent: a case file with
     /// no sweep sections is a sweep of identical nominal variants).
-    /// Long: the [sweep] keys in the file's order, each check beside its key and its message.
+    /// Long: the `[sweep]` keys in the file's order, each check beside its key and its message.
     pub fn parse(case: &Case) -> Result<SweepSpec, InputError> {
         let file = case.file.as_str();
         let top = Section::new(file, "", &case.table);

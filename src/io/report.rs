@@ -1,5 +1,6 @@
-//! `report.html`: the tables and figures of a sweep on one self-contained
-//! page, from the [`Table`]s and [`Figure`]s the other exporters made.
+//! `report.html`: a study's verdict, figures and compact tables on one
+//! self-contained page, drawn from [`Stats`] and the [`Figure`]s the other
+//! exporters made.
 
 use crate::engine::plan::Plan;
 use crate::io::plot::Figure;
