@@ -16,7 +16,7 @@
 use super::cpu::CpuBackend;
 use super::{Backend, ChunkJob, VariantOutput};
 use crate::input::case::Case;
-use crate::integrate::{round_step, Probes, TimeGrid};
+use crate::integrate::{round_step, Probes, StepError, TimeGrid};
 use crate::model::params::Params;
 use crate::model::schedule::Schedule;
 use crate::model::{Affine, Model};
@@ -119,8 +119,8 @@ fn halving_change(
     grid_of: &dyn Fn(f64) -> TimeGrid,
     dt: f64,
     band_interval: f64,
-) -> Result<(f64, usize), String> {
-    let run = |g: &TimeGrid| -> Result<(Vec<VariantOutput>, Vec<f64>), String> {
+) -> Result<(f64, usize), StepError> {
+    let run = |g: &TimeGrid| -> Result<(Vec<VariantOutput>, Vec<f64>), StepError> {
         let band_steps = g.sample_steps(band_interval);
         let times = g.step_times();
         let job = ChunkJob {
@@ -131,16 +131,12 @@ fn halving_change(
             band_steps: &band_steps,
             limits: &[],
         };
-        let out = CpuBackend::default().run(&job).map_err(|e| e.to_string())?;
+        let out = CpuBackend::default().run(&job).map_err(|e| StepError::Check(e.to_string()))?;
         Ok((out, band_steps.iter().map(|&i| times[i]).collect()))
     };
     let (coarse, fine) = (grid_of(dt), grid_of(0.5 * dt));
     if fine.steps() > MAX_STEPS {
-        return Err(format!(
-            "the step {} s the accuracy check needs halved gives {} steps, more than {MAX_STEPS}: the network's fastest modes are too fast for its horizon",
-            dt,
-            fine.steps()
-        ));
+        return Err(StepError::TooManySteps { dt, steps: fine.steps(), max: MAX_STEPS });
     }
     let ((a, ta), (b, tb)) = (run(&coarse)?, run(&fine)?);
     let mut worst: f64 = 0.0;
@@ -255,10 +251,15 @@ pub fn check_sets<'a>(
 /// bound's automatic step) halved until it is accurate, or the user's
 /// step checked; `Err` where the check would take more than
 /// [`MAX_STEPS`] steps.
-pub fn accurate_step(case: &Case, sets: &[CheckSet], stable_dt: f64, band_interval: f64) -> Result<StepCheck, String> {
+pub fn accurate_step(
+    case: &Case,
+    sets: &[CheckSet],
+    stable_dt: f64,
+    band_interval: f64,
+) -> Result<StepCheck, StepError> {
     let tol = case.simulation.tolerance_k;
     let grid_of = |dt: f64| case.grid_with(dt);
-    let change = |dt: f64| -> Result<(f64, usize), String> {
+    let change = |dt: f64| -> Result<(f64, usize), StepError> {
         let (mut worst, mut compared): (f64, usize) = (0.0, 0);
         for s in sets {
             let (w, n) = halving_change(s, &grid_of, dt, band_interval)?;
@@ -279,9 +280,7 @@ pub fn accurate_step(case: &Case, sets: &[CheckSet], stable_dt: f64, band_interv
     loop {
         work += work_of(dt);
         if let Some((prev_dt, prev_c)) = last.filter(|_| work > cap) {
-            return Err(format!(
-                "no accurate step within {cap} variant-steps of checks: halving {prev_dt} s still moves a recorded temperature by {prev_c:.3} K (tolerance {tol} K), so the network's fastest modes are too fast for its horizon, or it heats without bound (check its inputs); a fixed simulation.dt_s is checked once instead"
-            ));
+            return Err(StepError::NoAccurateStep { cap, dt: prev_dt, change: prev_c, tolerance: tol });
         }
         let (c, compared) = change(dt)?;
         if c <= ACCEPT_SHARE * tol {

@@ -11,6 +11,21 @@ pub const BIN_K: f64 = 0.1;
 /// Number of bins: -100 C to 400 C.
 pub const BINS: usize = 5_000;
 
+/// Why two band sets cannot be merged, or a band file not read.
+#[derive(Debug, thiserror::Error)]
+pub enum BandsError {
+    #[error("band shapes differ: {}x{} vs {}x{}", a.0, a.1, b.0, b.1)]
+    Shape { a: (usize, usize), b: (usize, usize) },
+    #[error("not a band histogram file")]
+    NotBands,
+    #[error("unexpected band layout: {samples} samples, {nodes} nodes, {bins} bins")]
+    Layout { samples: u64, nodes: u64, bins: u64 },
+    #[error("bin index out of range")]
+    BinOutOfRange,
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+}
+
 /// Histograms of `samples x nodes`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Bands {
@@ -65,12 +80,9 @@ impl Bands {
     }
 
     /// Add another set of histograms (a shard).
-    pub fn merge(&mut self, other: &Bands) -> Result<(), String> {
+    pub fn merge(&mut self, other: &Bands) -> Result<(), BandsError> {
         if (self.samples, self.nodes) != (other.samples, other.nodes) {
-            return Err(format!(
-                "band shapes differ: {}x{} vs {}x{}",
-                self.samples, self.nodes, other.samples, other.nodes
-            ));
+            return Err(BandsError::Shape { a: (self.samples, self.nodes), b: (other.samples, other.nodes) });
         }
         for (a, b) in self.counts.iter_mut().zip(&other.counts) {
             *a += b;
@@ -121,32 +133,32 @@ impl Bands {
     }
 
     /// Read the form [`write_to`](Bands::write_to) writes.
-    pub fn read_from(r: &mut impl Read) -> Result<Bands, String> {
+    pub fn read_from(r: &mut impl Read) -> Result<Bands, BandsError> {
         let mut magic = [0u8; 8];
-        r.read_exact(&mut magic).map_err(|e| e.to_string())?;
+        r.read_exact(&mut magic)?;
         if &magic != b"EHABAND1" {
-            return Err("not a band histogram file".into());
+            return Err(BandsError::NotBands);
         }
         let mut u64s = [0u64; 5];
         for v in u64s.iter_mut() {
             let mut b = [0u8; 8];
-            r.read_exact(&mut b).map_err(|e| e.to_string())?;
+            r.read_exact(&mut b)?;
             *v = u64::from_le_bytes(b);
         }
         let [samples, nodes, bins, clipped, nnz] = u64s;
         if bins != BINS as u64 || samples * nodes > 100_000 {
-            return Err(format!("unexpected band layout: {samples} samples, {nodes} nodes, {bins} bins"));
+            return Err(BandsError::Layout { samples, nodes, bins });
         }
         let mut out = Bands::new(samples as usize, nodes as usize);
         out.clipped = clipped;
         for _ in 0..nnz {
             let mut i = [0u8; 8];
             let mut c = [0u8; 4];
-            r.read_exact(&mut i).map_err(|e| e.to_string())?;
-            r.read_exact(&mut c).map_err(|e| e.to_string())?;
+            r.read_exact(&mut i)?;
+            r.read_exact(&mut c)?;
             let i = u64::from_le_bytes(i) as usize;
             if i >= out.counts.len() {
-                return Err("bin index out of range".into());
+                return Err(BandsError::BinOutOfRange);
             }
             out.counts[i] = u32::from_le_bytes(c);
         }

@@ -117,7 +117,7 @@ impl Plan {
         let check_params: Vec<Params> = runs.iter().map(|&i| params(i)).collect();
         let sets = super::accuracy::check_sets(&case, &check_params, None);
         let step_check = super::accuracy::accurate_step(&case, &sets, stable_dt, spec.band_interval_s)
-            .map_err(|m| InputError::new(&file, "simulation.dt_s", m))?;
+            .map_err(|m| InputError::new(&file, "simulation.dt_s", m.to_string()))?;
         drop(sets);
         let dt = step_check.dt;
         let grid = case.grid_with(dt);

@@ -5,7 +5,7 @@
 
 use crate::engine::accuracy::StepCheck;
 use crate::input::case::Case;
-use crate::integrate::{integrate, steady_state_of, Extremes, Halt, TimeGrid};
+use crate::integrate::{integrate, steady_state_of, Extremes, Halt, StepError, TimeGrid};
 use crate::model::params::{to_celsius, Params};
 use crate::model::schedule::Schedule;
 use crate::model::Model;
@@ -55,7 +55,7 @@ pub fn run_model(
     grid: &TimeGrid,
     y0: &[f64],
     interval: f64,
-) -> Result<Trace, String> {
+) -> Result<Trace, SimulateError> {
     let aff = model.system(p);
     let n = aff.n;
     let steady = steady_state_of(&aff, &schedule.final_signals(grid.t_end));
@@ -90,12 +90,14 @@ pub fn run_model(
         }
     });
     let name = model.name();
-    let extremes = result.map_err(|h| match h {
-        Halt::NonFinite(t) => format!("the state of network {name:?} became non-finite at t = {t} s"),
-        Halt::Runaway { at_s, flow } => format!(
-            "network {name:?} ran away at t = {at_s} s: the rate of flow {} reached zero as the oil thinned",
-            aff.runaway_label(flow)
-        ),
+    let extremes = result.map_err(|h| {
+        SimulateError::Halted(match h {
+            Halt::NonFinite(t) => format!("the state of network {name:?} became non-finite at t = {t} s"),
+            Halt::Runaway { at_s, flow } => format!(
+                "network {name:?} ran away at t = {at_s} s: the rate of flow {} reached zero as the oil thinned",
+                aff.runaway_label(flow)
+            ),
+        })
     })?;
     Ok(Trace {
         network: name.to_string(),
@@ -112,14 +114,27 @@ pub fn run_model(
 
 /// Run the case: its model, and the conventional pump beside an EHA where
 /// the case asks.
-pub fn simulate(case: &Case) -> Result<Simulation, String> {
+pub fn simulate(case: &Case) -> Result<Simulation, SimulateError> {
     simulate_at(case, step_of(case)?)
+}
+
+/// Why a simulation stopped.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum SimulateError {
+    /// No step: the case's `dt_s` is unstable, or no accurate step was
+    /// found within the check's caps (the case's to fix).
+    #[error(transparent)]
+    Step(#[from] StepError),
+    /// The integration stopped: a state that is not a number, or a
+    /// runaway (the oil law's leakage reached the pump flow).
+    #[error("{0}")]
+    Halted(String),
 }
 
 /// The step `simulate` integrates `case` at: the accurate automatic step,
 /// or the case's `dt_s` checked; `Err` where the case has no stable step
 /// or no accurate one within the check's caps (the case's to fix).
-pub fn step_of(case: &Case) -> Result<StepCheck, String> {
+pub fn step_of(case: &Case) -> Result<StepCheck, StepError> {
     use crate::engine::accuracy::{accurate_step, check_sets};
     let stable_dt = case.step(&case.params)?;
     let conv = case.conventional().map(|(m, _, s)| (m, s));
@@ -128,7 +143,7 @@ pub fn step_of(case: &Case) -> Result<StepCheck, String> {
 }
 
 /// [`simulate`] at the step `step_check` found.
-pub fn simulate_at(case: &Case, step_check: StepCheck) -> Result<Simulation, String> {
+pub fn simulate_at(case: &Case, step_check: StepCheck) -> Result<Simulation, SimulateError> {
     let grid = case.grid_with(step_check.dt);
     let interval = case.simulation.output_interval_s;
     let primary =

@@ -362,7 +362,7 @@ impl Case {
             conv.validate(&p, &s).map_err(|v| violation(file, &conv.net, &v, "parameters"))?;
         }
         // The step must be stable for the nominal case.
-        case.step(&case.params).map_err(|m| InputError::new(file, "simulation.dt_s", m))?;
+        case.step(&case.params).map_err(|m| InputError::new(file, "simulation.dt_s", m.to_string()))?;
         Ok(case)
     }
 
@@ -386,12 +386,10 @@ impl Case {
 
     /// The integration step for parameters `p` on this case's schedule:
     /// the user's step if it is stable, else the automatic one.
-    pub fn step(&self, p: &Params) -> Result<f64, String> {
+    pub fn step(&self, p: &Params) -> Result<f64, crate::integrate::StepError> {
         let stable = self.stable_step(p);
         match self.simulation.dt_s {
-            Some(dt) if dt > stable => {
-                Err(format!("{dt} s is not a stable RK4 step for this case: the largest stable step is {stable:.4} s"))
-            }
+            Some(dt) if dt > stable => Err(crate::integrate::StepError::Unstable { dt, stable }),
             Some(dt) => Ok(dt),
             None => Ok(auto_step(stable, self.step_cap())),
         }

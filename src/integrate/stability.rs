@@ -464,6 +464,23 @@ pub fn check_step_at(aff: &Affine, probes: &Probes, dt: f64) -> Result<(), f64> 
     }
 }
 
+/// Why no step could be found or checked.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum StepError {
+    /// The case's `dt_s` is longer than the largest stable RK4 step.
+    #[error("{dt} s is not a stable RK4 step for this case: the largest stable step is {stable:.4} s")]
+    Unstable { dt: f64, stable: f64 },
+    /// The accuracy check would need a grid longer than `MAX_STEPS`.
+    #[error("the step {dt} s the accuracy check needs halved gives {steps} steps, more than {max}: the network's fastest modes are too fast for its horizon")]
+    TooManySteps { dt: f64, steps: usize, max: usize },
+    /// The search halved its way past its budget of check runs.
+    #[error("no accurate step within {cap} variant-steps of checks: halving {dt} s still moves a recorded temperature by {change:.3} K (tolerance {tolerance} K), so the network's fastest modes are too fast for its horizon, or it heats without bound (check its inputs); a fixed simulation.dt_s is checked once instead")]
+    NoAccurateStep { cap: usize, dt: f64, change: f64, tolerance: f64 },
+    /// A check run failed (the backend's message).
+    #[error("{0}")]
+    Check(String),
+}
+
 /// The automatic step of the stability bound alone: half the bound,
 /// rounded down to 1, 2, 2.5 or 5 times a power of ten, and no longer than
 /// `cap`.

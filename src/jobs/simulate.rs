@@ -18,7 +18,7 @@ pub fn run_simulate(case: &Case, target: &Path, force: bool) -> Result<(PathBuf,
     let start = Instant::now();
     // No step (unstable dt_s, no accurate step within the caps) is the
     // case's to fix (exit 2); a failure on the way is the simulation's.
-    let step = step_of(case).map_err(|m| InputError::new(&case.file, "simulation.dt_s", m))?;
+    let step = step_of(case).map_err(|m| InputError::new(&case.file, "simulation.dt_s", m.to_string()))?;
     let sim = simulate_at(case, step).map_err(|e| JobError::failed(format!("simulation failed: {e}")))?;
     let wall = start.elapsed().as_secs_f64();
     dir.write("timeseries.csv", timeseries_csv(&sim.primary))?;

@@ -227,7 +227,7 @@ fn read_checkpoint(dir: &OutputDir, plan: &Plan, now: &StudyIdentity, print: &st
         )));
     }
     let mut bf = std::fs::File::open(dir.path().join(&cp.bands))?;
-    let bands = Bands::read_from(&mut bf).map_err(JobError::Failed)?;
+    let bands = Bands::read_from(&mut bf).map_err(|e| JobError::failed(format!("{}: {e}", cp.bands)))?;
     Ok((cp, Resume { rows, bands }))
 }
 
@@ -545,7 +545,7 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
         let b = Bands::read_from(&mut f).map_err(|e| JobError::failed(format!("{}/bands.bin: {e}", d.display())))?;
         match &mut bands {
             None => bands = Some(b),
-            Some(acc) => acc.merge(&b).map_err(JobError::Failed)?,
+            Some(acc) => acc.merge(&b).map_err(|e| JobError::failed(format!("{}/bands.bin: {e}", d.display())))?,
         }
     }
     if rows.iter().enumerate().any(|(i, r)| r.index != i as u64) || rows.len() != plan.total_runs() {

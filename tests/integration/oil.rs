@@ -109,6 +109,8 @@ fn a_runaway_is_a_failure_with_its_time() {
     // grows until it reaches the pump flow.
     let case = paper_with(&LAW.replace("T_ref = 90.0", "T_ref = 50.0"));
     let err = eha_sweep::engine::simulate::simulate(&case).unwrap_err();
+    assert!(matches!(err, eha_sweep::engine::simulate::SimulateError::Halted(_)), "{err}");
+    let err = err.to_string();
     assert!(err.contains("ran away at t = ") && err.contains("pump_outlet -> cylinder"), "{err}");
     assert!(matches!(
         steady_state_of(&case.system(&case.params), &nominal(&case)),
