@@ -125,9 +125,19 @@ fn write_complete(
     backend: &dyn Backend,
 ) -> Result<Stats> {
     let mut stats = sweep_stats::compute(plan, rows);
+    let mut info = info.to_vec();
     if let crate::input::sensitivity::Shapley::Permutation { permutations } = plan.spec.shapley {
         let cpu = crate::engine::cpu::CpuBackend::default();
+        let start = Instant::now();
         stats.shapley = Some(crate::jobs::shapley::permutation_effects(plan, backend, Some(&cpu), permutations)?);
+        // The permutation design runs its own variants: the reader sees
+        // their time beside the sweep's, not hidden in it.
+        let runs = crate::stats::shapley_perm::PermutationDesign::runs_per_permutation(plan.spec.uncertain.len())
+            * permutations;
+        info.push((
+            "wall time of the Shapley permutations".to_string(),
+            format!("{:.2} s for {runs} runs of their own", start.elapsed().as_secs_f64()),
+        ));
     }
     let summary = tables::summary(&stats);
     let exceedance = tables::exceedance(&stats);
@@ -156,7 +166,7 @@ fn write_complete(
     if time_table.is_some() {
         data_files.push("sensitivity_time.csv");
     }
-    dir.write("report.html", report::report_html(plan, &stats, &data_files, &figs, info))?;
+    dir.write("report.html", report::report_html(plan, &stats, &data_files, &figs, &info))?;
     Ok(stats)
 }
 

@@ -28,12 +28,13 @@ fn manifest_without_timing(dir: &Path) -> serde_json::Value {
     m
 }
 
-/// report.html with its rows of timing and adapter masked.
+/// report.html with its rows of timing (the sweep's, the Shapley
+/// permutations') and adapter masked.
 fn report_without_timing(dir: &Path) -> String {
     std::fs::read_to_string(dir.join("report.html"))
         .unwrap()
         .lines()
-        .filter(|l| !l.starts_with("<tr><th>wall time</th>") && !l.starts_with("<tr><th>backend</th>"))
+        .filter(|l| !l.starts_with("<tr><th>wall time") && !l.starts_with("<tr><th>backend</th>"))
         .collect::<Vec<_>>()
         .join("\n")
 }
