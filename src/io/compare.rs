@@ -101,7 +101,7 @@ pub fn figure(c: &Comparison) -> Result<Figure, FigureError> {
 }
 
 /// `report.html`: the two folders, the table and the figure on one page.
-pub fn report_html(c: &Comparison, fig: &Figure) -> String {
+pub fn report_html(c: &Comparison, fig: &Figure, data_files: &[String]) -> String {
     use crate::io::report::{percent, probability_text};
     let conf = percent(c.confidence);
     let mut h = page_start("eha-sweep compare", "Paired comparison", None);
@@ -175,7 +175,7 @@ The margins are each study's 95/95 (Wilks) margin to its own limit; P<sub>b</sub
         ],
     );
     h.push_str("</table>\n");
-    h.push_str(&crate::io::report::files_section(&["compare.csv"]));
+    h.push_str(&crate::io::report::files_section(data_files));
     h.push_str("</body></html>\n");
     h
 }

@@ -260,19 +260,28 @@ impl OutputDir {
         self.written.lock().unwrap_or_else(|e| e.into_inner()).retain(|n| n != name);
     }
 
-    /// Count `name`, written through [`path`](OutputDir::path) (a file
-    /// streamed as the job runs), among the folder's files.
-    pub fn adopt(&self, name: &str) {
+    /// Count `name` among the folder's files (once).
+    fn adopt(&self, name: &str) {
         let mut w = self.written.lock().unwrap_or_else(|e| e.into_inner());
         if !w.iter().any(|n| n == name) {
             w.push(name.to_string());
         }
     }
 
+    /// The folder's files written so far, in the order written.
+    pub fn written(&self) -> Vec<String> {
+        self.written.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+
+    /// The data files written so far (the CSVs), for a report's links.
+    pub fn data_files(&self) -> Vec<String> {
+        self.written().into_iter().filter(|n| n.ends_with(".csv")).collect()
+    }
+
     /// The folder's files in the order written, then `last` (the manifest,
     /// which lists them and so is written after them).
     pub fn listing(&self, last: &str) -> Vec<String> {
-        let mut w = self.written.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        let mut w = self.written();
         w.retain(|n| n != last);
         w.push(last.to_string());
         w

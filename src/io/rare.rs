@@ -255,8 +255,7 @@ fn verdict_section(plan: &Plan, results: &[LimitResult], settings: &dyn Fn(&Limi
                 }
                 let _ = write!(t, "; reliability index {:.2}.", e.beta);
                 if let Some(r) = req {
-                    let v = if e.ci.0.is_finite() { Verdict::of(e.ci, r) } else { Verdict::Undecided };
-                    let _ = write!(t, " Against the required {r:e}: {}.", v.word());
+                    let _ = write!(t, " Against the required {r:e}: {}.", Verdict::of(e.ci, r).word());
                 }
                 t
             }
@@ -269,7 +268,8 @@ fn verdict_section(plan: &Plan, results: &[LimitResult], settings: &dyn Fn(&Limi
         );
         let set = settings(&l.limit);
         for (i, e) in l.estimates.iter().enumerate() {
-            let verdict = req.map(|r| if e.ci.0.is_finite() { Verdict::of(e.ci, r) } else { Verdict::Undecided });
+            // FORM's interval is not a number: Verdict::of calls it undecided.
+            let verdict = req.map(|r| Verdict::of(e.ci, r));
             let class = verdict.map_or(String::new(), |v| format!(" class=\"{}\"", v.word()));
             let cov = if e.cov.is_finite() { format!("{:.2}", e.cov) } else { "-".to_string() };
             let beta = if e.beta.is_finite() { format!("{:.2}", e.beta) } else { "-".to_string() };
@@ -366,6 +366,7 @@ pub fn report_html(
     settings: &dyn Fn(&Limit) -> Settings,
     fig: &Figure,
     run_info: &[(String, String)],
+    data_files: &[String],
 ) -> String {
     let name = &plan.case.name;
     let mut h = page_start(
@@ -384,7 +385,7 @@ pub fn report_html(
     h.push_str("<h2>Run</h2>\n<table>\n");
     run_rows(&mut h, run_info);
     h.push_str("</table>\n");
-    h.push_str(&crate::io::report::files_section(&["rare_events.csv", "rare_levels.csv", "rare_design_points.csv"]));
+    h.push_str(&crate::io::report::files_section(data_files));
     h.push_str("</body></html>\n");
     h
 }

@@ -120,7 +120,7 @@ pub(crate) fn percent(x: f64) -> String {
 }
 
 /// The links to a folder's data files, for the foot of a report.
-pub(crate) fn files_section(names: &[&str]) -> String {
+pub(crate) fn files_section(names: &[String]) -> String {
     let links: Vec<String> =
         names.iter().map(|n| format!("<a href=\"{0}\"><code>{0}</code></a>", html_escape(n))).collect();
     format!(
@@ -163,9 +163,8 @@ fn verdict_headline(plan: &Plan, s: &Stats) -> String {
     if s.ok == 0 {
         return format!("No variant succeeded ({} failed): the study shows nothing about its limits.", s.failed);
     }
-    let margin = |e: &crate::stats::sweep::Exceedance| e.wilks.map(|(_, b)| e.limit_c - b);
-    let met = s.exceedance.iter().filter(|e| margin(e).is_some_and(|m| m > 0.0)).count();
-    let tight = s.exceedance.iter().filter_map(|e| margin(e).map(|m| (e, m))).min_by(|a, b| a.1.total_cmp(&b.1));
+    let met = s.exceedance.iter().filter(|e| e.margin().is_some_and(|m| m > 0.0)).count();
+    let tight = s.exceedance.iter().filter_map(|e| e.margin().map(|m| (e, m))).min_by(|a, b| a.1.total_cmp(&b.1));
     let total = s.exceedance.len();
     let mut head = if met == total {
         format!("Every limit ({total}) is above the peak that {cov} of variants stay under, at {conf} confidence.")
@@ -201,10 +200,8 @@ fn verdict_table(plan: &Plan, s: &Stats) -> String {
     for e in &s.exceedance {
         let verdict = req.map(|r| Verdict::of(e.ci, r).word());
         let class = verdict.map_or(String::new(), |w| format!(" class=\"{w}\""));
-        let (bound, margin) = match e.wilks {
-            Some((_, b)) => (format!("{b:.2}"), format!("{:.2}", e.limit_c - b)),
-            None => ("too few runs".to_string(), "-".to_string()),
-        };
+        let bound = e.wilks.map_or("too few runs".to_string(), |(_, b)| format!("{b:.2}"));
+        let margin = e.margin().map_or("-".to_string(), |m| format!("{m:.2}"));
         let crossing = crate::stats::quantile_sorted(&e.cross_sorted, 0.5);
         let crossing = if crossing.is_finite() { format!("{:.1}", crossing / 60.0) } else { "-".to_string() };
         let _ = writeln!(
@@ -327,7 +324,7 @@ fn sensitivity_section(plan: &Plan, s: &Stats) -> String {
 pub fn report_html(
     plan: &Plan,
     s: &Stats,
-    data_files: &[&str],
+    data_files: &[String],
     figures: &[Figure],
     run_info: &[(String, String)],
 ) -> String {

@@ -102,7 +102,7 @@ pub fn exceedance(s: &Stats) -> Table {
             Some((r, b)) => (r.to_string(), num(b, 4)),
             None => (String::new(), String::new()),
         };
-        let margin = e.wilks.map(|(_, b)| num(e.limit_c - b, 4)).unwrap_or_default();
+        let margin = e.margin().map(|m| num(m, 4)).unwrap_or_default();
         let c = &e.cross_sorted;
         let q = |p: f64| if c.is_empty() { String::new() } else { num(stats::quantile_sorted(c, p), 3) };
         t.rows.push(vec![

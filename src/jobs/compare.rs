@@ -165,7 +165,7 @@ pub fn compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<CompareRep
     let fig = compare_io::figure(&cmp)?;
     dir.write("compare.png", &fig.png)?;
     dir.write("compare.svg", &fig.svg)?;
-    dir.write("report.html", compare_io::report_html(&cmp, &fig))?;
+    dir.write("report.html", compare_io::report_html(&cmp, &fig, &dir.data_files()))?;
     let mut m = Manifest::base(&pb.case, crate::io::manifest::FolderCommand::Compare, &mb.backend, pb.dt, pb.steps());
     m.adapter = mb.adapter.clone();
     m.compared = Some(vec![a.display().to_string(), b.display().to_string()]);

@@ -305,7 +305,7 @@ pub fn run_rare(
         ("step accuracy".to_string(), plan.step_check.describe()),
         ("wall time".to_string(), format!("{wall_s:.2} s for {runs} runs")),
     ];
-    dir.write("report.html", rare_io::report_html(plan, &results, &settings_of, &fig, &info))?;
+    dir.write("report.html", rare_io::report_html(plan, &results, &settings_of, &fig, &info, &dir.data_files()))?;
     let mut m =
         Manifest::base(&plan.case, crate::io::manifest::FolderCommand::Run, backend.name(), plan.dt, plan.steps());
     m.adapter = Some(adapter);

@@ -13,18 +13,24 @@ use crate::stats::shapley_perm;
 /// Points per batch: bounds the memory of a large design.
 const BATCH: usize = 1 << 16;
 
+/// What the permutation design cost: its own runs and their wall time.
+#[derive(Clone, Copy, Debug)]
+pub struct PermutationCost {
+    pub runs: usize,
+    pub wall_s: f64,
+}
+
 /// The Shapley effects of every node's peak by `permutations` random
-/// permutations, counter-based from the sweep's seed.
+/// permutations, counter-based from the sweep's seed, and what they cost.
 pub fn permutation_effects(
     plan: &Plan,
     backend: &dyn Backend,
     fallback: Option<&dyn Backend>,
     permutations: usize,
-) -> Result<Vec<ShapleyEffects>> {
+) -> Result<(Vec<ShapleyEffects>, PermutationCost)> {
     let start = std::time::Instant::now();
     let d = plan.spec.uncertain.len();
-    let r = crate::sampling::Copula::of_ranks(d, plan.spec.rank_corr.as_deref()).normal_correlation().to_vec();
-    let copula = crate::sampling::Copula::of_normal(r).expect("checked positive definite by the parser");
+    let copula = crate::sampling::Copula::of_ranks(d, plan.spec.rank_corr.as_deref());
     let design = shapley_perm::design(d, permutations, &copula, plan.spec.seed);
     let mut ev = Evaluator::new(plan, backend, fallback, 0);
     let nodes = plan.model().node_count();
@@ -36,10 +42,8 @@ pub fn permutation_effects(
             }
         }
     }
-    eprintln!(
-        "shapley: {permutations} permutations, {} runs in {:.1} s",
-        design.points.len(),
-        start.elapsed().as_secs_f64()
-    );
-    Ok(y.iter().map(|yk| shapley_perm::effects(&design, yk, plan.spec.confidence)).collect())
+    let cost = PermutationCost { runs: design.points.len(), wall_s: start.elapsed().as_secs_f64() };
+    eprintln!("shapley: {permutations} permutations, {} runs in {:.1} s", cost.runs, cost.wall_s);
+    let effects = y.iter().map(|yk| shapley_perm::effects(&design, yk, plan.spec.confidence)).collect();
+    Ok((effects, cost))
 }

@@ -128,15 +128,13 @@ fn write_complete(
     let mut info = info.to_vec();
     if let crate::input::sensitivity::Shapley::Permutation { permutations } = plan.spec.shapley {
         let cpu = crate::engine::cpu::CpuBackend::default();
-        let start = Instant::now();
-        stats.shapley = Some(crate::jobs::shapley::permutation_effects(plan, backend, Some(&cpu), permutations)?);
+        let (effects, cost) = crate::jobs::shapley::permutation_effects(plan, backend, Some(&cpu), permutations)?;
+        stats.shapley = Some(effects);
         // The permutation design runs its own variants: the reader sees
         // their time beside the sweep's, not hidden in it.
-        let runs = crate::stats::shapley_perm::PermutationDesign::runs_per_permutation(plan.spec.uncertain.len())
-            * permutations;
         info.push((
             "wall time of the Shapley permutations".to_string(),
-            format!("{:.2} s for {runs} runs of their own", start.elapsed().as_secs_f64()),
+            format!("{:.2} s for {} runs of their own", cost.wall_s, cost.runs),
         ));
     }
     let summary = tables::summary(&stats);
@@ -161,12 +159,7 @@ fn write_complete(
         dir.write(&format!("{}.png", f.stem), &f.png)?;
         dir.write(&format!("{}.svg", f.stem), &f.svg)?;
     }
-    let mut data_files = vec!["variants.csv"];
-    data_files.extend(named.iter().map(|(name, _)| *name));
-    if time_table.is_some() {
-        data_files.push("sensitivity_time.csv");
-    }
-    dir.write("report.html", report::report_html(plan, &stats, &data_files, &figs, &info))?;
+    dir.write("report.html", report::report_html(plan, &stats, &dir.data_files(), &figs, &info))?;
     Ok(stats)
 }
 
@@ -623,10 +616,7 @@ pub fn print_table(limits: &[Limit], s: &Stats) {
         let (pe, margin) = match limits.iter().position(|l| l.index == k) {
             Some(j) => {
                 let e = &s.exceedance[j];
-                (
-                    format!("{:.2e}", e.probability),
-                    e.wilks.map(|(_, b)| format!("{:.2}", e.limit_c - b)).unwrap_or("-".into()),
-                )
+                (format!("{:.2e}", e.probability), e.margin().map(|m| format!("{m:.2}")).unwrap_or("-".into()))
             }
             None => ("-".into(), "-".into()),
         };

@@ -67,6 +67,15 @@ pub struct Exceedance {
     pub cross_sorted: Vec<f64>,
 }
 
+impl Exceedance {
+    /// The limit less the Wilks bound (K): the margin at the sweep's
+    /// coverage and confidence; `None` where the sample is too small for a
+    /// bound.
+    pub fn margin(&self) -> Option<f64> {
+        self.wilks.map(|(_, b)| self.limit_c - b)
+    }
+}
+
 /// Everything the files are made from.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Stats {

@@ -175,7 +175,8 @@ fn a_figure_and_the_report_match_their_golden_files() {
     let plan = small_plan();
     let s = stats();
     let info = vec![("sweep file".to_string(), "small-sweep.toml".to_string())];
-    let html = report::report_html(&plan, &s, &["summary.csv", "exceedance.csv"], &[fig], &info);
+    let html =
+        report::report_html(&plan, &s, &["summary.csv".to_string(), "exceedance.csv".to_string()], &[fig], &info);
     golden("report.html", html.as_bytes());
 }
 
