@@ -623,7 +623,7 @@ fn cmd_bench(path: &Path, choice: BackendChoice, ov: &Overrides, baseline: u64, 
 
 /// The files of a results folder that `rerun` compares: every file it
 /// lists but the manifest and the report, which carry the wall time.
-fn data_files(m: &crate::io::manifest::Manifest) -> Vec<String> {
+fn data_files(m: &crate::io::manifest::Header) -> Vec<String> {
     m.files.iter().filter(|f| *f != "manifest.json" && *f != "report.html").cloned().collect()
 }
 
@@ -631,8 +631,8 @@ fn data_files(m: &crate::io::manifest::Manifest) -> Vec<String> {
 /// from the input files its manifest records (no sweep file needed), and
 /// its data files compared byte for byte with the folder's.
 fn cmd_rerun(folder: &Path, out: &Path, backend: Option<BackendChoice>, force: bool, quiet: bool) -> Result<()> {
-    use crate::io::manifest::Manifest;
-    let m = Manifest::read(folder)?;
+    use crate::io::manifest::{Body, Manifest};
+    let Manifest { header: m, body } = Manifest::read(folder)?;
     let shown = folder.join("manifest.json").display().to_string();
     crate::io::folder::check_not_input(out, &[folder])?;
     check_target(out, force)?;
@@ -642,9 +642,9 @@ fn cmd_rerun(folder: &Path, out: &Path, backend: Option<BackendChoice>, force: b
         _ => BackendChoice::Auto,
     };
     let backend = backend.unwrap_or(recorded);
-    use crate::io::manifest::FolderCommand;
-    match m.command {
-        FolderCommand::Simulate => {
+    let opts = jobs::RunOptions { force, quiet, resume: false, chunk: None, checkpoint_every_s: 10.0 };
+    match &body {
+        Body::Simulate(_) => {
             let files = m.recorded_inputs(folder)?;
             let case = crate::input::from_recorded(files, || Case::parse(&m.sweep_file, &m.sweep_file_text))?;
             let (done, sim) = crate::jobs::simulate::run_simulate(&case, out, force)?;
@@ -653,25 +653,19 @@ fn cmd_rerun(folder: &Path, out: &Path, backend: Option<BackendChoice>, force: b
             }
             eprintln!("wrote {}", done.display());
         }
-        FolderCommand::Run | FolderCommand::Merge => {
-            let ov = Overrides { samples: m.samples, seed: m.seed, ..Overrides::default() };
-            let (case, spec) = crate::jobs::sweep::study_of_manifest(folder, &m, &ov)?;
-            // A shard's folder is rerun as that shard; a merged one whole.
-            let shard = match (m.partial, m.shard) {
-                (Some(true), Some(s)) => Shard { k: s.k, n: s.n },
-                _ => Shard::WHOLE,
-            };
-            let opts = jobs::RunOptions { force, quiet, resume: false, chunk: None, checkpoint_every_s: 10.0 };
-            if let Err(e) = run_study(case, spec, Some(out.to_path_buf()), backend, shard, opts) {
-                // A study whose failures exceed its max_failed_fraction
-                // still wrote its folder: compare it, then report.
-                if !out.join("manifest.json").is_file() {
-                    return Err(e);
-                }
-                eprintln!("note: {e}");
-            }
-        }
-        FolderCommand::Compare => {
+        // A shard's folder is rerun as that shard; a merged one whole.
+        Body::Sweep(b) if b.partial => rerun_design(
+            folder,
+            &m,
+            out,
+            backend,
+            (Some(b.samples), b.seed),
+            Shard { k: b.shard.k, n: b.shard.n },
+            opts,
+        )?,
+        Body::Sweep(b) => rerun_design(folder, &m, out, backend, (Some(b.samples), b.seed), Shard::WHOLE, opts)?,
+        Body::Rare(b) => rerun_design(folder, &m, out, backend, (None, b.seed), Shard::WHOLE, opts)?,
+        Body::Compare(_) => {
             return Err(InputError::new(
                 &shown,
                 "command",
@@ -702,6 +696,30 @@ fn cmd_rerun(folder: &Path, out: &Path, backend: Option<BackendChoice>, force: b
             m.backend
         )
     }
+}
+
+/// Run again the sweep or rare-event study a folder records (manifest
+/// header `m`), with its samples and seed, as `shard`, into `out`.
+fn rerun_design(
+    folder: &Path,
+    m: &crate::io::manifest::Header,
+    out: &Path,
+    backend: BackendChoice,
+    (samples, seed): (Option<u64>, u64),
+    shard: Shard,
+    opts: jobs::RunOptions,
+) -> Result<()> {
+    let ov = Overrides { samples, seed: Some(seed), ..Overrides::default() };
+    let (case, spec) = crate::jobs::sweep::study_of_manifest(folder, m, &ov)?;
+    if let Err(e) = run_study(case, spec, Some(out.to_path_buf()), backend, shard, opts) {
+        // A study whose failures exceed its max_failed_fraction still
+        // wrote its folder: compare it, then report.
+        if !out.join("manifest.json").is_file() {
+            return Err(e);
+        }
+        eprintln!("note: {e}");
+    }
+    Ok(())
 }
 
 fn cmd_simulate(path: &Path, out: Option<PathBuf>, force: bool) -> Result<()> {
@@ -756,7 +774,7 @@ fn cmd_calibrate(path: &Path, tol: f64) -> Result<()> {
             InputError::new(&case.file, "calibration", "missing; calibrate needs a [calibration] section").into()
         );
     }
-    let fit = calibrate(&case, tol).map_err(anyhow::Error::msg).context("calibration failed")?;
+    let fit = calibrate(&case, tol).context("calibration failed")?;
     println!("converged in {} Newton iterations", fit.iterations);
     for (node, target, got) in &fit.achieved {
         println!("  {node}: target {target} C, steady {got:.4} C");

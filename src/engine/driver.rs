@@ -34,7 +34,7 @@ pub struct Outcome {
 pub enum RunError {
     /// The backend cannot run the plan (its grid, its limits).
     #[error("the {backend} backend cannot run this sweep: {why}")]
-    Unsupported { backend: String, why: String },
+    Unsupported { backend: String, why: crate::engine::Unsupported },
     /// A chunk failed twice with no backend to fall back to.
     #[error("runs {lo}..{hi}: {why} (twice; no fallback backend)")]
     Failed { lo: usize, hi: usize, why: String },

@@ -183,6 +183,15 @@ pub struct BackendError {
     pub message: String,
 }
 
+/// Why a backend cannot run a plan.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum Unsupported {
+    #[error("integrator = \"exact\" runs on the CPU backend only")]
+    ExactIntegrator,
+    #[error("{limits} limits: the GPU state holds {max}")]
+    TooManyLimits { limits: usize, max: usize },
+}
+
 /// Something that integrates chunks of variants.
 pub trait Backend: Send + Sync {
     /// `cpu`, `cpu-reference` or `gpu`.
@@ -191,7 +200,7 @@ pub trait Backend: Send + Sync {
     fn adapter(&self) -> String;
     /// Whether this backend can run jobs on `grid` with `limits` limits;
     /// `Err` says why not (the driver refuses, or `auto` picks another).
-    fn supports(&self, grid: &TimeGrid, limits: usize) -> Result<(), String> {
+    fn supports(&self, grid: &TimeGrid, limits: usize) -> Result<(), Unsupported> {
         let _ = (grid, limits);
         Ok(())
     }

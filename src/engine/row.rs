@@ -120,16 +120,16 @@ impl Field {
     }
 
     /// Read the cell text `s` of the column into `r`.
-    pub fn parse_into(self, r: &mut Row, s: &str) -> Result<(), String> {
-        let num = || -> Result<f64, String> {
+    pub fn parse_into(self, r: &mut Row, s: &str) -> Result<(), CellError> {
+        let num = || -> Result<f64, CellError> {
             if s.is_empty() {
                 Ok(f64::NAN)
             } else {
-                s.parse().map_err(|_| format!("bad number {s:?}"))
+                s.parse().map_err(|_| CellError::Number(s.to_string()))
             }
         };
         match self {
-            Field::Index => r.index = s.parse().map_err(|_| format!("bad variant index {s:?}"))?,
+            Field::Index => r.index = s.parse().map_err(|_| CellError::Index(s.to_string()))?,
             Field::Sampled(j) => r.sampled[j] = num()?,
             Field::Peak(k) => set(&mut r.peak_c, k, num()?),
             Field::TPeak(k) => set(&mut r.t_peak_s, k, num()?),
@@ -144,6 +144,15 @@ impl Field {
         }
         Ok(())
     }
+}
+
+/// A cell of `variants.csv` that does not read as its column's type.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum CellError {
+    #[error("bad number {0:?}")]
+    Number(String),
+    #[error("bad variant index {0:?}")]
+    Index(String),
 }
 
 /// `v[k] = x`, growing `v` with NaN to reach `k`.

@@ -190,7 +190,7 @@ impl<'a> Section<'a> {
     pub fn f64_opt(&self, key: &str) -> Result<Option<f64>, InputError> {
         match self.table.get(key) {
             None => Ok(None),
-            Some(v) => number(v).map(Some).map_err(|m| self.err(key, m)),
+            Some(v) => number(v).map(Some).map_err(|m| self.err(key, m.to_string())),
         }
     }
 
@@ -231,7 +231,7 @@ impl<'a> Section<'a> {
             Some(Value::Array(a)) => a
                 .iter()
                 .enumerate()
-                .map(|(i, v)| number(v).map_err(|m| self.err(&format!("{key}[{i}]"), m)))
+                .map(|(i, v)| number(v).map_err(|m| self.err(&format!("{key}[{i}]"), m.to_string())))
                 .collect::<Result<Vec<_>, _>>()
                 .map(Some),
             Some(v) => Err(self.err(key, format!("expected an array of numbers, found {}", type_name(v)))),
@@ -278,16 +278,25 @@ pub fn type_name(v: &Value) -> &'static str {
     }
 }
 
-fn number(v: &Value) -> Result<f64, String> {
+/// A TOML value that is not a finite number.
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+enum NumberError {
+    #[error("expected a number, found {0}")]
+    NotANumber(&'static str),
+    #[error("{0}: must be a finite number")]
+    NotFinite(f64),
+}
+
+fn number(v: &Value) -> Result<f64, NumberError> {
     let x = match v {
         Value::Integer(i) => *i as f64,
         Value::Float(f) => *f,
-        v => return Err(format!("expected a number, found {}", type_name(v))),
+        v => return Err(NumberError::NotANumber(type_name(v))),
     };
     if x.is_finite() {
         Ok(x)
     } else {
-        Err(format!("{x}: must be a finite number"))
+        Err(NumberError::NotFinite(x))
     }
 }
 

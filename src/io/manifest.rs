@@ -1,7 +1,8 @@
 //! `manifest.json` and the checkpoint of an interrupted run, as typed
-//! structs (serde). Fields are declared in alphabetical order, the order
-//! the file has always had; the fields a command does not write are
-//! `None` and left out.
+//! structs (serde). A manifest is a [`Header`] every command writes and a
+//! [`Body`] per kind of study (sweep, rare-event study, simulation,
+//! comparison); the file is one flat object with its keys sorted, as it
+//! has always been.
 
 use crate::input::case::Case;
 use crate::input::InputError;
@@ -67,116 +68,43 @@ pub enum FolderCommand {
     Compare,
 }
 
-/// How a study drew its variants (`method` in its manifest): a sampling
-/// design (`"lhs"`), or a rare-event study and its methods
-/// (`"rare: subset, importance"`).
-#[derive(Clone, Debug, PartialEq)]
-pub enum StudyMethod {
-    Design(crate::sampling::Method),
-    Rare(Vec<crate::input::rare::RareMethod>),
-}
-
-impl std::fmt::Display for StudyMethod {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            StudyMethod::Design(m) => f.write_str(m.name()),
-            StudyMethod::Rare(ms) => {
-                write!(f, "rare: {}", ms.iter().map(|m| m.name()).collect::<Vec<_>>().join(", "))
-            }
-        }
-    }
-}
-
-impl std::str::FromStr for StudyMethod {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<StudyMethod, String> {
-        if let Some(list) = s.strip_prefix("rare: ") {
-            let methods: Option<Vec<_>> = list.split(", ").map(crate::input::rare::RareMethod::parse).collect();
-            return methods.map(StudyMethod::Rare).ok_or_else(|| format!("{s:?}: an unknown rare-event method"));
-        }
-        crate::sampling::Method::parse(s).map(StudyMethod::Design).ok_or_else(|| format!("{s:?}: an unknown method"))
-    }
-}
-
-impl Serialize for StudyMethod {
-    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        s.collect_str(self)
-    }
-}
-
-impl<'de> Deserialize<'de> for StudyMethod {
-    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<StudyMethod, D::Error> {
-        String::deserialize(d)?.parse().map_err(serde::de::Error::custom)
-    }
-}
-
-/// `manifest.json` of `run`, `merge` and `simulate`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// `manifest.json`: the header every command writes, then the body of the
+/// kind of study the folder holds. The file is one flat JSON object with
+/// its keys in alphabetical order (PRODUCT.md), header and body mixed.
+#[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Manifest {
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub adapter: Option<String>,
+    #[serde(flatten)]
+    pub header: Header,
+    #[serde(flatten)]
+    pub body: Body,
+}
+
+/// What every command's manifest records: the tool, the study's input
+/// files and resolved case, the grid, the files written.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Header {
     pub backend: String,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub band_interval_s: Option<f64>,
     pub case: String,
     pub command: FolderCommand,
-    /// `compare`: the two results folders, a then b.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub compared: Option<Vec<String>>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub confidence: Option<f64>,
     /// The rank correlations of the uncertain parameters, as the study
     /// resolved them.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub correlations: Option<Vec<CorrelationRecord>>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub coverage: Option<f64>,
     pub dt_s: f64,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub failed_variants: Option<usize>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub fallback_chunks: Option<Vec<String>>,
     pub files: Vec<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fluid: Option<FluidRecord>,
     /// Every file the study was read from: the sweep or case file first,
     /// then the files of its `base` chain and its network file, each with
     /// its text and hash; `rerun`, `merge` and `compare` read the study from
-    /// these, not from the disk.
+    /// these, not from the disk. Absent in a folder of an older eha-sweep.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub inputs: Option<Vec<InputFile>>,
     pub integrator: String,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub limits_c: Option<BTreeMap<String, f64>>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub merged_from: Option<Vec<String>>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub method: Option<StudyMethod>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub model: Option<String>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub models: Option<Vec<String>>,
-    pub parameters: BTreeMap<String, f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub partial: Option<bool>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub runs: Option<usize>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub samples: Option<u64>,
-    pub schedule: ScheduleRecord,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub seed: Option<u64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub shard: Option<ShardRecord>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub network: Option<NetworkRecord>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub stable_step_s: Option<f64>,
-    /// How accurate the step is: halving it moves the recorded
-    /// temperatures of the check draws by at most this much.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub step_accuracy: Option<StepAccuracy>,
+    pub parameters: BTreeMap<String, f64>,
+    pub schedule: ScheduleRecord,
     pub steps: usize,
     /// The study as resolved (the file with its `base` chain applied and
     /// the command line's overrides set), as one TOML table.
@@ -186,12 +114,149 @@ pub struct Manifest {
     pub sweep_file_text: String,
     pub t_end_s: f64,
     pub tool: String,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub uncertain: Option<Vec<UncertainRecord>>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub variant_steps_per_s: Option<f64>,
     pub version: String,
     pub wall_time_s: f64,
+}
+
+/// The part of a manifest that depends on the kind of study.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum Body {
+    /// `run` or `merge` of a sweep (a sampling design).
+    Sweep(SweepBody),
+    /// `run` of a rare-event study.
+    Rare(RareBody),
+    Simulate(SimulateBody),
+    Compare(CompareBody),
+}
+
+/// The design, limits and outcome of a sweep (or of one of its shards).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SweepBody {
+    pub adapter: String,
+    pub band_interval_s: f64,
+    pub confidence: f64,
+    pub coverage: f64,
+    pub failed_variants: usize,
+    pub fallback_chunks: Vec<String>,
+    pub limits_c: BTreeMap<String, f64>,
+    /// `merge`: the shard folders it joined.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub merged_from: Option<Vec<String>>,
+    #[serde(with = "design_method")]
+    pub method: crate::sampling::Method,
+    pub model: String,
+    /// Whether the folder holds one shard of the design, not all of it.
+    pub partial: bool,
+    pub runs: usize,
+    pub samples: u64,
+    pub seed: u64,
+    pub shard: ShardRecord,
+    pub step_accuracy: StepAccuracy,
+    pub uncertain: Vec<UncertainRecord>,
+    pub variant_steps_per_s: f64,
+}
+
+/// The methods, limits and cost of a rare-event study.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RareBody {
+    pub adapter: String,
+    pub confidence: f64,
+    pub limits_c: BTreeMap<String, f64>,
+    /// Written `"rare: subset, importance"`.
+    #[serde(with = "rare_methods")]
+    pub method: Vec<crate::input::rare::RareMethod>,
+    pub model: String,
+    pub runs: usize,
+    pub seed: u64,
+    pub step_accuracy: StepAccuracy,
+    pub uncertain: Vec<UncertainRecord>,
+}
+
+/// The networks a simulation ran and its step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SimulateBody {
+    pub models: Vec<String>,
+    pub stable_step_s: f64,
+    pub step_accuracy: StepAccuracy,
+}
+
+/// The two folders a comparison paired, and the design of the second.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CompareBody {
+    pub adapter: String,
+    /// The two results folders, a then b.
+    pub compared: Vec<String>,
+    pub confidence: f64,
+    pub coverage: f64,
+    pub limits_c: BTreeMap<String, f64>,
+    #[serde(with = "design_method")]
+    pub method: crate::sampling::Method,
+    pub model: String,
+    /// The variants paired.
+    pub runs: usize,
+    pub samples: u64,
+    pub seed: u64,
+}
+
+/// A design's `method` as its name (`"lhs"`).
+mod design_method {
+    use crate::sampling::Method;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(m: &Method, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(m.name())
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Method, D::Error> {
+        let s = String::deserialize(d)?;
+        Method::parse(&s).ok_or_else(|| serde::de::Error::custom(format!("{s:?}: an unknown method")))
+    }
+}
+
+/// A rare-event study's `method`: `"rare: "` and its methods' names.
+mod rare_methods {
+    use crate::input::rare::RareMethod;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(ms: &[RareMethod], s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(&format_args!("rare: {}", ms.iter().map(|m| m.name()).collect::<Vec<_>>().join(", ")))
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<RareMethod>, D::Error> {
+        let s = String::deserialize(d)?;
+        let unknown = || serde::de::Error::custom(format!("{s:?}: an unknown rare-event method"));
+        let list = s.strip_prefix("rare: ").ok_or_else(unknown)?;
+        list.split(", ").map(RareMethod::parse).collect::<Option<Vec<_>>>().ok_or_else(unknown)
+    }
+}
+
+impl<'de> Deserialize<'de> for Manifest {
+    /// The header, then the body its command (and, for `run`, its method)
+    /// names.
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Manifest, D::Error> {
+        use serde::de::Error;
+        let v = serde_json::Value::deserialize(d)?;
+        let header: Header = serde_json::from_value(v.clone()).map_err(D::Error::custom)?;
+        let rare = v.get("method").and_then(|m| m.as_str()).is_some_and(|m| m.starts_with("rare"));
+        let body = match header.command {
+            FolderCommand::Simulate => serde_json::from_value(v).map(Body::Simulate),
+            FolderCommand::Compare => serde_json::from_value(v).map(Body::Compare),
+            FolderCommand::Run | FolderCommand::Merge if rare => serde_json::from_value(v).map(Body::Rare),
+            FolderCommand::Run | FolderCommand::Merge => serde_json::from_value(v).map(Body::Sweep),
+        };
+        Ok(Manifest { header, body: body.map_err(D::Error::custom)? })
+    }
+}
+
+impl Manifest {
+    /// The sweep body, where the folder holds a sweep (or a shard of one).
+    pub fn sweep(&self) -> Option<&SweepBody> {
+        match &self.body {
+            Body::Sweep(b) => Some(b),
+            _ => None,
+        }
+    }
 }
 
 /// The network a study ran: its name, node count and where it came from.
@@ -295,57 +360,32 @@ pub fn parameters(p: &Params) -> BTreeMap<String, f64> {
     p.iter().filter(|(_, v)| !v.is_nan()).map(|(k, v)| (k.to_string(), v)).collect()
 }
 
-impl Manifest {
-    /// The fields every command writes, for `case` run by `command`.
-    pub fn base(case: &Case, command: FolderCommand, backend: &str, dt_s: f64, steps: usize) -> Manifest {
-        Manifest {
-            adapter: None,
+impl Header {
+    /// The header of `case` run by `command`; its `files` and wall time
+    /// are set when the folder is written.
+    pub fn of(case: &Case, command: FolderCommand, backend: &str, dt_s: f64, steps: usize) -> Header {
+        Header {
             backend: backend.to_string(),
-            band_interval_s: None,
             case: case.name.clone(),
             command,
-            compared: None,
-            confidence: None,
             correlations: correlations(case),
-            coverage: None,
             dt_s,
-            failed_variants: None,
-            fallback_chunks: None,
             files: Vec::new(),
             fluid: case.fluid.as_ref().map(FluidRecord::of),
             inputs: Some(case.inputs.iter().map(|(p, t)| InputFile::of(p, t)).collect()),
             integrator: case.simulation.integrator.name().to_string(),
-            limits_c: None,
-            merged_from: None,
-            method: None,
-            model: None,
-            models: None,
-            parameters: parameters(&case.params),
-            partial: None,
-            runs: None,
-            samples: None,
-            schedule: case.schedule.record(),
-            seed: None,
-            shard: None,
             network: Some(NetworkRecord::of(case)),
-            stable_step_s: None,
-            step_accuracy: None,
+            parameters: parameters(&case.params),
+            schedule: case.schedule.record(),
             steps,
             study: Some(case.resolved_text()),
             sweep_file: case.file.clone(),
             sweep_file_text: case.text.clone(),
             t_end_s: case.simulation.t_end_s,
             tool: "eha-sweep".to_string(),
-            uncertain: None,
-            variant_steps_per_s: None,
             version: env!("CARGO_PKG_VERSION").to_string(),
             wall_time_s: 0.0,
         }
-    }
-
-    /// The file's text: pretty JSON and a final newline.
-    pub fn to_json(&self) -> String {
-        serde_json::to_string_pretty(self).expect("plain values") + "\n"
     }
 
     /// The input files the study was read from, as (path, text) for
@@ -373,6 +413,16 @@ impl Manifest {
             }
         }
         Ok(files.iter().map(|f| (f.path.clone(), f.text.clone())).collect())
+    }
+}
+
+impl Manifest {
+    /// The file's text: pretty JSON and a final newline.
+    pub fn to_json(&self) -> String {
+        // Through a JSON value, whose object keeps its keys sorted: header
+        // and body interleave in alphabetical order.
+        let v = serde_json::to_value(self).expect("plain values");
+        serde_json::to_string_pretty(&v).expect("plain values") + "\n"
     }
 
     /// Read the manifest of a results folder.
@@ -409,9 +459,15 @@ impl Checkpoint {
         serde_json::to_string(self).expect("plain values")
     }
 
-    pub fn read(path: &Path) -> Result<Checkpoint, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        serde_json::from_str(&text).map_err(|e| format!("{}: unreadable checkpoint: {e}", path.display()))
+    pub fn read(path: &Path) -> std::io::Result<Checkpoint> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", path.display())))?;
+        serde_json::from_str(&text).map_err(|e| {
+            std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("{}: unreadable checkpoint: {e}", path.display()),
+            )
+        })
     }
 }
 
@@ -419,17 +475,64 @@ impl Checkpoint {
 mod tests {
     use super::*;
 
+    /// Every committed folder's manifest reads into the body of its kind
+    /// and writes back to the same JSON object, key for key.
     #[test]
-    fn method_and_command_read_back_as_written() {
-        for text in ["lhs", "saltelli", "rare: subset, importance, mc", "rare: form"] {
-            let m: StudyMethod = text.parse().unwrap();
-            assert_eq!(m.to_string(), text);
-            let json = serde_json::to_string(&m).unwrap();
-            assert_eq!(serde_json::from_str::<StudyMethod>(&json).unwrap(), m);
+    fn committed_manifests_read_back_as_written() {
+        let results = Path::new(env!("CARGO_MANIFEST_DIR")).join("results");
+        let mut kinds = std::collections::BTreeSet::new();
+        for entry in std::fs::read_dir(&results).unwrap() {
+            let dir = entry.unwrap().path();
+            let text = match std::fs::read_to_string(dir.join("manifest.json")) {
+                Ok(t) => t,
+                Err(_) => continue,
+            };
+            let m = Manifest::read(&dir).unwrap();
+            kinds.insert(match &m.body {
+                Body::Sweep(_) => "sweep",
+                Body::Rare(_) => "rare",
+                Body::Simulate(_) => "simulate",
+                Body::Compare(_) => "compare",
+            });
+            let was: serde_json::Value = serde_json::from_str(&text).unwrap();
+            let now: serde_json::Value = serde_json::from_str(&m.to_json()).unwrap();
+            assert_eq!(was, now, "{}", dir.display());
         }
-        assert!(matches!("rare: subset".parse(), Ok(StudyMethod::Rare(_))));
-        assert!("rare: sorcery".parse::<StudyMethod>().unwrap_err().contains("rare-event"));
-        assert!("latin".parse::<StudyMethod>().is_err());
+        assert_eq!(kinds.len(), 4, "{kinds:?}");
+    }
+
+    #[test]
+    fn keys_are_written_sorted_and_the_body_follows_the_command() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("results/rare-hot-day");
+        let mut m = Manifest::read(&dir).unwrap();
+        let text = m.to_json();
+        let keys: Vec<&str> =
+            text.lines().filter(|l| l.starts_with("  \"")).map(|l| l.trim().split('"').nth(1).unwrap()).collect();
+        let mut sorted = keys.clone();
+        sorted.sort();
+        assert_eq!(keys, sorted);
+        assert!(matches!(&m.body, Body::Rare(r) if r.method.len() == 4));
+        // A rare study's method names a design: no body reads it.
+        m.header.command = FolderCommand::Simulate;
+        assert!(serde_json::from_str::<Manifest>(&m.to_json()).is_err());
+    }
+
+    #[test]
+    fn methods_read_back_as_written() {
+        #[derive(Serialize, Deserialize, PartialEq, Debug)]
+        struct D(#[serde(with = "design_method")] crate::sampling::Method);
+        #[derive(Serialize, Deserialize, PartialEq, Debug)]
+        struct R(#[serde(with = "rare_methods")] Vec<crate::input::rare::RareMethod>);
+        for text in ["\"lhs\"", "\"saltelli\""] {
+            let d: D = serde_json::from_str(text).unwrap();
+            assert_eq!(serde_json::to_string(&d).unwrap(), text);
+        }
+        for text in ["\"rare: subset, importance, mc\"", "\"rare: form\""] {
+            let r: R = serde_json::from_str(text).unwrap();
+            assert_eq!(serde_json::to_string(&r).unwrap(), text);
+        }
+        assert!(serde_json::from_str::<R>("\"rare: sorcery\"").unwrap_err().to_string().contains("rare-event"));
+        assert!(serde_json::from_str::<D>("\"latin\"").is_err());
         assert_eq!(serde_json::to_string(&FolderCommand::Simulate).unwrap(), "\"simulate\"");
         assert!(serde_json::from_str::<FolderCommand>("\"check\"").is_err());
     }

@@ -171,26 +171,25 @@ fn legend_width(entries: &[Entry]) -> u32 {
     (chars * 6.6 + 40.0).clamp(90.0, 240.0) as u32
 }
 
-fn draw_legend<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, entries: &[Entry]) -> Result<(), String> {
+fn draw_legend<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, entries: &[Entry]) -> Result<(), DrawError> {
     // Level with the top of the plotting area (below the caption).
     let (x, mut y) = (6, 46);
     for e in entries {
         let style = e.color.stroke_width(2);
         if e.dashed {
             for k in 0..3 {
-                area.draw(&PathElement::new(vec![(x + 8 * k, y), (x + 8 * k + 5, y)], style))
-                    .map_err(|e| e.to_string())?;
+                area.draw(&PathElement::new(vec![(x + 8 * k, y), (x + 8 * k + 5, y)], style))?;
             }
         } else {
-            area.draw(&PathElement::new(vec![(x, y), (x + 21, y)], style)).map_err(|e| e.to_string())?;
+            area.draw(&PathElement::new(vec![(x, y), (x + 21, y)], style))?;
         }
-        area.draw(&Text::new(e.label.clone(), (x + 28, y - 7), ("sans-serif", 13))).map_err(|e| e.to_string())?;
+        area.draw(&Text::new(e.label.clone(), (x + 28, y - 7), ("sans-serif", 13)))?;
         y += 19;
     }
     Ok(())
 }
 
-fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) -> Result<(), String> {
+fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) -> Result<(), DrawError> {
     let entries = legend(panel);
     if entries.is_empty() {
         return draw_plot(area, panel);
@@ -202,36 +201,32 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) 
 }
 
 /// The plotting area of a panel: axes, bands, series and reference lines.
-fn draw_plot<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) -> Result<(), String> {
+fn draw_plot<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) -> Result<(), DrawError> {
     let (x0, x1, y0, y1) = bounds(panel);
     let mut chart = ChartBuilder::on(area)
         .caption(&panel.title, ("sans-serif", 20))
         .margin(12)
         .x_label_area_size(42)
         .y_label_area_size(56)
-        .build_cartesian_2d(x0..x1, y0..y1)
-        .map_err(|e| e.to_string())?;
+        .build_cartesian_2d(x0..x1, y0..y1)?;
     chart
         .configure_mesh()
         .x_desc(&panel.x_label)
         .y_desc(&panel.y_label)
         .label_style(("sans-serif", 13))
         .axis_desc_style(("sans-serif", 15))
-        .draw()
-        .map_err(|e| e.to_string())?;
+        .draw()?;
     for (i, b) in panel.bands.iter().enumerate() {
         let c = color(i);
         let mut poly: Vec<(f64, f64)> = b.x.iter().copied().zip(b.hi.iter().copied()).collect();
         poly.extend(b.x.iter().copied().zip(b.lo.iter().copied()).rev());
-        chart.draw_series(std::iter::once(Polygon::new(poly, c.mix(0.18).filled()))).map_err(|e| e.to_string())?;
-        chart
-            .draw_series(LineSeries::new(b.x.iter().copied().zip(b.mid.iter().copied()), c.stroke_width(2)))
-            .map_err(|e| e.to_string())?;
+        chart.draw_series(std::iter::once(Polygon::new(poly, c.mix(0.18).filled())))?;
+        chart.draw_series(LineSeries::new(b.x.iter().copied().zip(b.mid.iter().copied()), c.stroke_width(2)))?;
     }
     let offset = panel.bands.len();
     for (i, s) in panel.series.iter().enumerate() {
         let c = color(i + offset);
-        chart.draw_series(LineSeries::new(s.points.iter().copied(), c.stroke_width(2))).map_err(|e| e.to_string())?;
+        chart.draw_series(LineSeries::new(s.points.iter().copied(), c.stroke_width(2)))?;
     }
     for (i, h) in panel.hlines.iter().enumerate() {
         let c = hline_color(panel, i);
@@ -240,21 +235,19 @@ fn draw_plot<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) -
             let b = x0 + (x1 - x0) * (2 * k + 1) as f64 / 120.0;
             PathElement::new(vec![(a, h.y), (b, h.y)], c.stroke_width(1))
         });
-        chart.draw_series(dashes).map_err(|e| e.to_string())?;
+        chart.draw_series(dashes)?;
         if panel.hlines.len() == 1 {
-            chart
-                .draw_series(std::iter::once(Text::new(
-                    h.label.clone(),
-                    (x0 + (x1 - x0) * 0.01, h.y + (y1 - y0) * 0.012),
-                    ("sans-serif", 13),
-                )))
-                .map_err(|e| e.to_string())?;
+            chart.draw_series(std::iter::once(Text::new(
+                h.label.clone(),
+                (x0 + (x1 - x0) * 0.01, h.y + (y1 - y0) * 0.012),
+                ("sans-serif", 13),
+            )))?;
         }
     }
     Ok(())
 }
 
-fn draw_bars<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, bars: &Bars) -> Result<(), String> {
+fn draw_bars<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, bars: &Bars) -> Result<(), DrawError> {
     let x0 = bars.bins.iter().map(|b| b.0).fold(f64::INFINITY, f64::min);
     let mut x1 = bars.bins.iter().map(|b| b.1).fold(f64::NEG_INFINITY, f64::max);
     let (mut lo, mut hi) = (x0, x1);
@@ -271,8 +264,7 @@ fn draw_bars<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, bars: &Bars) -> 
         .margin(10)
         .x_label_area_size(40)
         .y_label_area_size(56)
-        .build_cartesian_2d(lo..hi, 0.0..ymax)
-        .map_err(|e| e.to_string())?;
+        .build_cartesian_2d(lo..hi, 0.0..ymax)?;
     chart
         .configure_mesh()
         .x_desc(&bars.x_label)
@@ -280,18 +272,13 @@ fn draw_bars<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, bars: &Bars) -> 
         .y_label_formatter(&|v| format!("{v:.0}"))
         .label_style(("sans-serif", 12))
         .axis_desc_style(("sans-serif", 14))
-        .draw()
-        .map_err(|e| e.to_string())?;
-    chart
-        .draw_series(bars.bins.iter().map(|&(a, b, h)| Rectangle::new([(a, 0.0), (b, h)], color(0).mix(0.7).filled())))
-        .map_err(|e| e.to_string())?;
+        .draw()?;
+    chart.draw_series(
+        bars.bins.iter().map(|&(a, b, h)| Rectangle::new([(a, 0.0), (b, h)], color(0).mix(0.7).filled())),
+    )?;
     if let Some((v, label)) = &bars.vline {
-        chart
-            .draw_series(std::iter::once(PathElement::new(vec![(*v, 0.0), (*v, ymax)], RED.stroke_width(2))))
-            .map_err(|e| e.to_string())?;
-        chart
-            .draw_series(std::iter::once(Text::new(label.clone(), (*v, ymax * 0.95), ("sans-serif", 13))))
-            .map_err(|e| e.to_string())?;
+        chart.draw_series(std::iter::once(PathElement::new(vec![(*v, 0.0), (*v, ymax)], RED.stroke_width(2))))?;
+        chart.draw_series(std::iter::once(Text::new(label.clone(), (*v, ymax * 0.95), ("sans-serif", 13))))?;
     }
     Ok(())
 }
@@ -302,8 +289,8 @@ pub enum Item<'a> {
     Bars(&'a Bars),
 }
 
-fn draw_grid<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, items: &[Item], cols: usize) -> Result<(), String> {
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
+fn draw_grid<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, items: &[Item], cols: usize) -> Result<(), DrawError> {
+    root.fill(&WHITE)?;
     let cols = cols.max(1);
     let rows = items.len().div_ceil(cols).max(1);
     let areas = root.split_evenly((rows, cols));
@@ -313,8 +300,19 @@ fn draw_grid<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, items: &[Item], c
             Item::Bars(b) => draw_bars(area, b)?,
         }
     }
-    root.present().map_err(|e| e.to_string())?;
+    root.present()?;
     Ok(())
+}
+
+/// What the plotting library said when a drawing call failed.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct DrawError(String);
+
+impl<E: std::error::Error + Send + Sync> From<DrawingAreaErrorKind<E>> for DrawError {
+    fn from(e: DrawingAreaErrorKind<E>) -> DrawError {
+        DrawError(e.to_string())
+    }
 }
 
 /// A figure that could not be drawn: its file and why (the plotting
@@ -340,11 +338,12 @@ impl Figure {
     fn draw(
         stem: &str,
         size: (u32, u32),
-        draw_svg: impl FnOnce(DrawingArea<SVGBackend, Shift>) -> Result<(), String>,
-        draw_png: impl FnOnce(DrawingArea<BitMapBackend, Shift>) -> Result<(), String>,
+        draw_svg: impl FnOnce(DrawingArea<SVGBackend, Shift>) -> Result<(), DrawError>,
+        draw_png: impl FnOnce(DrawingArea<BitMapBackend, Shift>) -> Result<(), DrawError>,
     ) -> Result<Figure, FigureError> {
         register_font();
-        let failed = |ext: &'static str| move |why: String| FigureError { file: format!("{stem}.{ext}"), why };
+        let failed =
+            |ext: &'static str| move |why: DrawError| FigureError { file: format!("{stem}.{ext}"), why: why.0 };
         let mut svg = String::new();
         draw_svg(SVGBackend::with_string(&mut svg, size).into_drawing_area()).map_err(failed("svg"))?;
         let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
@@ -357,7 +356,7 @@ impl Figure {
             size.1,
             image::ColorType::Rgb8,
         )
-        .map_err(|e| failed("png")(e.to_string()))?;
+        .map_err(|e| failed("png")(DrawError(e.to_string())))?;
         Ok(Figure { stem: stem.to_string(), svg, png })
     }
 }
@@ -379,8 +378,8 @@ pub struct Tornado {
     pub bars: Vec<(String, f64)>,
 }
 
-fn draw_tornado<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, t: &Tornado) -> Result<(), String> {
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
+fn draw_tornado<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, t: &Tornado) -> Result<(), DrawError> {
+    root.fill(&WHITE)?;
     let n = t.bars.len().max(1);
     let vmin = t.bars.iter().map(|b| b.1).fold(0.0, f64::min);
     let vmax = t.bars.iter().map(|b| b.1).fold(0.0, f64::max);
@@ -392,8 +391,7 @@ fn draw_tornado<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, t: &Tornado) -
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(10)
-        .build_cartesian_2d(x0..x1, 0.0..n as f64)
-        .map_err(|e| e.to_string())?;
+        .build_cartesian_2d(x0..x1, 0.0..n as f64)?;
     chart
         .configure_mesh()
         .disable_y_mesh()
@@ -401,26 +399,19 @@ fn draw_tornado<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, t: &Tornado) -
         .x_desc(&t.x_label)
         .label_style(("sans-serif", 12))
         .axis_desc_style(("sans-serif", 14))
-        .draw()
-        .map_err(|e| e.to_string())?;
+        .draw()?;
     for (i, (name, v)) in t.bars.iter().enumerate() {
         let y = (n - 1 - i) as f64;
         let c = if *v >= 0.0 { color(1) } else { color(0) };
-        chart
-            .draw_series(std::iter::once(Rectangle::new([(0.0, y + 0.18), (*v, y + 0.82)], c.mix(0.8).filled())))
-            .map_err(|e| e.to_string())?;
-        chart
-            .draw_series(std::iter::once(Text::new(
-                format!("{name}  {v:+.3}"),
-                (x0 + 0.01 * span, y + 0.62),
-                ("sans-serif", 13),
-            )))
-            .map_err(|e| e.to_string())?;
+        chart.draw_series(std::iter::once(Rectangle::new([(0.0, y + 0.18), (*v, y + 0.82)], c.mix(0.8).filled())))?;
+        chart.draw_series(std::iter::once(Text::new(
+            format!("{name}  {v:+.3}"),
+            (x0 + 0.01 * span, y + 0.62),
+            ("sans-serif", 13),
+        )))?;
     }
-    chart
-        .draw_series(std::iter::once(PathElement::new(vec![(0.0, 0.0), (0.0, n as f64)], BLACK.stroke_width(1))))
-        .map_err(|e| e.to_string())?;
-    root.present().map_err(|e| e.to_string())?;
+    chart.draw_series(std::iter::once(PathElement::new(vec![(0.0, 0.0), (0.0, n as f64)], BLACK.stroke_width(1))))?;
+    root.present()?;
     Ok(())
 }
 

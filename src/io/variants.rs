@@ -56,29 +56,46 @@ pub fn variants_csv(model: &Model, spec: &SweepSpec, rows: &[Row]) -> Vec<u8> {
     w.into_inner().expect("writing to memory")
 }
 
+/// Why `variants.csv` does not read back as the sweep's.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadVariantsError {
+    #[error("{file}: {source}")]
+    Csv { file: String, source: csv::Error },
+    #[error("{file}: the columns do not match the sweep file (column {column}: found {found:?}, the sweep defines {want:?})")]
+    Columns { file: String, column: usize, found: String, want: String },
+    #[error("{file}: row {row}, `{column}`: {problem}")]
+    Cell { file: String, row: usize, column: String, problem: crate::engine::row::CellError },
+}
+
 /// Read `variants.csv` back into rows (for `merge` and `--resume`); the
 /// columns must be those the sweep defines.
-pub fn read_variants(path: &Path, model: &Model, spec: &SweepSpec) -> Result<Vec<Row>, String> {
-    let shown = path.display();
-    let mut rdr = csv::Reader::from_path(path).map_err(|e| format!("{shown}: {e}"))?;
+pub fn read_variants(path: &Path, model: &Model, spec: &SweepSpec) -> Result<Vec<Row>, ReadVariantsError> {
+    let file = path.display().to_string();
+    let csv_error = |source| ReadVariantsError::Csv { file: file.clone(), source };
+    let mut rdr = csv::Reader::from_path(path).map_err(csv_error)?;
     let cols = columns(model, spec);
-    let header = rdr.headers().map_err(|e| format!("{shown}: {e}"))?.clone();
+    let header = rdr.headers().map_err(csv_error)?.clone();
     if header.len() != cols.len() || header.iter().zip(&cols).any(|(h, c)| h != c.name) {
         let want: Vec<&str> = cols.iter().map(|c| c.name.as_str()).collect();
         let first_bad = header.iter().zip(&want).position(|(h, w)| h != *w).unwrap_or(header.len().min(want.len()));
-        return Err(format!(
-            "{shown}: the columns do not match the sweep file (column {}: found {:?}, the sweep defines {:?})",
-            first_bad + 1,
-            header.get(first_bad).unwrap_or(""),
-            want.get(first_bad).copied().unwrap_or("")
-        ));
+        return Err(ReadVariantsError::Columns {
+            file,
+            column: first_bad + 1,
+            found: header.get(first_bad).unwrap_or("").to_string(),
+            want: want.get(first_bad).copied().unwrap_or("").to_string(),
+        });
     }
     let mut rows = Vec::new();
     for (line, rec) in rdr.records().enumerate() {
-        let rec = rec.map_err(|e| format!("{shown}: {e}"))?;
+        let rec = rec.map_err(csv_error)?;
         let mut row = Row::blank(spec.uncertain.len(), spec.limits.len());
         for (c, cell) in cols.iter().zip(rec.iter()) {
-            c.field.parse_into(&mut row, cell).map_err(|e| format!("{shown}: row {}, `{}`: {e}", line + 1, c.name))?;
+            c.field.parse_into(&mut row, cell).map_err(|problem| ReadVariantsError::Cell {
+                file: file.clone(),
+                row: line + 1,
+                column: c.name.clone(),
+                problem,
+            })?;
         }
         rows.push(row);
     }

@@ -18,11 +18,26 @@ pub struct Fit {
     pub params: Params,
 }
 
+/// Why a fit failed.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum CalibrateError {
+    #[error("the case has no [calibration] section")]
+    NoCalibration,
+    #[error("the fit left the valid range: {0}")]
+    LeftValidRange(String),
+    #[error("the steady state of a trial point: {0}")]
+    Steady(String),
+    #[error("the targets do not depend on the free parameters (singular Jacobian)")]
+    Singular,
+    #[error("the fit did not converge in 50 Newton iterations")]
+    NoConvergence,
+}
+
 /// Steady temperatures (C) of the target nodes of the case's model.
-fn targets_of(case: &Case, cal: &Calibration, p: &Params) -> Result<Vec<f64>, String> {
-    case.model.validate(p, &case.schedule).map_err(|v| format!("the fit left the valid range: {v}"))?;
+fn targets_of(case: &Case, cal: &Calibration, p: &Params) -> Result<Vec<f64>, CalibrateError> {
+    case.model.validate(p, &case.schedule).map_err(|v| CalibrateError::LeftValidRange(v.to_string()))?;
     let a = case.system(p);
-    let ss = steady_state_of(&a, &case.final_signals()).map_err(|e| e.to_string())?;
+    let ss = steady_state_of(&a, &case.final_signals()).map_err(|e| CalibrateError::Steady(e.to_string()))?;
     Ok(cal
         .targets
         .iter()
@@ -35,8 +50,8 @@ fn targets_of(case: &Case, cal: &Calibration, p: &Params) -> Result<Vec<f64>, St
 
 /// Fit the free parameters of `case.calibration`, starting from the case's
 /// own values, to within `tol_c` on every target.
-pub fn calibrate(case: &Case, tol_c: f64) -> Result<Fit, String> {
-    let cal = case.calibration.as_ref().ok_or("the case has no [calibration] section")?;
+pub fn calibrate(case: &Case, tol_c: f64) -> Result<Fit, CalibrateError> {
+    let cal = case.calibration.as_ref().ok_or(CalibrateError::NoCalibration)?;
     let m = cal.free.len();
     let mut p = case.params.clone();
     let goal: Vec<f64> = cal.targets.iter().map(|t| t.1).collect();
@@ -63,7 +78,7 @@ pub fn calibrate(case: &Case, tol_c: f64) -> Result<Fit, String> {
             }
         }
         let rv = nalgebra::DVector::from_vec(r);
-        let dx = jac.lu().solve(&rv).ok_or("the targets do not depend on the free parameters (singular Jacobian)")?;
+        let dx = jac.lu().solve(&rv).ok_or(CalibrateError::Singular)?;
         // Damped update: never move a parameter by more than half its value.
         for (j, key) in cal.free.iter().enumerate() {
             let x = p.get(key).unwrap();
@@ -71,5 +86,5 @@ pub fn calibrate(case: &Case, tol_c: f64) -> Result<Fit, String> {
             *p.get_mut(key).unwrap() = x - step;
         }
     }
-    Err("the fit did not converge in 50 Newton iterations".into())
+    Err(CalibrateError::NoConvergence)
 }

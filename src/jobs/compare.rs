@@ -10,7 +10,7 @@ use crate::engine::row::Row;
 use crate::input::InputError;
 use crate::io::compare as compare_io;
 use crate::io::folder::OutputDir;
-use crate::io::manifest::Manifest;
+use crate::io::manifest::{Body, CompareBody, FolderCommand, Header, Manifest, SweepBody};
 use crate::io::variants::read_variants;
 use crate::jobs::error::{JobError, Result};
 use crate::jobs::sweep::{check_resolved, plan_of_manifest};
@@ -25,28 +25,31 @@ pub struct CompareReport {
 }
 
 /// A complete sweep's folder: its manifest, plan and rows.
-fn read_study(dir: &Path) -> Result<(Manifest, Plan, Vec<Row>)> {
+fn read_study(dir: &Path) -> Result<(Header, SweepBody, Plan, Vec<Row>)> {
     let m = Manifest::read(dir)?;
     let shown = dir.join("manifest.json").display().to_string();
-    if matches!(m.method, Some(crate::io::manifest::StudyMethod::Rare(_))) {
-        return Err(JobError::from(InputError::new(
-            &shown,
-            "method",
-            "a rare-event study has no variants to pair; compare two sweeps",
-        )));
-    }
-    if m.partial == Some(true) {
+    let body = match m.body {
+        Body::Sweep(b) => b,
+        Body::Rare(_) => {
+            return Err(JobError::from(InputError::new(
+                &shown,
+                "method",
+                "a rare-event study has no variants to pair; compare two sweeps",
+            )))
+        }
+        Body::Simulate(_) | Body::Compare(_) => {
+            return Err(JobError::from(InputError::new(&shown, "shard", "missing: not a sweep's results folder")))
+        }
+    };
+    if body.partial {
         return Err(JobError::from(InputError::new(
             &shown,
             "partial",
             "a shard's folder: merge the shards first, then compare",
         )));
     }
-    if m.shard.is_none() {
-        return Err(JobError::from(InputError::new(&shown, "shard", "missing: not a sweep's results folder")));
-    }
-    let plan = plan_of_manifest(dir, &m)?;
-    check_resolved(dir, &m, &plan)?;
+    let plan = plan_of_manifest(dir, &m.header, &body)?;
+    check_resolved(dir, &m.header, &body, &plan)?;
     let path = dir.join("variants.csv");
     let rows = read_variants(&path, plan.model(), &plan.spec)
         .map_err(|e| InputError::new(&path.display().to_string(), "", format!("not this sweep's variants: {e}")))?;
@@ -57,30 +60,30 @@ fn read_study(dir: &Path) -> Result<(Manifest, Plan, Vec<Row>)> {
             format!("{} variants where the sweep has {}: an incomplete folder", rows.len(), plan.total_runs()),
         )));
     }
-    Ok((m, plan, rows))
+    Ok((m.header, body, plan, rows))
 }
 
-/// The first reason the two studies' variants are not pairs.
-fn check_paired(pa: &Plan, ra: &[Row], pb: &Plan, rb: &[Row]) -> Result<(), String> {
+/// The first reason the two studies' variants are not pairs, if any.
+fn unpaired(pa: &Plan, ra: &[Row], pb: &Plan, rb: &[Row]) -> Option<String> {
     let keys = |p: &Plan| p.spec.uncertain.iter().map(|u| u.key.clone()).collect::<Vec<_>>();
     if keys(pa) != keys(pb) {
-        return Err(format!("the uncertain inputs differ: {:?} against {:?}", keys(pa), keys(pb)));
+        return Some(format!("the uncertain inputs differ: {:?} against {:?}", keys(pa), keys(pb)));
     }
     if pa.spec.method != pb.spec.method {
-        return Err(format!("the designs differ: {} against {}", pa.spec.method.name(), pb.spec.method.name()));
+        return Some(format!("the designs differ: {} against {}", pa.spec.method.name(), pb.spec.method.name()));
     }
     if ra.len() != rb.len() {
-        return Err(format!("{} variants against {}", ra.len(), rb.len()));
+        return Some(format!("{} variants against {}", ra.len(), rb.len()));
     }
     for (x, y) in ra.iter().zip(rb) {
         if let Some(j) = (0..x.sampled.len()).find(|&j| x.sampled[j] != y.sampled[j]) {
-            return Err(format!(
+            return Some(format!(
                 "variant {} has {} = {} in a and {} in b",
                 x.index, pa.spec.uncertain[j].key, x.sampled[j], y.sampled[j]
             ));
         }
     }
-    Ok(())
+    None
 }
 
 /// Compare the complete sweeps in folders `a` and `b` into `out`.
@@ -88,15 +91,15 @@ fn check_paired(pa: &Plan, ra: &[Row], pb: &Plan, rb: &[Row]) -> Result<(), Stri
 /// each check with its own message.
 pub fn compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<CompareReport> {
     crate::io::folder::check_not_input(out, &[a, b])?;
-    let (_, pa, ra) = read_study(a)?;
-    let (mb, pb, rb) = read_study(b)?;
-    check_paired(&pa, &ra, &pb, &rb).map_err(|why| {
-        InputError::new(
+    let (_, _, pa, ra) = read_study(a)?;
+    let (hb, mb, pb, rb) = read_study(b)?;
+    if let Some(why) = unpaired(&pa, &ra, &pb, &rb) {
+        return Err(JobError::from(InputError::new(
             &b.display().to_string(),
             "",
             format!("not the same draws as {}: {why}; compare needs the same design, seed and inputs", a.display()),
-        )
-    })?;
+        )));
+    }
     let conf = pa.spec.confidence;
     // The pooled runs of a (a Saltelli design's A and B), where b's pair
     // succeeded too.
@@ -166,18 +169,21 @@ pub fn compare(a: &Path, b: &Path, out: &Path, force: bool) -> Result<CompareRep
     dir.write("compare.png", &fig.png)?;
     dir.write("compare.svg", &fig.svg)?;
     dir.write("report.html", compare_io::report_html(&cmp, &fig, &dir.data_files()))?;
-    let mut m = Manifest::base(&pb.case, crate::io::manifest::FolderCommand::Compare, &mb.backend, pb.dt, pb.steps());
-    m.adapter = mb.adapter.clone();
-    m.compared = Some(vec![a.display().to_string(), b.display().to_string()]);
-    m.confidence = Some(conf);
-    m.coverage = Some(pa.spec.coverage);
-    m.files = dir.listing("manifest.json");
-    m.limits_c = mb.limits_c.clone();
-    m.method = mb.method.clone();
-    m.model = mb.model.clone();
-    m.runs = Some(cmp.nodes[0].pairs);
-    m.samples = mb.samples;
-    m.seed = mb.seed;
+    let mut header = Header::of(&pb.case, FolderCommand::Compare, &hb.backend, pb.dt, pb.steps());
+    header.files = dir.listing("manifest.json");
+    let body = CompareBody {
+        adapter: mb.adapter.clone(),
+        compared: vec![a.display().to_string(), b.display().to_string()],
+        confidence: conf,
+        coverage: pa.spec.coverage,
+        limits_c: mb.limits_c.clone(),
+        method: mb.method,
+        model: mb.model.clone(),
+        runs: cmp.nodes[0].pairs,
+        samples: mb.samples,
+        seed: mb.seed,
+    };
+    let m = Manifest { header, body: Body::Compare(body) };
     dir.write("manifest.json", m.to_json())?;
     let out = dir.commit()?;
     Ok(CompareReport { out, comparison: cmp })

@@ -5,7 +5,7 @@
 //! check that a folder's manifest still plans to the study it records.
 
 use crate::engine::plan::Plan;
-use crate::io::manifest::Manifest;
+use crate::io::manifest::{Header, SweepBody};
 
 /// A study's identity.
 #[derive(Clone, Debug, PartialEq)]
@@ -13,10 +13,10 @@ pub struct StudyIdentity {
     /// The resolved study as TOML text (a folder written before the
     /// manifest recorded it: its sweep file's text).
     pub study: String,
-    pub seed: Option<u64>,
-    pub samples: Option<u64>,
-    pub method: Option<String>,
-    pub runs: Option<usize>,
+    pub seed: u64,
+    pub samples: u64,
+    pub method: crate::sampling::Method,
+    pub runs: usize,
     pub dt_s: f64,
 }
 
@@ -34,22 +34,22 @@ impl StudyIdentity {
     pub fn of_plan(plan: &Plan) -> StudyIdentity {
         StudyIdentity {
             study: plan.case.resolved_text(),
-            seed: Some(plan.spec.seed),
-            samples: Some(plan.spec.samples),
-            method: Some(plan.spec.method.name().to_string()),
-            runs: Some(plan.total_runs()),
+            seed: plan.spec.seed,
+            samples: plan.spec.samples,
+            method: plan.spec.method,
+            runs: plan.total_runs(),
             dt_s: plan.dt,
         }
     }
 
-    /// The identity a results folder's manifest records.
-    pub fn of_manifest(m: &Manifest) -> StudyIdentity {
+    /// The identity a sweep's manifest (header and body) records.
+    pub fn of_sweep(m: &Header, body: &SweepBody) -> StudyIdentity {
         StudyIdentity {
             study: m.study.clone().unwrap_or_else(|| m.sweep_file_text.clone()),
-            seed: m.seed,
-            samples: m.samples,
-            method: m.method.as_ref().map(|x| x.to_string()),
-            runs: m.runs,
+            seed: body.seed,
+            samples: body.samples,
+            method: body.method,
+            runs: body.runs,
             dt_s: m.dt_s,
         }
     }
@@ -69,11 +69,11 @@ impl StudyIdentity {
                 is: "another".to_string(),
             }));
         }
-        let show = |v: &dyn std::fmt::Debug| format!("{v:?}");
+        let show = |v: &dyn std::fmt::Display| v.to_string();
         let fields: [(&str, String, String); 5] = [
             ("seed", show(&self.seed), show(&now.seed)),
             ("samples", show(&self.samples), show(&now.samples)),
-            ("method", show(&self.method), show(&now.method)),
+            ("method", show(&self.method.name()), show(&now.method.name())),
             ("runs", show(&self.runs), show(&now.runs)),
             ("dt_s", show(&self.dt_s), show(&now.dt_s)),
         ];
@@ -88,9 +88,9 @@ impl StudyIdentity {
             fnv1a(&format!(
                 "{}|{}|{}|{}|{}|{}/{}|{}|{}",
                 self.study,
-                self.seed.unwrap_or_default(),
-                self.samples.unwrap_or_default(),
-                self.method.as_deref().unwrap_or_default(),
+                self.seed,
+                self.samples,
+                self.method.name(),
                 self.dt_s,
                 shard.0,
                 shard.1,
@@ -131,10 +131,10 @@ mod tests {
     fn id(study: &str) -> StudyIdentity {
         StudyIdentity {
             study: study.to_string(),
-            seed: Some(1),
-            samples: Some(100),
-            method: Some("lhs".to_string()),
-            runs: Some(100),
+            seed: 1,
+            samples: 100,
+            method: crate::sampling::Method::Lhs,
+            runs: 100,
             dt_s: 0.2,
         }
     }
@@ -150,7 +150,7 @@ mod tests {
         assert_eq!(a.difference(&c).unwrap().key, "parameters.k");
         assert_eq!(a.difference(&c).unwrap().is, "absent");
         let mut s = a.clone();
-        s.seed = Some(2);
+        s.seed = 2;
         assert_eq!(a.difference(&s).unwrap().key, "seed");
         let mut t = a.clone();
         t.dt_s = 0.1;
@@ -167,7 +167,7 @@ mod tests {
         assert_ne!(f, a.fingerprint((1, 1), "gpu"));
         assert_ne!(f, id("[parameters]\nT_0 = 21.0\n").fingerprint((1, 1), "cpu"));
         let mut s = a.clone();
-        s.samples = Some(101);
+        s.samples = 101;
         assert_ne!(f, s.fingerprint((1, 1), "cpu"));
     }
 }

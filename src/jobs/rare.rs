@@ -18,7 +18,7 @@ use crate::input::rare::{RareMethod, RareSpec};
 use crate::input::sweep::Limit;
 use crate::input::InputError;
 use crate::io::folder::OutputDir;
-use crate::io::manifest::{Manifest, UncertainRecord};
+use crate::io::manifest::{Body, FolderCommand, Header, Manifest, RareBody, StepAccuracy, UncertainRecord};
 use crate::io::rare as rare_io;
 use crate::jobs::error::{JobError, Result};
 use crate::model::params::{to_celsius, Params};
@@ -306,25 +306,26 @@ pub fn run_rare(
         ("wall time".to_string(), format!("{wall_s:.2} s for {runs} runs")),
     ];
     dir.write("report.html", rare_io::report_html(plan, &results, &settings_of, &fig, &info, &dir.data_files()))?;
-    let mut m =
-        Manifest::base(&plan.case, crate::io::manifest::FolderCommand::Run, backend.name(), plan.dt, plan.steps());
-    m.adapter = Some(adapter);
-    m.confidence = Some(plan.spec.confidence);
-    m.files = dir.listing("manifest.json");
-    m.limits_c = Some(r.limits.iter().map(|l| (l.node.clone(), l.limit_c)).collect());
-    m.method = Some(crate::io::manifest::StudyMethod::Rare(r.methods.clone()));
-    m.model = Some(plan.model().name().to_string());
-    m.step_accuracy = Some(crate::io::manifest::StepAccuracy::of(&plan.step_check));
-    m.runs = Some(runs as usize);
-    m.seed = Some(r.seed);
-    m.uncertain = Some(
-        plan.spec
+    let mut header = Header::of(&plan.case, FolderCommand::Run, backend.name(), plan.dt, plan.steps());
+    header.files = dir.listing("manifest.json");
+    header.wall_time_s = wall_s;
+    let body = RareBody {
+        adapter,
+        confidence: plan.spec.confidence,
+        limits_c: r.limits.iter().map(|l| (l.node.clone(), l.limit_c)).collect(),
+        method: r.methods.clone(),
+        model: plan.model().name().to_string(),
+        runs: runs as usize,
+        seed: r.seed,
+        step_accuracy: StepAccuracy::of(&plan.step_check),
+        uncertain: plan
+            .spec
             .uncertain
             .iter()
             .map(|u| UncertainRecord { distribution: u.dist.clone(), parameter: u.key.clone() })
             .collect(),
-    );
-    m.wall_time_s = wall_s;
+    };
+    let m = Manifest { header, body: Body::Rare(body) };
     dir.write("manifest.json", m.to_json())?;
     let out = dir.commit()?;
     Ok(RareReport { out, results, runs, wall_s })

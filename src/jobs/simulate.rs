@@ -6,7 +6,7 @@ use crate::input::case::Case;
 use crate::input::InputError;
 use crate::io::figures::simulation_figure;
 use crate::io::folder::OutputDir;
-use crate::io::manifest::Manifest;
+use crate::io::manifest::{Body, FolderCommand, Header, Manifest, SimulateBody, StepAccuracy};
 use crate::io::timeseries::{steady_state_csv, timeseries_csv};
 use crate::jobs::error::{JobError, Result};
 use std::path::{Path, PathBuf};
@@ -29,13 +29,15 @@ pub fn run_simulate(case: &Case, target: &Path, force: bool) -> Result<(PathBuf,
     let fig = simulation_figure(case, &sim)?;
     dir.write("temperatures.png", &fig.png)?;
     dir.write("temperatures.svg", &fig.svg)?;
-    let mut m = Manifest::base(case, crate::io::manifest::FolderCommand::Simulate, "cpu", sim.dt_s, sim.steps);
-    m.stable_step_s = Some(sim.stable_step_s);
-    m.step_accuracy = Some(crate::io::manifest::StepAccuracy::of(&sim.step_check));
-    m.models =
-        Some(std::iter::once(&sim.primary).chain(sim.conventional.as_ref()).map(|t| t.network.clone()).collect());
-    m.wall_time_s = wall;
-    m.files = dir.listing("manifest.json");
+    let mut header = Header::of(case, FolderCommand::Simulate, "cpu", sim.dt_s, sim.steps);
+    header.wall_time_s = wall;
+    header.files = dir.listing("manifest.json");
+    let body = SimulateBody {
+        models: std::iter::once(&sim.primary).chain(sim.conventional.as_ref()).map(|t| t.network.clone()).collect(),
+        stable_step_s: sim.stable_step_s,
+        step_accuracy: StepAccuracy::of(&sim.step_check),
+    };
+    let m = Manifest { header, body: Body::Simulate(body) };
     dir.write("manifest.json", m.to_json())?;
     Ok((dir.commit()?, sim))
 }

@@ -10,7 +10,7 @@ use crate::input::case::{relabel, Case, Override};
 use crate::input::sweep::{Limit, SweepSpec};
 use crate::input::InputError;
 use crate::io::folder::OutputDir;
-use crate::io::manifest::{Checkpoint, FolderCommand, Manifest, ShardRecord, StudyMethod, UncertainRecord};
+use crate::io::manifest::{Body, Checkpoint, FolderCommand, Header, Manifest, ShardRecord, SweepBody, UncertainRecord};
 use crate::io::variants::{read_variants, variants_csv, VariantsWriter};
 use crate::io::{figures, report, tables};
 use crate::jobs::error::{JobError, Result};
@@ -89,30 +89,36 @@ pub struct RunReport {
     pub tail_s: f64,
 }
 
-/// The manifest of a run (or a merge) of `plan`.
-fn manifest(plan: &Plan, command: FolderCommand, backend: &str, adapter: &str) -> Manifest {
-    let mut m = Manifest::base(&plan.case, command, backend, plan.dt, plan.steps());
-    m.adapter = Some(adapter.to_string());
-    m.band_interval_s = Some(plan.spec.band_interval_s);
-    m.confidence = Some(plan.spec.confidence);
-    m.coverage = Some(plan.spec.coverage);
-    m.limits_c = Some(plan.spec.limits.iter().map(|l| (l.node.clone(), l.limit_c)).collect());
-    m.method = Some(StudyMethod::Design(plan.spec.method));
-    m.model = Some(plan.model().name().to_string());
-    m.runs = Some(plan.total_runs());
-    m.step_accuracy = Some(crate::io::manifest::StepAccuracy::of(&plan.step_check));
-    m.samples = Some(plan.spec.samples);
-    m.seed = Some(plan.spec.seed);
-    m.shard =
-        Some(ShardRecord { end_run: plan.range.end, first_run: plan.range.start, k: plan.shard.k, n: plan.shard.n });
-    m.uncertain = Some(
-        plan.spec
+/// The manifest of a run (or a merge) of `plan`; its outcome (failures,
+/// fallbacks, throughput, files, wall time) is set when it is written.
+fn manifest(plan: &Plan, command: FolderCommand, backend: &str, adapter: &str) -> (Header, SweepBody) {
+    let header = Header::of(&plan.case, command, backend, plan.dt, plan.steps());
+    let body = SweepBody {
+        adapter: adapter.to_string(),
+        band_interval_s: plan.spec.band_interval_s,
+        confidence: plan.spec.confidence,
+        coverage: plan.spec.coverage,
+        failed_variants: 0,
+        fallback_chunks: Vec::new(),
+        limits_c: plan.spec.limits.iter().map(|l| (l.node.clone(), l.limit_c)).collect(),
+        merged_from: None,
+        method: plan.spec.method,
+        model: plan.model().name().to_string(),
+        partial: !plan.shard.is_whole(),
+        runs: plan.total_runs(),
+        samples: plan.spec.samples,
+        seed: plan.spec.seed,
+        shard: ShardRecord { end_run: plan.range.end, first_run: plan.range.start, k: plan.shard.k, n: plan.shard.n },
+        step_accuracy: crate::io::manifest::StepAccuracy::of(&plan.step_check),
+        uncertain: plan
+            .spec
             .uncertain
             .iter()
             .map(|u| UncertainRecord { distribution: u.dist.clone(), parameter: u.key.clone() })
             .collect(),
-    );
-    m
+        variant_steps_per_s: 0.0,
+    };
+    (header, body)
 }
 
 /// Write the statistics, figures and report of a complete sweep.
@@ -202,7 +208,7 @@ pub struct RunOptions {
 
 /// The rows, bands and notes of an interrupted run, from its checkpoint.
 fn read_checkpoint(dir: &OutputDir, plan: &Plan, now: &StudyIdentity, print: &str) -> Result<(Checkpoint, Resume)> {
-    let cp = Checkpoint::read(&dir.path().join("checkpoint.json")).map_err(JobError::Failed)?;
+    let cp = Checkpoint::read(&dir.path().join("checkpoint.json")).map_err(|e| JobError::failed(e.to_string()))?;
     if cp.fingerprint != print {
         // Name the field of the study that changed, where the checkpoint
         // records the study; else it is the seed, samples, shard or backend.
@@ -222,7 +228,8 @@ fn read_checkpoint(dir: &OutputDir, plan: &Plan, now: &StudyIdentity, print: &st
         )));
     }
     dir.truncate("variants.csv", cp.csv_bytes)?;
-    let rows = read_variants(&dir.path().join("variants.csv"), plan.model(), &plan.spec).map_err(JobError::Failed)?;
+    let rows = read_variants(&dir.path().join("variants.csv"), plan.model(), &plan.spec)
+        .map_err(|e| JobError::failed(e.to_string()))?;
     if rows.len() != cp.rows {
         return Err(JobError::failed(format!(
             "{}: the checkpoint and variants.csv disagree; run without --resume",
@@ -318,12 +325,11 @@ pub fn run_sweep(
         format!("{:.2} s ({vsps:.3e} variant-steps/s)", outcome.wall_s),
     );
     let whole = plan.shard.is_whole();
-    let mut m = manifest(plan, FolderCommand::Run, backend.name(), &adapter);
-    m.wall_time_s = outcome.wall_s;
-    m.variant_steps_per_s = Some(vsps);
-    m.failed_variants = Some(failed);
-    m.fallback_chunks = Some(outcome.fallback_chunks.clone());
-    m.partial = Some(!whole);
+    let (mut header, mut body) = manifest(plan, FolderCommand::Run, backend.name(), &adapter);
+    header.wall_time_s = outcome.wall_s;
+    body.variant_steps_per_s = vsps;
+    body.failed_variants = failed;
+    body.fallback_chunks = outcome.fallback_chunks.clone();
     let tail = Instant::now();
     let stats = if whole {
         Some(write_complete(&dir, plan, &outcome.rows, &outcome.bands, &info, backend)?)
@@ -333,8 +339,8 @@ pub fn run_sweep(
         dir.write("bands.bin", buf)?;
         None
     };
-    m.files = dir.listing("manifest.json");
-    dir.write("manifest.json", m.to_json())?;
+    header.files = dir.listing("manifest.json");
+    dir.write("manifest.json", Manifest { header, body: Body::Sweep(body) }.to_json())?;
     // Every file is written: the checkpoint and its bands go only now.
     dir.remove("checkpoint.json");
     if let Some(b) = last_bands {
@@ -356,8 +362,9 @@ pub fn run_sweep(
 /// The whole sweep a results folder's manifest records, planned again:
 /// the sweep file's text from the manifest (its base files read again from
 /// disk), its samples and seed, and the step it ran at.
-pub fn plan_of_manifest(dir: &Path, m: &Manifest) -> Result<Plan> {
-    let ov = Overrides { samples: m.samples, seed: m.seed, dt_s: Some(m.dt_s), ..Overrides::default() };
+pub fn plan_of_manifest(dir: &Path, m: &Header, body: &SweepBody) -> Result<Plan> {
+    let ov =
+        Overrides { samples: Some(body.samples), seed: Some(body.seed), dt_s: Some(m.dt_s), ..Overrides::default() };
     let (case, spec) = study_of_manifest(dir, m, &ov)?;
     Ok(Plan::new(case, spec, Shard::WHOLE)?)
 }
@@ -367,7 +374,7 @@ pub fn plan_of_manifest(dir: &Path, m: &Manifest) -> Result<Plan> {
 /// else: a moved folder, or a sweep file changed since, still gives the
 /// study that ran. The network must be the one that ran (a built-in
 /// network is this binary's).
-pub fn study_of_manifest(dir: &Path, m: &Manifest, ov: &Overrides) -> Result<(Case, SweepSpec), InputError> {
+pub fn study_of_manifest(dir: &Path, m: &Header, ov: &Overrides) -> Result<(Case, SweepSpec), InputError> {
     let files = m.recorded_inputs(dir)?;
     let (case, spec) = crate::input::from_recorded(files, || parse_sweep(&m.sweep_file, &m.sweep_file_text, ov))?;
     if let Some(net) = &m.network {
@@ -388,9 +395,9 @@ pub fn study_of_manifest(dir: &Path, m: &Manifest, ov: &Overrides) -> Result<(Ca
 /// Refuse the folder `dir` (manifest `m`) where the case it ran differs
 /// from `plan`'s as resolved now (a base file the sweep inherits changed
 /// since), naming the first field that differs.
-pub fn check_resolved(dir: &Path, m: &Manifest, plan: &Plan) -> Result<()> {
-    let now = resolved(&manifest(plan, FolderCommand::Run, "", ""));
-    if let Some((key, why)) = first_difference(&resolved(m), &now) {
+pub fn check_resolved(dir: &Path, m: &Header, body: &SweepBody, plan: &Plan) -> Result<()> {
+    let (header, now) = manifest(plan, FolderCommand::Run, "", "");
+    if let Some((key, why)) = first_difference(&resolved(m, body), &resolved(&header, &now)) {
         return Err(JobError::from(InputError::new(
             &dir.join("manifest.json").display().to_string(),
             &key,
@@ -405,20 +412,20 @@ pub fn check_resolved(dir: &Path, m: &Manifest, plan: &Plan) -> Result<()> {
 
 /// What the resolved case (the sweep file with every base it inherits)
 /// puts in a manifest, field by field, as JSON values.
-fn resolved(m: &Manifest) -> Vec<(&'static str, serde_json::Value)> {
+fn resolved(m: &Header, body: &SweepBody) -> Vec<(&'static str, serde_json::Value)> {
     use serde_json::to_value;
     let v = |x: Result<serde_json::Value, serde_json::Error>| x.unwrap_or(serde_json::Value::Null);
     vec![
-        ("model", v(to_value(&m.model))),
+        ("model", v(to_value(&body.model))),
         ("parameters", v(to_value(&m.parameters))),
         ("fluid", v(to_value(&m.fluid))),
         ("schedule", v(to_value(&m.schedule))),
         ("t_end_s", v(to_value(m.t_end_s))),
         ("integrator", v(to_value(&m.integrator))),
         ("steps", v(to_value(m.steps))),
-        ("uncertain", v(to_value(&m.uncertain))),
-        ("limits_c", v(to_value(&m.limits_c))),
-        ("band_interval_s", v(to_value(m.band_interval_s))),
+        ("uncertain", v(to_value(&body.uncertain))),
+        ("limits_c", v(to_value(&body.limits_c))),
+        ("band_interval_s", v(to_value(body.band_interval_s))),
     ]
 }
 
@@ -490,17 +497,22 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
     let mut shards = Vec::new();
     for d in dirs {
         let m = Manifest::read(d)?;
-        let shard = m.shard.ok_or_else(|| {
-            InputError::new(&d.join("manifest.json").display().to_string(), "shard", "missing: not a sweep's folder")
-        })?;
-        shards.push((d.clone(), m, shard));
+        let Body::Sweep(body) = m.body else {
+            return Err(JobError::from(InputError::new(
+                &d.join("manifest.json").display().to_string(),
+                "shard",
+                "missing: not a sweep's folder",
+            )));
+        };
+        let shard = body.shard;
+        shards.push((d.clone(), (m.header, body), shard));
     }
     shards.sort_by_key(|s| s.2.k);
     let first = shards[0].1.clone();
     // Everything that defines the sweep must be the same in every shard.
-    let want = StudyIdentity::of_manifest(&first);
-    for (d, m, _) in &shards {
-        if let Some(diff) = want.difference(&StudyIdentity::of_manifest(m)) {
+    let want = StudyIdentity::of_sweep(&first.0, &first.1);
+    for (d, (m, body), _) in &shards {
+        if let Some(diff) = want.difference(&StudyIdentity::of_sweep(m, body)) {
             let design = ["seed", "samples", "method", "runs", "dt_s"].contains(&diff.key.as_str());
             let (key, detail) = if design {
                 (diff.key.clone(), String::new())
@@ -531,9 +543,9 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
     }
     // Re-make the plan from the sweep file as it was run, with the step
     // the shards used (an automatic step is the same for all).
-    let plan = plan_of_manifest(&shards[0].0, &first)?;
-    for (d, m, _) in &shards {
-        check_resolved(d, m, &plan)?;
+    let plan = plan_of_manifest(&shards[0].0, &first.0, &first.1)?;
+    for (d, (m, body), _) in &shards {
+        check_resolved(d, m, body, &plan)?;
     }
     let dir = OutputDir::create(out, force)?;
     let mut rows = Vec::with_capacity(plan.total_runs());
@@ -560,7 +572,7 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
     }
     let bands = bands.expect("at least one shard");
     dir.write("variants.csv", variants_csv(plan.model(), &plan.spec, &rows))?;
-    let wall: f64 = shards.iter().map(|s| s.1.wall_time_s).sum();
+    let wall: f64 = shards.iter().map(|s| s.1 .0.wall_time_s).sum();
     // Shards may have run on different backends (GPU f32 and CPU f64 agree
     // within `verify`'s tolerance, not to the bit): the manifest names each.
     let distinct = |v: Vec<String>| {
@@ -571,22 +583,21 @@ pub fn merge(dirs: &[PathBuf], out: &Path, force: bool) -> Result<(RunReport, Ve
             acc
         })
     };
-    let backend = distinct(shards.iter().map(|s| s.1.backend.clone()).collect()).join("+");
-    let adapter = distinct(shards.iter().map(|s| s.1.adapter.clone().unwrap_or_default()).collect()).join("; ");
+    let backend = distinct(shards.iter().map(|s| s.1 .0.backend.clone()).collect()).join("+");
+    let adapter = distinct(shards.iter().map(|s| s.1 .1.adapter.clone()).collect()).join("; ");
     let failed = rows.iter().filter(|r| r.failure.is_some()).count();
     let vsps = plan.steps() as f64 * rows.len() as f64 / wall.max(1e-9);
     let info = run_info(&plan, &format!("{backend} ({adapter})"), format!("{wall:.2} s summed over {n} shards"));
     let stats = write_complete(&dir, &plan, &rows, &bands, &info, &crate::engine::cpu::CpuBackend::default())?;
-    let fallback: Vec<String> = shards.iter().flat_map(|s| s.1.fallback_chunks.clone().unwrap_or_default()).collect();
-    let mut m = manifest(&plan, FolderCommand::Merge, &backend, &adapter);
-    m.files = dir.listing("manifest.json");
-    m.wall_time_s = wall;
-    m.variant_steps_per_s = Some(vsps);
-    m.failed_variants = Some(failed);
-    m.fallback_chunks = Some(fallback.clone());
-    m.partial = Some(false);
-    m.merged_from = Some(dirs.iter().map(|d| d.display().to_string()).collect());
-    dir.write("manifest.json", m.to_json())?;
+    let fallback: Vec<String> = shards.iter().flat_map(|s| s.1 .1.fallback_chunks.clone()).collect();
+    let (mut header, mut body) = manifest(&plan, FolderCommand::Merge, &backend, &adapter);
+    header.files = dir.listing("manifest.json");
+    header.wall_time_s = wall;
+    body.variant_steps_per_s = vsps;
+    body.failed_variants = failed;
+    body.fallback_chunks = fallback.clone();
+    body.merged_from = Some(dirs.iter().map(|d| d.display().to_string()).collect());
+    dir.write("manifest.json", Manifest { header, body: Body::Sweep(body) }.to_json())?;
     let out = dir.commit()?;
     let report = RunReport {
         out,

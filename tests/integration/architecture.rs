@@ -304,3 +304,53 @@ fn long_functions_say_why() {
     let explained = long.replace("/// Doc.", "/// Doc.\n/// Long: one pass.");
     assert!(unexplained_long_functions(&explained).is_empty());
 }
+
+/// The lines of `code` whose signature returns `Result<_, String>`.
+/// (A line with `Result<` whose last type argument, at depth one, is
+/// `String`.)
+fn string_errors(code: &str) -> Vec<String> {
+    code.lines()
+        .filter(|l| {
+            let Some(at) = l.find("Result<") else { return false };
+            let args = &l[at + "Result<".len()..];
+            let (mut depth, mut last_comma, mut end) = (1i32, None, None);
+            for (i, c) in args.char_indices() {
+                match c {
+                    '<' | '(' => depth += 1,
+                    '>' | ')' => {
+                        depth -= 1;
+                        if depth == 0 {
+                            end = Some(i);
+                            break;
+                        }
+                    }
+                    ',' if depth == 1 => last_comma = Some(i),
+                    _ => {}
+                }
+            }
+            match (last_comma, end) {
+                (Some(c), Some(e)) => args[c + 1..e].trim() == "String",
+                _ => false,
+            }
+        })
+        .map(|l| l.trim().to_string())
+        .collect()
+}
+
+#[test]
+fn library_errors_are_typed_not_strings() {
+    let mut found = Vec::new();
+    let mut files = Vec::new();
+    rust_files(&root().join("src"), &mut files);
+    for file in files {
+        let code = std::fs::read_to_string(&file).unwrap();
+        for l in string_errors(&code) {
+            found.push(format!("{}: {l}", file.strip_prefix(root()).unwrap().display()));
+        }
+    }
+    assert!(found.is_empty(), "give these an error type (thiserror) of their own:\n{}", found.join("\n"));
+    // The check itself finds one and lets the others be.
+    assert_eq!(string_errors("fn f() -> Result<Vec<u8>, String> {").len(), 1);
+    assert!(string_errors("fn f() -> Result<BTreeMap<String, f64>, E> {").is_empty());
+    assert!(string_errors("fn f() -> Result<(Vec<u8>, Option<String>), E> {").is_empty());
+}

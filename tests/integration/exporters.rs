@@ -159,7 +159,11 @@ fn variants_csv_quotes_what_needs_it_and_reads_back() {
     // A file of the other model's columns is refused, naming the column.
     let eha = crate::common::paper().model;
     let err = eha_sweep::io::variants::read_variants(&path, &eha, &spec).unwrap_err();
-    assert!(err.contains("peak_pump_inlet_c"), "{err}");
+    assert!(
+        matches!(&err, eha_sweep::io::variants::ReadVariantsError::Columns { want, .. } if want == "peak_pump_inlet_c"),
+        "{err}"
+    );
+    assert!(err.to_string().contains("peak_pump_inlet_c"), "{err}");
 }
 
 #[test]

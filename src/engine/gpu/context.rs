@@ -3,6 +3,7 @@
 
 use super::abi::DispatchUniform;
 use super::abi::{shader_source, Shape, Slot, BINDINGS, LIMIT_VEC4S, WORKGROUP};
+use super::error::{validation, GpuError};
 use super::pack::{signal_table, step_maps, unpack, Pack};
 use crate::engine::{ChunkJob, VariantOutput, MAX_LIMITS};
 use bytemuck::Pod;
@@ -25,15 +26,6 @@ pub fn workgroup_size(info: &wgpu::AdapterInfo, limits: &wgpu::Limits) -> u32 {
 
 /// Wall time one submission should take (s), well under desktop watchdogs.
 pub const TARGET_SUBMISSION_S: f64 = 0.25;
-
-/// Why the GPU could not be used.
-#[derive(Debug, Clone, thiserror::Error)]
-pub enum GpuError {
-    #[error("no GPU adapter found{0}")]
-    NoAdapter(String),
-    #[error("could not open the GPU device: {0}")]
-    Device(String),
-}
 
 /// What wgpu sees: one line per adapter.
 pub fn list_adapters() -> Vec<wgpu::AdapterInfo> {
@@ -215,9 +207,9 @@ impl GpuContext {
     }
 
     /// The pipelines of `shape`, built on first use.
-    fn pipelines(&self, shape: &Shape) -> Result<Arc<Pipelines>, String> {
+    fn pipelines(&self, shape: &Shape) -> Result<Arc<Pipelines>, GpuError> {
         let source = shader_source(shape);
-        let mut cache = self.pipelines.lock().map_err(|_| "the pipeline cache is poisoned".to_string())?;
+        let mut cache = self.pipelines.lock().map_err(|_| GpuError::Poisoned)?;
         if let Some(p) = cache.get(&source) {
             return Ok(p.clone());
         }
@@ -245,7 +237,7 @@ impl GpuContext {
             affine: make("affine", "affine", false),
         });
         if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(format!("GPU validation error building the pipelines of a {}-node network: {e}", shape.n));
+            return Err(validation(format!("building the pipelines of a {}-node network", shape.n), e));
         }
         cache.insert(source, p.clone());
         Ok(p)
@@ -278,9 +270,9 @@ impl GpuContext {
         by_bands.min(by_state).min(by_coef).min(budget).clamp(1, 1 << 20)
     }
 
-    fn check_lost(&self) -> Result<(), String> {
+    fn check_lost(&self) -> Result<(), GpuError> {
         match self.lost.lock().ok().and_then(|l| l.clone()) {
-            Some(m) => Err(m),
+            Some(m) => Err(GpuError::Lost(m)),
             None => Ok(()),
         }
     }
@@ -314,13 +306,13 @@ impl GpuContext {
     /// Integrate one job on the device (the job must fit [`max_chunk`]).
     ///
     /// [`max_chunk`]: GpuContext::max_chunk
-    pub fn run_job(&self, job: &ChunkJob) -> Result<Vec<VariantOutput>, String> {
+    pub fn run_job(&self, job: &ChunkJob) -> Result<Vec<VariantOutput>, GpuError> {
         self.check_lost()?;
         if job.systems.is_empty() {
             return Ok(Vec::new());
         }
         if job.limits.len() > MAX_LIMITS {
-            return Err(format!("more than {MAX_LIMITS} limits"));
+            return Err(GpuError::Job(format!("more than {MAX_LIMITS} limits")));
         }
         // The CPU's share first, before the kept buffers are taken.
         let pack = Pack::new(job)?;
@@ -345,7 +337,7 @@ impl GpuContext {
         job: &ChunkJob,
         pack: &Pack,
         sigtab: &[f32],
-    ) -> Result<Vec<VariantOutput>, String> {
+    ) -> Result<Vec<VariantOutput>, GpuError> {
         let nv = job.systems.len();
         let n = job.nodes();
         let steps = job.grid.steps();
@@ -396,7 +388,7 @@ impl GpuContext {
             b.rk4_group = Some(g);
         }
         if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(format!("GPU validation error preparing the buffers: {e}"));
+            return Err(validation("preparing the buffers", e));
         }
         let groups = (nv as u32).div_ceil(self.wg);
         let max_x = self.limits.max_compute_workgroups_per_dimension.max(1);
@@ -455,7 +447,7 @@ impl GpuContext {
                     b.affine_group = Some(g);
                 }
                 if let Some(e) = pollster::block_on(scope.pop()) {
-                    return Err(format!("GPU validation error uploading the step maps: {e}"));
+                    return Err(validation("uploading the step maps", e));
                 }
             }
             let (kind, pipeline, group) = if affine {
@@ -489,9 +481,9 @@ impl GpuContext {
                 }
                 self.queue.submit([enc.finish()]);
                 if let Some(e) = pollster::block_on(scope.pop()) {
-                    return Err(format!("GPU validation error: {e}"));
+                    return Err(validation("integrating", e));
                 }
-                dev.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| format!("GPU poll failed: {e}"))?;
+                dev.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| GpuError::Poll(e.to_string()))?;
                 self.check_lost()?;
                 let dt = t.elapsed().as_secs_f64().max(1e-4);
                 let rate = (end - done) as f64 / dt;
@@ -511,7 +503,7 @@ impl GpuContext {
         state_bytes: u64,
         band_bytes: u64,
         f: impl FnOnce(&[u32], &[f32]) -> R,
-    ) -> Result<R, String> {
+    ) -> Result<R, GpuError> {
         let dev = &self.device;
         let usage = wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST;
         let scope = dev.push_error_scope(wgpu::ErrorFilter::Validation);
@@ -538,16 +530,16 @@ impl GpuContext {
         }
         drop(tx);
         if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(format!("GPU validation error reading back: {e}"));
+            return Err(validation("reading back", e));
         }
-        dev.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| format!("GPU poll failed: {e}"))?;
+        dev.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| GpuError::Poll(e.to_string()))?;
         for _ in 0..1 + bands_slice.is_some() as usize {
             rx.recv()
-                .map_err(|_| "the read-back was never answered".to_string())?
-                .map_err(|e| format!("read-back failed: {e}"))?;
+                .map_err(|_| GpuError::ReadBack("never answered".to_string()))?
+                .map_err(|e| GpuError::ReadBack(e.to_string()))?;
         }
         let out = {
-            let failed = |e| format!("read-back failed: {e}");
+            let failed = |e: wgpu::MapRangeError| GpuError::ReadBack(e.to_string());
             let state = state_slice.get_mapped_range().map_err(failed)?;
             let bands = bands_slice.as_ref().map(|s| s.get_mapped_range()).transpose().map_err(failed)?;
             f(bytemuck::cast_slice(&state[..]), bands.as_ref().map_or(&[][..], |v| bytemuck::cast_slice(&v[..])))

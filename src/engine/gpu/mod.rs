@@ -15,15 +15,17 @@
 
 pub mod abi;
 pub mod context;
+pub mod error;
 pub mod pack;
 
 pub use abi::{
     prelude, shader_consts, shader_source, Access, Binding, DispatchUniform, Shape, Slot, StateLayout, BINDINGS,
     PATTERN_BITS, STATUS_NON_FINITE, STATUS_RUNAWAY, STATUS_RUNNING, WORKGROUP,
 };
-pub use context::{is_hardware, list_adapters, workgroup_size, GpuContext, GpuError, TARGET_SUBMISSION_S};
+pub use context::{is_hardware, list_adapters, workgroup_size, GpuContext, TARGET_SUBMISSION_S};
+pub use error::GpuError;
 
-use crate::engine::{Backend, BackendError, ChunkJob, VariantOutput, MAX_LIMITS};
+use crate::engine::{Backend, BackendError, ChunkJob, Unsupported, VariantOutput, MAX_LIMITS};
 
 /// The GPU backend: a context and the chunking of jobs to its limits.
 pub struct GpuBackend {
@@ -64,19 +66,19 @@ impl Backend for GpuBackend {
         self.chunk_limit(band_total, &shape, 200).min(65_536)
     }
 
-    fn supports(&self, grid: &crate::integrate::TimeGrid, limits: usize) -> Result<(), String> {
+    fn supports(&self, grid: &crate::integrate::TimeGrid, limits: usize) -> Result<(), Unsupported> {
         if grid.segments.iter().any(|s| s.exact) {
-            return Err("integrator = \"exact\" runs on the CPU backend only".into());
+            return Err(Unsupported::ExactIntegrator);
         }
         if limits > MAX_LIMITS {
-            return Err(format!("{limits} limits: the GPU state holds {MAX_LIMITS}"));
+            return Err(Unsupported::TooManyLimits { limits, max: MAX_LIMITS });
         }
         Ok(())
     }
 
     fn run(&self, job: &ChunkJob) -> Result<Vec<VariantOutput>, BackendError> {
         let err = |message: String| BackendError { backend: "gpu".into(), message };
-        self.supports(job.grid, job.limits.len()).map_err(err)?;
+        self.supports(job.grid, job.limits.len()).map_err(|e| err(e.to_string()))?;
         let Some(first) = job.systems.first() else { return Ok(Vec::new()) };
         // At most two slots per entry: its own and its constant's on the rise.
         let max =
@@ -94,7 +96,7 @@ impl Backend for GpuBackend {
                 band_steps: job.band_steps,
                 limits: job.limits,
             };
-            out.extend(self.ctx.run_job(&sub).map_err(err)?);
+            out.extend(self.ctx.run_job(&sub).map_err(|e| err(e.to_string()))?);
             lo = hi;
         }
         Ok(out)

@@ -32,10 +32,10 @@ fn pattern_word(s: usize, row: usize, col: usize, group: usize) -> u32 {
 }
 
 impl Pack {
-    pub fn new(job: &ChunkJob) -> Result<Pack, String> {
+    pub fn new(job: &ChunkJob) -> Result<Pack, super::error::GpuError> {
         let st = job.systems[0].structure.clone();
         if job.systems.iter().any(|a| !std::sync::Arc::ptr_eq(&a.structure, &st)) {
-            return Err("a job mixes systems of different structures".into());
+            return Err(super::error::GpuError::Job("a job mixes systems of different structures".into()));
         }
         let shape = Shape::of(&st);
         let nv = job.systems.len();
