@@ -93,19 +93,21 @@ const NEVER_F: f64 = NEVER as f64;
 /// the ramps (the AVX-512 kernel does the same with intrinsics).
 #[inline(always)]
 fn track_lanes<const N: usize>(b: &mut Block<N>, n: usize, idx: f64, any_limit: bool) {
-    for k in 0..n {
-        for l in 0..LANES {
-            let up = b.y[k][l] > b.peak[k][l];
-            b.peak[k][l] = if up { b.y[k][l] } else { b.peak[k][l] };
-            b.peak_step[k][l] = if up { idx } else { b.peak_step[k][l] };
-        }
+    // Over the flattened rows (unit stride, so the loops vectorise along
+    // the lanes), and `&` rather than `&&` (a branch per lane does not).
+    let m = n * LANES;
+    let (y, peak, step) =
+        (&b.y.as_flattened()[..m], &mut b.peak.as_flattened_mut()[..m], &mut b.peak_step.as_flattened_mut()[..m]);
+    for ((yi, pi), si) in y.iter().zip(peak.iter_mut()).zip(step.iter_mut()) {
+        let up = *yi > *pi;
+        *pi = if up { *yi } else { *pi };
+        *si = if up { idx } else { *si };
     }
     if any_limit {
-        for k in 0..n {
-            for l in 0..LANES {
-                let hit = b.cross[k][l] == NEVER_F && b.y[k][l] > b.limit[k][l];
-                b.cross[k][l] = if hit { idx } else { b.cross[k][l] };
-            }
+        let (limit, cross) = (&b.limit.as_flattened()[..m], &mut b.cross.as_flattened_mut()[..m]);
+        for ((yi, li), ci) in y.iter().zip(limit).zip(cross.iter_mut()) {
+            let hit = (*ci == NEVER_F) & (*yi > *li);
+            *ci = if hit { idx } else { *ci };
         }
     }
 }
@@ -389,15 +391,14 @@ impl Backend for CpuBackend {
 /// so every instruction set gives the same bits).
 #[inline(always)]
 fn ramp_step<const N: usize>(b: &mut Block<N>, rhs: &mut impl LaneRhs<N>, s: &RampStep) {
-    rk4_lanes(rhs, s.i, s.h, s.n, &mut b.y);
-    track_lanes(b, s.n, s.idx, s.any_limit);
+    rk4_lanes(rhs, s.i, s.h, &mut b.y);
+    track_lanes(b, N, s.idx, s.any_limit);
 }
 
-/// Step `i` of a stretch, by `h`, on `n` nodes; `idx` is its global step index.
+/// Step `i` of a stretch, by `h`; `idx` is its global step index.
 struct RampStep {
     i: usize,
     h: f64,
-    n: usize,
     idx: f64,
     any_limit: bool,
 }
@@ -548,7 +549,7 @@ fn run_block_n<const N: usize>(
             let signals = ramps.of(si).expect("stage signals of every stretch");
             let mut rhs = OilLanes::new(&systems, signals);
             let run = runaways.as_ref().expect("with the oil law");
-            general_steps(isa, &mut b, &mut rhs, seg, n, any_limit, &mut step_index, |b, rhs, i, step| {
+            general_steps(isa, &mut b, &mut rhs, seg, any_limit, &mut step_index, |b, rhs, i, step| {
                 if !run.is_empty() {
                     let f = rhs.factors(&b.y).to_vec();
                     let hit = run.check(signals.end_of(i, &mut buf), &f);
@@ -601,7 +602,7 @@ fn run_block_n<const N: usize>(
             // vectorised RK4 kernel, the same arithmetic as the reference.
             let signals = ramps.of(si).expect("stage signals of every ramp");
             let mut rhs = AffineLanes::new(&systems, 0, signals);
-            general_steps(isa, &mut b, &mut rhs, seg, n, any_limit, &mut step_index, |b, _, _, step| {
+            general_steps(isa, &mut b, &mut rhs, seg, any_limit, &mut step_index, |b, _, _, step| {
                 if next_band < bt && job.band_steps[next_band] as u64 + 1 == step {
                     record(b, &mut next_band, &mut bad_at, step);
                 }
@@ -640,14 +641,13 @@ fn general_steps<const N: usize, R: LaneRhs<N>>(
     b: &mut Block<N>,
     rhs: &mut R,
     seg: &crate::integrate::Segment,
-    n: usize,
     any_limit: bool,
     step_index: &mut u64,
     mut after: impl FnMut(&Block<N>, &mut R, usize, u64),
 ) {
     for i in 0..seg.steps {
         *step_index += 1;
-        let step = RampStep { i, h: seg.h, n, idx: *step_index as f64, any_limit };
+        let step = RampStep { i, h: seg.h, idx: *step_index as f64, any_limit };
         dispatch_ramp_step(isa, b, rhs, &step);
         after(b, rhs, i, *step_index);
     }

@@ -25,6 +25,12 @@ pub const LANES: usize = 8;
 /// One value per lane.
 pub type Lanes = [f64; LANES];
 
+/// One value per lane on a cache line of its own (the elements of the
+/// kernel's vectors: a 64-byte load that straddles two lines costs twice).
+#[derive(Clone, Copy, Debug)]
+#[repr(C, align(64))]
+pub struct L64(pub Lanes);
+
 /// The schedule's signals at the three stage times of every step of one
 /// stretch: the same for every variant, so computed once per job, unless
 /// the stretch is so long that the table would not be small
@@ -96,66 +102,86 @@ pub trait LaneRhs<const N: usize> {
     fn eval(&mut self, stage: usize, y: &[Lanes; N], dy: &mut [Lanes; N]);
 }
 
-/// One classic RK4 step of every lane, in the reference's order of
+/// One classic RK4 step of every lane (all `N` rows: a padding row has a
+/// zero derivative and keeps its value), in the reference's order of
 /// operations: `k1 = f(y)`, `k2 = f(y + h/2 k1)`, `k3 = f(y + h/2 k2)`,
 /// `k4 = f(y + h k3)`, `y += h/6 (k1 + 2 k2 + 2 k3 + k4)`.
 #[inline(always)]
-pub fn rk4_lanes<const N: usize>(rhs: &mut impl LaneRhs<N>, i: usize, h: f64, n: usize, y: &mut [Lanes; N]) {
+pub fn rk4_lanes<const N: usize>(rhs: &mut impl LaneRhs<N>, i: usize, h: f64, y: &mut [Lanes; N]) {
     rhs.begin_step(i);
-    let mut k1 = [[0.0; LANES]; N];
-    let mut k2 = k1;
-    let mut k3 = k1;
-    let mut k4 = k1;
-    let mut tmp = *y;
-    rhs.eval(0, y, &mut k1);
-    for k in 0..n {
-        for l in 0..LANES {
-            tmp[k][l] = y[k][l] + 0.5 * h * k1[k][l];
-        }
+    // On cache lines of their own: a 64-byte access that straddles two
+    // lines (the stack frame is only 16-byte aligned) costs twice, and a
+    // store forwarded to a load across lines stalls.
+    let mut s =
+        Stages { k1: [[0.0; LANES]; N], k2: [[0.0; LANES]; N], k3: [[0.0; LANES]; N], k4: [[0.0; LANES]; N], tmp: *y };
+    let Stages { k1, k2, k3, k4, tmp } = &mut s;
+    // The combinations run over the flattened rows (unit stride): written
+    // row by row, the compiler vectorised across the rows with gathers.
+    rhs.eval(0, y, k1);
+    axpy(tmp.as_flattened_mut(), y.as_flattened(), 0.5 * h, k1.as_flattened());
+    rhs.eval(1, tmp, k2);
+    axpy(tmp.as_flattened_mut(), y.as_flattened(), 0.5 * h, k2.as_flattened());
+    rhs.eval(1, tmp, k3);
+    axpy(tmp.as_flattened_mut(), y.as_flattened(), h, k3.as_flattened());
+    rhs.eval(2, tmp, k4);
+    let (k1, k2, k3, k4) = (k1.as_flattened(), k2.as_flattened(), k3.as_flattened(), k4.as_flattened());
+    for (i, yi) in y.as_flattened_mut().iter_mut().enumerate() {
+        *yi += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
     }
-    rhs.eval(1, &tmp, &mut k2);
-    for k in 0..n {
-        for l in 0..LANES {
-            tmp[k][l] = y[k][l] + 0.5 * h * k2[k][l];
-        }
-    }
-    rhs.eval(1, &tmp, &mut k3);
-    for k in 0..n {
-        for l in 0..LANES {
-            tmp[k][l] = y[k][l] + h * k3[k][l];
-        }
-    }
-    rhs.eval(2, &tmp, &mut k4);
-    for k in 0..n {
-        for l in 0..LANES {
-            y[k][l] += h / 6.0 * (k1[k][l] + 2.0 * k2[k][l] + 2.0 * k3[k][l] + k4[k][l]);
-        }
+}
+
+/// The stages of one RK4 step of a block, 64-byte aligned.
+#[repr(C, align(64))]
+struct Stages<const N: usize> {
+    k1: [Lanes; N],
+    k2: [Lanes; N],
+    k3: [Lanes; N],
+    k4: [Lanes; N],
+    tmp: [Lanes; N],
+}
+
+/// `out = y + a x`, element by element.
+#[inline(always)]
+fn axpy(out: &mut [f64], y: &[f64], a: f64, x: &[f64]) {
+    for ((o, yi), xi) in out.iter_mut().zip(y).zip(x) {
+        *o = yi + a * xi;
     }
 }
 
 /// One row of a group's slots: its node, the slot of its constant term (if
-/// any), and its (column, slot) pairs, columns increasing.
-type LaneRow = (usize, Option<usize>, Vec<(usize, usize)>);
+/// any), and the range of its (column, slot) pairs in [`AffineLanes`]'s
+/// `cols`, columns increasing.
+#[derive(Clone, Debug)]
+struct LaneRow {
+    node: usize,
+    konst: Option<usize>,
+    cols: std::ops::Range<usize>,
+}
 
 /// One group's right-hand side for a block: per slot (a matrix entry or a
 /// constant term), its terms `(signal, coefficient in every lane)` in
-/// signal order; per stage of the current step, each slot's value.
+/// signal order; per slot, its values at the three stages of the current
+/// step, side by side.
 ///
 /// It is [`Affine::rhs`] to the bit: each slot's value is `0 + sum sig c`
-/// in signal order, each row `0 + constant + sum value*T_col`.
+/// in signal order, each row `0 + constant + sum value*T_col`. The slots
+/// whose terms are all of signals that do not move on the stretch are
+/// evaluated once; the others once per step, the three stages in one pass
+/// over their terms (each stage's sum in the same order as alone).
 pub struct AffineLanes<'a> {
     signals: &'a StageSignals<'a>,
-    /// Each slot's range of terms.
-    slots: Vec<std::ops::Range<usize>>,
-    terms: Vec<(usize, Lanes)>,
+    /// The moving slots: each slot and the end of its terms in
+    /// `msig`/`mcoef` (the start is the previous slot's end).
+    mslots: Vec<(usize, usize)>,
+    msig: Vec<usize>,
+    mcoef: Vec<L64>,
     rows: Vec<LaneRow>,
-    /// The slots with a term of a moving signal: the others keep their
-    /// value over the whole stretch and are evaluated once.
-    moving: Vec<usize>,
+    /// Every row's (column, slot) pairs, row after row.
+    cols: Vec<(usize, usize)>,
     /// Whether some node's row has no slot (its derivative is 0).
     gaps: bool,
-    /// The slots' values at the three stages of the current step.
-    stage: [Vec<Lanes>; 3],
+    /// Each slot's values at the three stages of the current step.
+    stage: Vec<[L64; 3]>,
     buf: Vec<f64>,
 }
 
@@ -165,101 +191,96 @@ impl<'a> AffineLanes<'a> {
     pub fn new(systems: &[&Affine; LANES], g: usize, signals: &'a StageSignals<'a>) -> AffineLanes<'a> {
         let st: &Structure = &systems[0].structure;
         let n = st.n;
-        let mut slots = Vec::new();
-        let mut terms = Vec::new();
+        // Per slot, its terms, in the structure's order.
+        let mut slots: Vec<Vec<(usize, Lanes)>> = Vec::new();
         let mut rows: Vec<LaneRow> = Vec::new();
+        let mut cols = Vec::new();
         let r = st.group_entries(g);
         let mut i = r.start;
         while i < r.end {
             let (row, col) = (st.entries[i].row as usize, st.entries[i].col as usize);
-            let start = terms.len();
+            let mut terms = Vec::new();
             while i < r.end && st.entries[i].row as usize == row && st.entries[i].col as usize == col {
                 terms.push((st.entries[i].signal as usize, std::array::from_fn(|l| systems[l].coef[i])));
                 i += 1;
             }
-            if rows.last().is_none_or(|x| x.0 != row) {
-                rows.push((row, None, Vec::new()));
+            if rows.last().is_none_or(|x| x.node != row) {
+                rows.push(LaneRow { node: row, konst: None, cols: cols.len()..cols.len() });
             }
             let last = rows.last_mut().expect("a row");
             if col == n {
-                last.1 = Some(slots.len());
+                last.konst = Some(slots.len());
             } else {
-                last.2.push((col, slots.len()));
+                cols.push((col, slots.len()));
+                last.cols.end = cols.len();
             }
-            slots.push(start..terms.len());
+            slots.push(terms);
         }
-        let moving: Vec<usize> =
-            (0..slots.len()).filter(|&e| terms[slots[e].clone()].iter().any(|(s, _)| signals.moving[*s])).collect();
         let gaps = rows.len() < n;
-        let mut out = AffineLanes {
-            gaps,
-            signals,
-            stage: std::array::from_fn(|_| vec![[0.0; LANES]; slots.len()]),
-            slots,
-            terms,
-            rows,
-            moving,
-            buf: Vec::new(),
-        };
+        let mut stage = vec![[L64([0.0; LANES]); 3]; slots.len()];
         if signals.seg.steps > 0 {
             let mut buf = Vec::new();
-            let first = signals.at(0, &mut buf).to_vec();
-            let nsig = signals.nsig;
-            for st in 0..3 {
-                let all: Vec<usize> = (0..out.slots.len()).collect();
-                slot_values(&out.slots, &out.terms, &first[..nsig], &mut out.stage[st], all);
+            let first = signals.at(0, &mut buf);
+            for (e, terms) in slots.iter().enumerate() {
+                let v = slot_value(terms.iter().map(|(s, c)| (first[*s], c)));
+                stage[e] = [L64(v); 3];
             }
         }
-        out
+        let (mut mslots, mut msig, mut mcoef) = (Vec::new(), Vec::new(), Vec::new());
+        for (e, terms) in slots.iter().enumerate() {
+            if terms.iter().any(|(s, _)| signals.moving[*s]) {
+                for (s, c) in terms {
+                    msig.push(*s);
+                    mcoef.push(L64(*c));
+                }
+                mslots.push((e, msig.len()));
+            }
+        }
+        AffineLanes { signals, mslots, msig, mcoef, rows, cols, gaps, stage, buf: Vec::new() }
     }
 
     /// `dy += f * (this group's dy)` for the rows the group has: the oil
     /// groups' terms.
     #[inline(always)]
     fn eval_add<const N: usize>(&self, stage: usize, y: &[Lanes; N], f: &Lanes, dy: &mut [Lanes; N]) {
-        let vals = &self.stage[stage];
         for row in &self.rows {
-            let acc = row_value(vals, row, y);
+            let acc = row_value(&self.stage, stage, row, &self.cols[row.cols.clone()], y);
             for l in 0..LANES {
-                dy[row.0][l] += f[l] * acc[l];
+                dy[row.node][l] += f[l] * acc[l];
             }
         }
     }
 }
 
-/// Every slot's `0 + sig_s1 c_1 + sig_s2 c_2 + ...` in signal order, for
-/// the slots `which`.
+/// A slot's `0 + sig_1 c_1 + sig_2 c_2 + ...` in signal order.
 #[inline(always)]
-fn slot_values(
-    slots: &[std::ops::Range<usize>],
-    terms: &[(usize, Lanes)],
-    sig: &[f64],
-    out: &mut [Lanes],
-    which: impl IntoIterator<Item = usize>,
-) {
-    for e in which {
-        let mut acc = [0.0; LANES];
-        for (s, c) in &terms[slots[e].clone()] {
-            let sv = sig[*s];
-            for l in 0..LANES {
-                acc[l] += sv * c[l];
-            }
+fn slot_value<'c>(terms: impl Iterator<Item = (f64, &'c Lanes)>) -> Lanes {
+    let mut acc = [0.0; LANES];
+    for (sv, c) in terms {
+        for l in 0..LANES {
+            acc[l] += sv * c[l];
         }
-        out[e] = acc;
     }
+    acc
 }
 
-/// One row for every lane: the constant term (or `0`), then the columns in
-/// order (the slots' values at the stage are `vals`); `0 + c` is `c`, so
-/// this is the reference's `0 + constant + ...` to the bit.
+/// One row for every lane at stage `st`: the constant term (or `0`), then
+/// the columns `cols` in order; `0 + c` is `c`, so this is the reference's
+/// `0 + constant + ...` to the bit.
 #[inline(always)]
-fn row_value<const N: usize>(vals: &[Lanes], (_, konst, cols): &LaneRow, y: &[Lanes; N]) -> Lanes {
-    let mut acc = match konst {
-        Some(e) => vals[*e],
+fn row_value<const N: usize>(
+    vals: &[[L64; 3]],
+    st: usize,
+    row: &LaneRow,
+    cols: &[(usize, usize)],
+    y: &[Lanes; N],
+) -> Lanes {
+    let mut acc = match row.konst {
+        Some(e) => vals[e][st].0,
         None => [0.0; LANES],
     };
     for &(j, e) in cols {
-        let (v, yj) = (&vals[e], &y[j.min(N - 1)]);
+        let (v, yj) = (&vals[e][st].0, &y[j]);
         for l in 0..LANES {
             acc[l] += v[l] * yj[l];
         }
@@ -270,20 +291,27 @@ fn row_value<const N: usize>(vals: &[Lanes], (_, konst, cols): &LaneRow, y: &[La
 impl<const N: usize> LaneRhs<N> for AffineLanes<'_> {
     #[inline(always)]
     fn begin_step(&mut self, i: usize) {
-        if self.moving.is_empty() {
+        if self.mslots.is_empty() {
             return;
         }
         let nsig = self.signals.nsig;
         let mut buf = std::mem::take(&mut self.buf);
         let sig = self.signals.at(i, &mut buf);
-        for st in 0..3 {
-            slot_values(
-                &self.slots,
-                &self.terms,
-                &sig[st * nsig..(st + 1) * nsig],
-                &mut self.stage[st],
-                self.moving.iter().copied(),
-            );
+        let (s0, rest) = sig.split_at(nsig);
+        let (s1, s2) = rest.split_at(nsig);
+        let mut start = 0;
+        for &(e, end) in &self.mslots {
+            let mut acc = [[0.0; LANES]; 3];
+            for (&s, L64(c)) in self.msig[start..end].iter().zip(&self.mcoef[start..end]) {
+                let (a, b, d) = (s0[s], s1[s], s2[s]);
+                for l in 0..LANES {
+                    acc[0][l] += a * c[l];
+                    acc[1][l] += b * c[l];
+                    acc[2][l] += d * c[l];
+                }
+            }
+            self.stage[e] = acc.map(L64);
+            start = end;
         }
         self.buf = buf;
     }
@@ -293,9 +321,8 @@ impl<const N: usize> LaneRhs<N> for AffineLanes<'_> {
         if self.gaps {
             *dy = [[0.0; LANES]; N];
         }
-        let vals = &self.stage[stage];
         for row in &self.rows {
-            dy[row.0] = row_value(vals, row, y);
+            dy[row.node] = row_value(&self.stage, stage, row, &self.cols[row.cols.clone()], y);
         }
     }
 }
