@@ -5,6 +5,7 @@ pub mod calibrate;
 pub mod compare;
 pub mod converge;
 pub mod error;
+pub mod evaluate;
 pub mod identity;
 pub mod rare;
 pub mod shapley;
