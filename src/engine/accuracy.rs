@@ -16,7 +16,7 @@
 use super::cpu::CpuBackend;
 use super::{Backend, ChunkJob, VariantOutput};
 use crate::input::case::Case;
-use crate::integrate::{round_step, Probes, StepError, TimeGrid};
+use crate::integrate::{step_at_most, Probes, StepError, TimeGrid};
 use crate::model::params::Params;
 use crate::model::schedule::Schedule;
 use crate::model::{Affine, Model};
@@ -287,8 +287,9 @@ pub fn accurate_step(
             return Ok(StepCheck { dt, halving_change_k: c, tolerance_k: tol, stable_dt, fixed: false, compared });
         }
         last = Some((dt, c));
-        // The next round step below half of this one (each halving cuts
-        // the RK4 error about sixteen times).
-        dt = round_step(0.5 * dt, dt);
+        // The next step below half of this one (each halving cuts the RK4
+        // error about sixteen times): a round step, or half a divisor of
+        // the output interval.
+        dt = step_at_most(0.5 * dt, case.step_cap());
     }
 }

@@ -482,8 +482,8 @@ pub enum StepError {
 }
 
 /// The automatic step of the stability bound alone: half the bound,
-/// rounded down to 1, 2, 2.5 or 5 times a power of ten, and no longer than
-/// `cap`.
+/// through [`step_at_most`] (a round number, or a step that divides
+/// `cap`, the output interval), and no longer than `cap`.
 ///
 /// ```
 /// use eha_sweep::integrate::auto_step;
@@ -491,9 +491,47 @@ pub enum StepError {
 /// assert_eq!(auto_step(2.0, 10.0), 1.0);
 /// assert_eq!(auto_step(2.0 * (1.0 - 5e-13), 10.0), 1.0);
 /// assert_eq!(auto_step(100.0, 10.0), 10.0);
+/// // Just under a round number: 10/53 s, not 0.1 s.
+/// assert_eq!(auto_step(0.38, 10.0), 10.0 / 53.0);
 /// ```
 pub fn auto_step(stable: f64, cap: f64) -> f64 {
-    round_step(0.5 * stable, cap)
+    step_at_most(0.5 * stable, cap)
+}
+
+/// Least share of `target` that a round step may take before
+/// [`step_at_most`] takes a divisor of the output interval instead: a
+/// round number costs at most a quarter more steps.
+pub const ROUND_STEP_SHARE: f64 = 0.8;
+
+/// The step for a wanted step `target` on a grid whose output interval is
+/// `cap`: [`round_step`] where it is at least [`ROUND_STEP_SHARE`] of the
+/// target (0.2 s for 0.23 s), else the longest `cap / n` at or below it
+/// (10/53 s for 0.19 s, where the round step would be 0.1 s, halving the
+/// step for a bound just under a round number). Either divides `cap`
+/// where `cap` is a round number, so the grid still lands on every output
+/// time. A floor onto a set of steps (monotone, and `f(d) = d` for every
+/// step it gives), which the plan's threshold test of `2 d` relies on.
+pub fn step_at_most(target: f64, cap: f64) -> f64 {
+    let t = target.min(cap);
+    let round = round_step(t, cap);
+    // Whether the round step is the one for `x`: strictly above the share
+    // (with round_step's tolerance), so that a divisor at exactly 1.25 x a
+    // round step gives itself.
+    let round_for = |x: f64| round_step(x, cap) > ROUND_STEP_SHARE * x * (1.0 + 1e-12);
+    if !t.is_finite() || round_for(t) {
+        return round;
+    }
+    // The same relative tolerance as round_step: a target a hair below
+    // cap/n gives cap/n.
+    let n = (cap / (t * (1.0 + 1e-12))).ceil().max(1.0);
+    let d = cap / n;
+    // A divisor that the round rule would give a round step for is not
+    // one of the steps (else it would not give itself).
+    if round_for(d) {
+        round
+    } else {
+        d.max(round)
+    }
 }
 
 /// `target` rounded down to 1, 2, 2.5 or 5 times a power of ten, and no
@@ -515,4 +553,46 @@ pub fn round_step(target: f64, cap: f64) -> f64 {
         }
     }
     best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The automatic step is a floor onto a set of steps that divide the
+    /// output interval: never above the target, monotone, each step it
+    /// gives gives itself (the plan's threshold test of `2 d` needs these),
+    /// and, a quarter of the output interval and below, never far below
+    /// the target.
+    #[test]
+    fn step_at_most_is_a_floor_onto_divisors_of_the_output_interval() {
+        for cap in [10.0, 60.0, 1.0, 20.0] {
+            let mut last = 0.0;
+            for i in 1..20_000 {
+                let t = cap * 1e-4 * 1.0005f64.powi(i);
+                let d = step_at_most(t, cap);
+                assert!(d <= t.min(cap) * (1.0 + 1e-12), "{d} above {t} (cap {cap})");
+                assert!(d >= last, "not monotone at {t}: {d} after {last}");
+                assert_eq!(step_at_most(d, cap), d, "{d} (from {t}) is not a fixed point");
+                // (A round step divides a round output interval.)
+                let n = cap / d;
+                assert!(cap == 60.0 || (n - n.round()).abs() < 1e-9 * n, "{d} does not divide {cap}");
+                // Far below the cap (cap / n, n >= 4, is at least 0.8 of
+                // anything up to cap / (n - 1)), never much below the target:
+                // the round step above 0.8 of it, or a divisor, or (where the
+                // divisor is one the round rule keeps off) the round step
+                // above 0.8 x 0.8 of it.
+                if cap / t >= 4.0 {
+                    let share = ROUND_STEP_SHARE * ROUND_STEP_SHARE;
+                    assert!(d >= share * t * (1.0 - 1e-9), "{d} for {t}: far below the target");
+                }
+                last = d;
+            }
+        }
+        // The cases the rule is for, and those it keeps.
+        assert_eq!(step_at_most(0.19, 10.0), 10.0 / 53.0);
+        assert_eq!(step_at_most(0.23, 10.0), 0.2);
+        assert_eq!(step_at_most(0.2, 10.0), 0.2);
+        assert_eq!(step_at_most(0.05, 10.0), 0.05);
+    }
 }
