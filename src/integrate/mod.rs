@@ -1,9 +1,11 @@
 //! Time integration of an [`crate::model::Affine`] system: the time grid
 //! ([`grid`]), classic RK4 in f64 and the step maps of the fast kernels
 //! ([`rk4`]), the RK4 stability bound of the system's Jacobian
-//! ([`stability`]), and the steady state ([`steady`]).
+//! ([`stability`], with the small eigenvalue solver [`hqr`]), and the
+//! steady state ([`steady`]).
 
 pub mod grid;
+pub mod hqr;
 pub mod rk4;
 pub mod stability;
 pub mod steady;
