@@ -9,17 +9,21 @@
 
 use nalgebra::Complex;
 
-/// The eigenvalues of the leading `n x n` block of `a_in` (`n <= 8`), in no
-/// particular order; `None` where the iteration does not converge.
+/// The eigenvalues of the `n x n` matrix whose entry `(i, j)` is `at(i, j)`
+/// (0-based), in no particular order; `None` where `n > 8` or the
+/// iteration does not converge.
 /// Long: the published algorithm, one elimination and one iteration loop whose
 /// branches share the shift's state; split, it would no longer read as the
 /// text it transcribes.
 #[allow(clippy::needless_range_loop, clippy::manual_memcpy)]
-pub fn eigenvalues_small(a_in: &[[f64; 8]; 8], n: usize) -> Option<[Complex<f64>; 8]> {
+pub fn eigenvalues_small(n: usize, at: impl Fn(usize, usize) -> f64) -> Option<[Complex<f64>; 8]> {
+    if n > 8 {
+        return None;
+    }
     let mut a = [[0.0f64; 9]; 9];
     for i in 0..n {
         for j in 0..n {
-            a[i + 1][j + 1] = a_in[i][j];
+            a[i + 1][j + 1] = at(i, j);
         }
     }
     // elmhes
@@ -277,7 +281,7 @@ mod tests {
                     m[j][k] = 0.0;
                 }
             }
-            let mine = eigenvalues_small(&m, n).expect("converges");
+            let mine = eigenvalues_small(n, |i, j| m[i][j]).expect("converges");
             let theirs: Vec<Complex<f64>> =
                 nalgebra::DMatrix::from_fn(n, n, |i, j| m[i][j]).complex_eigenvalues().iter().copied().collect();
             let scale = theirs.iter().map(|c| c.norm()).fold(1e-300, f64::max);

@@ -62,16 +62,8 @@ pub fn eigenvalues(a: &Matrix) -> Vec<Complex<f64>> {
     }
     // Up to 8 x 8 (most networks' probe matrices): the small solver, 1.6x
     // nalgebra's time, where it converges.
-    if n <= 8 {
-        let mut m = [[0.0; 8]; 8];
-        for (i, row) in m.iter_mut().enumerate().take(n) {
-            for (j, v) in row.iter_mut().enumerate().take(n) {
-                *v = a[i][j];
-            }
-        }
-        if let Some(ev) = super::hqr::eigenvalues_small(&m, n) {
-            return ev[..n].to_vec();
-        }
+    if let Some(ev) = super::hqr::eigenvalues_small(n, |i, j| a[i][j]) {
+        return ev[..n].to_vec();
     }
     // The common sizes on the stack (no allocation in the Schur
     // decomposition); another size through a dynamic matrix.
