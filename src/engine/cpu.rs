@@ -92,19 +92,18 @@ const NEVER_F: f64 = NEVER as f64;
 /// the one scalar-lane form of the tracking, for the portable kernel and
 /// the ramps (the AVX-512 kernel does the same with intrinsics).
 #[inline(always)]
-fn track_lanes<const N: usize>(b: &mut Block<N>, n: usize, idx: f64, any_limit: bool) {
+fn track_lanes<const N: usize>(b: &mut Block<N>, idx: f64, any_limit: bool) {
     // Over the flattened rows (unit stride, so the loops vectorise along
-    // the lanes), and `&` rather than `&&` (a branch per lane does not).
-    let m = n * LANES;
-    let (y, peak, step) =
-        (&b.y.as_flattened()[..m], &mut b.peak.as_flattened_mut()[..m], &mut b.peak_step.as_flattened_mut()[..m]);
+    // the lanes; the padding rows too), and `&` rather than `&&` (a branch
+    // per lane does not).
+    let (y, peak, step) = (b.y.as_flattened(), b.peak.as_flattened_mut(), b.peak_step.as_flattened_mut());
     for ((yi, pi), si) in y.iter().zip(peak.iter_mut()).zip(step.iter_mut()) {
         let up = *yi > *pi;
         *pi = if up { *yi } else { *pi };
         *si = if up { idx } else { *si };
     }
     if any_limit {
-        let (limit, cross) = (&b.limit.as_flattened()[..m], &mut b.cross.as_flattened_mut()[..m]);
+        let (limit, cross) = (b.limit.as_flattened(), b.cross.as_flattened_mut());
         for ((yi, li), ci) in y.iter().zip(limit).zip(cross.iter_mut()) {
             let hit = (*ci == NEVER_F) & (*yi > *li);
             *ci = if hit { idx } else { *ci };
@@ -137,7 +136,7 @@ fn affine_steps<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, span: &Span) {
             }
         }
         b.y = acc;
-        track_lanes(b, N, idx, any_limit);
+        track_lanes(b, idx, any_limit);
     }
 }
 
@@ -392,7 +391,7 @@ impl Backend for CpuBackend {
 #[inline(always)]
 fn ramp_step<const N: usize>(b: &mut Block<N>, rhs: &mut impl LaneRhs<N>, s: &RampStep) {
     rk4_lanes(rhs, s.i, s.h, &mut b.y);
-    track_lanes(b, N, s.idx, s.any_limit);
+    track_lanes(b, s.idx, s.any_limit);
 }
 
 /// Step `i` of a stretch, by `h`; `idx` is its global step index.
