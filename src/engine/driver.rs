@@ -161,10 +161,10 @@ impl Done {
         progress: &impl Fn(u64),
     ) -> std::io::Result<()> {
         // Where the Jacobian follows the state (the oil law), the step must
-        // be stable at the states each variant visited: checked at its band
-        // samples.
+        // be stable at the states each variant visited (checked at its band
+        // samples), and every result finite.
         let unstable: Vec<Option<Failure>> =
-            prep.systems.par_iter().zip(&outputs).map(|(aff, o)| visited_unstable(plan, n, aff, o)).collect();
+            prep.systems.par_iter().zip(&outputs).map(|(aff, o)| output_failure(plan, n, aff, o)).collect();
         let mut unstable = unstable.into_iter();
         let mut out_iter = outputs.into_iter();
         let mut chunk_rows = Vec::with_capacity(prep.params.len());
@@ -177,19 +177,15 @@ impl Done {
                 Some(f) => Row::failed(i, sampled, plan.limits_k.len(), f),
                 None => {
                     let mut o = out_iter.next().expect("one output per run variant");
-                    if let Some(f) = unstable.next().flatten() {
-                        o = VariantOutput::failed(plan.limits_k.len(), f);
-                    }
-                    let finite = o.failure.is_some() || o.peak[..n].iter().chain(&o.last[..n]).all(|v| v.is_finite());
-                    if o.failure.is_none() && !finite {
-                        let f = Failure::NonFinite { by_s: plan.grid.t_end };
-                        Row::failed(i, sampled, plan.limits_k.len(), f)
-                    } else {
-                        let row = Row::from_output(i, sampled, n, &o);
-                        if o.failure.is_none() {
-                            ok_bands.push(std::mem::take(&mut o.bands));
+                    match unstable.next().flatten() {
+                        Some(f) => Row::failed(i, sampled, plan.limits_k.len(), f),
+                        None => {
+                            let row = Row::from_output(i, sampled, n, &o);
+                            if o.failure.is_none() {
+                                ok_bands.push(std::mem::take(&mut o.bands));
+                            }
+                            row
                         }
-                        row
                     }
                 }
             };
@@ -220,6 +216,42 @@ pub fn visited_unstable(plan: &Plan, n: usize, aff: &Affine, o: &VariantOutput) 
         }
     }
     None
+}
+
+/// Why the backend's output `o` of system `aff` is not a result although
+/// the backend did not fail it: the step unstable at a visited state
+/// ([`visited_unstable`]), or a peak or final temperature not finite.
+pub fn output_failure(plan: &Plan, n: usize, aff: &Affine, o: &VariantOutput) -> Option<Failure> {
+    if o.failure.is_some() {
+        return None;
+    }
+    if let Some(f) = visited_unstable(plan, n, aff, o) {
+        return Some(f);
+    }
+    let finite = o.peak[..n].iter().chain(&o.last[..n]).all(|v| v.is_finite());
+    (!finite).then_some(Failure::NonFinite { by_s: plan.grid.t_end })
+}
+
+/// The outputs of `systems` from the initial states `y0` (`n` per system)
+/// on the plan's grid, in the backend's chunks, each retried once and then
+/// run on `fallback` as a sweep's chunks are; in messages the runs are
+/// numbered from `first`.
+pub fn run_systems(
+    plan: &Plan,
+    systems: &[Affine],
+    y0: &[f64],
+    backend: &dyn Backend,
+    fallback: Option<&dyn Backend>,
+    first: usize,
+) -> Result<Vec<VariantOutput>, RunError> {
+    let chunk = chunk_size(plan, backend, None);
+    let n = plan.model().node_count();
+    let mut out = Vec::with_capacity(systems.len());
+    for (i, (s, y)) in systems.chunks(chunk).zip(y0.chunks(chunk * n)).enumerate() {
+        let lo = first + i * chunk;
+        out.extend(run_with_fallback(backend, fallback, &plan.job(s, y), lo, lo + s.len())?.0);
+    }
+    Ok(out)
 }
 
 /// One chunk assembled for a backend: every variant's parameters and

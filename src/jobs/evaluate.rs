@@ -22,7 +22,7 @@
 //!
 //! [`Case::variant`]: crate::input::case::Case::variant
 
-use crate::engine::driver::{chunk_size, run_with_fallback, visited_unstable, RunError};
+use crate::engine::driver::{output_failure, run_systems, RunError};
 use crate::engine::plan::Plan;
 use crate::engine::row::{columns, Field, Row};
 use crate::engine::{Backend, Failure, VariantOutput};
@@ -151,57 +151,52 @@ pub fn evaluate(
         .map_err(|why| RunError::Unsupported { backend: backend.name().to_string(), why })?;
     let rows = columns.first().map_or(0, |c| c.len());
     let prepared: Vec<Prepared> = (0..rows).into_par_iter().map(|r| prepare(plan, &indices, columns, r)).collect();
-    let mut outputs = integrate(plan, &prepared, backend, fallback)?.into_iter();
-    let limits = plan.limits_k.len();
-    let results: Vec<VariantOutput> = prepared
+    // The rows that can run, moved out (their failures stay in place).
+    let (mut systems, mut y0) = (Vec::new(), Vec::new());
+    let failures: Vec<Option<Failure>> = prepared
         .into_iter()
         .map(|p| match p {
-            Err(f) => VariantOutput::failed(limits, f),
-            Ok(_) => {
-                outputs.next().unwrap_or_else(|| VariantOutput::failed(limits, Failure::Other("no output".into())))
+            Ok((aff, y)) => {
+                systems.push(aff);
+                y0.extend(y);
+                None
             }
+            Err(f) => Some(f),
+        })
+        .collect();
+    let mut outputs = integrate(plan, &systems, &y0, backend, fallback)?.into_iter();
+    let limits = plan.limits_k.len();
+    let results: Vec<VariantOutput> = failures
+        .into_iter()
+        .map(|f| match f {
+            Some(f) => VariantOutput::failed(limits, f),
+            None => outputs.next().unwrap_or_else(|| VariantOutput::failed(limits, Failure::Other("no output".into()))),
         })
         .collect();
     Ok(tabulate(plan, &results))
 }
 
-/// The outputs of the rows that can run, in order, integrated in the
-/// backend's chunks; a failure stays in its output, the oil law's
+/// The outputs of `systems` (initial states `y0`), in order, integrated in
+/// the backend's chunks; a failure stays in its output, the oil law's
 /// visited-state check and a non-finite result included (as the driver
 /// marks them).
 fn integrate(
     plan: &Plan,
-    prepared: &[Prepared],
+    systems: &[Affine],
+    y0: &[f64],
     backend: &dyn Backend,
     fallback: Option<&dyn Backend>,
 ) -> Result<Vec<VariantOutput>> {
-    let ready: Vec<&(Affine, Vec<f64>)> = prepared.iter().filter_map(|p| p.as_ref().ok()).collect();
     let n = plan.model().node_count();
-    let chunk = chunk_size(plan, backend, None);
-    let mut out = Vec::with_capacity(ready.len());
-    for (c, part) in ready.chunks(chunk).enumerate() {
-        let systems: Vec<Affine> = part.iter().map(|(a, _)| a.clone()).collect();
-        let y0: Vec<f64> = part.iter().flat_map(|(_, y)| y.iter().copied()).collect();
-        let job = plan.job(&systems, &y0);
-        let lo = c * chunk;
-        let (outputs, _) = run_with_fallback(backend, fallback, &job, lo, lo + part.len())?;
-        let checked: Vec<VariantOutput> = systems
-            .par_iter()
-            .zip(outputs)
-            .map(|(aff, mut o)| {
-                if let Some(f) = visited_unstable(plan, n, aff, &o) {
-                    o = VariantOutput::failed(plan.limits_k.len(), f);
-                }
-                let finite = o.failure.is_some() || o.peak[..n].iter().chain(&o.last[..n]).all(|v| v.is_finite());
-                if !finite {
-                    o = VariantOutput::failed(plan.limits_k.len(), Failure::NonFinite { by_s: plan.grid.t_end });
-                }
-                o
-            })
-            .collect();
-        out.extend(checked);
-    }
-    Ok(out)
+    let outputs = run_systems(plan, systems, y0, backend, fallback, 0)?;
+    Ok(systems
+        .par_iter()
+        .zip(outputs)
+        .map(|(aff, o)| match output_failure(plan, n, aff, &o) {
+            Some(f) => VariantOutput::failed(plan.limits_k.len(), f),
+            None => o,
+        })
+        .collect())
 }
 
 /// The outputs as the columns of `variants.csv`, unrounded.

@@ -111,24 +111,18 @@ impl<'a> Evaluator<'a> {
             .collect::<Result<Vec<_>>>()?;
         let (systems, y0): (Vec<crate::model::Affine>, Vec<Vec<f64>>) = prepared.into_iter().unzip();
         let y0: Vec<f64> = y0.into_iter().flatten().collect();
-        let chunk = crate::engine::driver::chunk_size(plan, self.backend, None);
         let n = plan.model().node_count();
+        // The runs are numbered within the study.
+        let outputs =
+            crate::engine::driver::run_systems(plan, &systems, &y0, self.backend, self.fallback, self.runs as usize)?;
         let mut out = Vec::with_capacity(zs.len());
-        for (i, (systems, y0)) in systems.chunks(chunk).zip(y0.chunks(chunk * n)).enumerate() {
-            let job = plan.job(systems, y0);
-            // Retried once, then the fallback, as a sweep's chunks are; the
-            // runs are numbered within the study.
-            let lo = self.runs as usize + i * chunk;
-            let (outputs, _) =
-                crate::engine::driver::run_with_fallback(self.backend, self.fallback, &job, lo, lo + systems.len())?;
-            for (aff, mut o) in systems.iter().zip(outputs) {
-                // The oil law's Jacobian follows the state: the step is
-                // re-checked at the states the variant visited, as in a sweep.
-                if let Some(f) = crate::engine::driver::visited_unstable(plan, n, aff, &o) {
-                    o.failure = Some(f);
-                }
-                out.push(o);
+        for (aff, mut o) in systems.iter().zip(outputs) {
+            // The oil law's Jacobian follows the state: the step is
+            // re-checked at the states the variant visited, as in a sweep.
+            if let Some(f) = crate::engine::driver::visited_unstable(plan, n, aff, &o) {
+                o.failure = Some(f);
             }
+            out.push(o);
         }
         self.runs += zs.len() as u64;
         Ok(out)
