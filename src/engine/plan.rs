@@ -157,6 +157,12 @@ impl Plan {
         self.grid.steps()
     }
 
+    /// The integrator, its step and the grid's steps, as the reports' "Run"
+    /// tables give them (`rk4, dt = 0.2 s, 18000 steps`).
+    pub fn integrator_text(&self) -> String {
+        format!("{}, dt = {} s, {} steps", self.case.simulation.integrator.name(), self.dt, self.steps())
+    }
+
     /// The model every variant runs.
     pub fn model(&self) -> &Model {
         &self.case.model

@@ -29,6 +29,13 @@ pub struct UncertainRecord {
     pub parameter: String,
 }
 
+impl UncertainRecord {
+    /// The records of a study's uncertain parameters, in its order.
+    pub fn all(uncertain: &[crate::sampling::Uncertain]) -> Vec<UncertainRecord> {
+        uncertain.iter().map(|u| UncertainRecord { distribution: u.dist.clone(), parameter: u.key.clone() }).collect()
+    }
+}
+
 /// One input file a study was read from: its path as shown (relative to
 /// the working directory it ran in), its SHA-256 and its whole text.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -246,16 +253,6 @@ impl<'de> Deserialize<'de> for Manifest {
             FolderCommand::Run | FolderCommand::Merge => serde_json::from_value(v).map(Body::Sweep),
         };
         Ok(Manifest { header, body: body.map_err(D::Error::custom)? })
-    }
-}
-
-impl Manifest {
-    /// The sweep body, where the folder holds a sweep (or a shard of one).
-    pub fn sweep(&self) -> Option<&SweepBody> {
-        match &self.body {
-            Body::Sweep(b) => Some(b),
-            _ => None,
-        }
     }
 }
 

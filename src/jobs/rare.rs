@@ -292,10 +292,7 @@ pub fn run_rare(
             format!("{}, {}, {} runs per method and limit", r.p0, r.samples, r.budget),
         ),
         ("backend".to_string(), format!("{} ({adapter})", backend.name())),
-        (
-            "integrator".to_string(),
-            format!("{}, dt = {} s, {} steps", plan.case.simulation.integrator.name(), plan.dt, plan.steps()),
-        ),
+        ("integrator".to_string(), plan.integrator_text()),
         ("step accuracy".to_string(), plan.step_check.describe()),
         ("wall time".to_string(), format!("{wall_s:.2} s for {runs} runs")),
     ];
@@ -312,12 +309,7 @@ pub fn run_rare(
         runs: runs as usize,
         seed: r.seed,
         step_accuracy: StepAccuracy::of(&plan.step_check),
-        uncertain: plan
-            .spec
-            .uncertain
-            .iter()
-            .map(|u| UncertainRecord { distribution: u.dist.clone(), parameter: u.key.clone() })
-            .collect(),
+        uncertain: UncertainRecord::all(&plan.spec.uncertain),
     };
     let m = Manifest { header, body: Body::Rare(body) };
     dir.write("manifest.json", m.to_json())?;

@@ -110,12 +110,7 @@ fn manifest(plan: &Plan, command: FolderCommand, backend: &str, adapter: &str) -
         seed: plan.spec.seed,
         shard: ShardRecord { end_run: plan.range.end, first_run: plan.range.start, k: plan.shard.k, n: plan.shard.n },
         step_accuracy: crate::io::manifest::StepAccuracy::of(&plan.step_check),
-        uncertain: plan
-            .spec
-            .uncertain
-            .iter()
-            .map(|u| UncertainRecord { distribution: u.dist.clone(), parameter: u.key.clone() })
-            .collect(),
+        uncertain: UncertainRecord::all(&plan.spec.uncertain),
         variant_steps_per_s: 0.0,
     };
     (header, body)
@@ -465,10 +460,7 @@ fn run_info(plan: &Plan, backend: &str, wall: String) -> Vec<(String, String)> {
             format!("{}, {} ({} runs), {}", sp.method.name(), sp.samples, plan.total_runs(), sp.seed),
         ),
         ("backend".to_string(), backend.to_string()),
-        (
-            "integrator".to_string(),
-            format!("{}, dt = {} s, {} steps", plan.case.simulation.integrator.name(), plan.dt, plan.steps()),
-        ),
+        ("integrator".to_string(), plan.integrator_text()),
         ("step accuracy".to_string(), plan.step_check.describe()),
         ("wall time".to_string(), wall),
     ]
