@@ -18,7 +18,7 @@
 //! Other stretches (ramps, the oil law) go through the vectorised RK4 of
 //! [`crate::engine::ramp`].
 
-use super::ramp::{rk4_lanes, AffineLanes, LaneRhs, OilLanes, RunawayLanes, StageSignals};
+use super::ramp::{AffineLanes, DenseLanes, LaneRhs, OilLanes, RunawayLanes, Simd, StageSignals};
 pub use super::ramp::{Lanes, LANES};
 use super::{Backend, BackendError, ChunkJob, StepClock, VariantOutput, NEVER};
 use crate::integrate::{exact_map, rk4_step_map, StepMap};
@@ -243,6 +243,9 @@ pub enum Isa {
     /// The best this CPU has (AVX-512, else AVX2, else the baseline).
     #[default]
     Native,
+    /// The AVX2 kernels even where the CPU has AVX-512 (tests compare them
+    /// bit for bit with the others).
+    Avx2,
     /// The portable kernels compiled for the baseline (tests compare them
     /// bit for bit with the native ones).
     Portable,
@@ -256,7 +259,21 @@ impl Isa {
 
     #[cfg(target_arch = "x86_64")]
     fn avx2(self) -> bool {
-        self == Isa::Native && std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+        self != Isa::Portable && std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+    }
+
+    /// The intrinsics of the ramp kernel's stage values.
+    fn simd(self) -> Simd {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if self.avx512() {
+                return Simd::Avx512;
+            }
+            if self.avx2() {
+                return Simd::Avx2;
+            }
+        }
+        Simd::Portable
     }
 }
 
@@ -362,6 +379,11 @@ impl CpuBackend {
     pub fn portable() -> CpuBackend {
         CpuBackend { isa: Isa::Portable }
     }
+
+    /// The AVX2 kernels where the CPU has them (else the portable ones).
+    pub fn avx2() -> CpuBackend {
+        CpuBackend { isa: Isa::Avx2 }
+    }
 }
 
 impl Backend for CpuBackend {
@@ -370,7 +392,11 @@ impl Backend for CpuBackend {
     }
 
     fn adapter(&self) -> String {
-        let level = if self.isa == Isa::Portable { "portable" } else { simd_level() };
+        let level = match self.isa {
+            Isa::Portable => "portable",
+            Isa::Avx2 => "avx2",
+            Isa::Native => simd_level(),
+        };
         format!("rayon, {} threads, {level}", rayon::current_num_threads())
     }
 
@@ -390,7 +416,7 @@ impl Backend for CpuBackend {
 /// so every instruction set gives the same bits).
 #[inline(always)]
 fn ramp_step<const N: usize>(b: &mut Block<N>, rhs: &mut impl LaneRhs<N>, s: &RampStep) {
-    rk4_lanes(rhs, s.i, s.h, &mut b.y);
+    rhs.step(s.i, s.h, &mut b.y);
     track_lanes(b, s.idx, s.any_limit);
 }
 
@@ -409,7 +435,7 @@ unsafe fn ramp_step_avx512<const N: usize>(b: &mut Block<N>, rhs: &mut impl Lane
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,fma")]
 unsafe fn ramp_step_avx2<const N: usize>(b: &mut Block<N>, rhs: &mut impl LaneRhs<N>, s: &RampStep) {
     ramp_step(b, rhs, s)
 }
@@ -600,12 +626,18 @@ fn run_block_n<const N: usize>(
             // The schedule ramps a signal of the Jacobian: the general
             // vectorised RK4 kernel, the same arithmetic as the reference.
             let signals = ramps.of(si).expect("stage signals of every ramp");
-            let mut rhs = AffineLanes::new(&systems, 0, signals);
-            general_steps(isa, &mut b, &mut rhs, seg, any_limit, &mut step_index, |b, _, _, step| {
+            let mut after = |b: &Block<N>, step: u64| {
                 if next_band < bt && job.band_steps[next_band] as u64 + 1 == step {
                     record(b, &mut next_band, &mut bad_at, step);
                 }
-            });
+            };
+            if DenseLanes::<N>::fits(n) {
+                let mut rhs = DenseLanes::<N>::new(&systems, signals, isa.simd());
+                general_steps(isa, &mut b, &mut rhs, seg, any_limit, &mut step_index, |b, _, _, step| after(b, step));
+            } else {
+                let mut rhs = AffineLanes::new(&systems, 0, signals);
+                general_steps(isa, &mut b, &mut rhs, seg, any_limit, &mut step_index, |b, _, _, step| after(b, step));
+            }
         }
     }
     check_finite(&b, n, step_index, &mut bad_at);

@@ -6,12 +6,17 @@
 //! for the whole block from per-variant coefficients.
 //!
 //! The right-hand side is a trait, [`LaneRhs`]: the affine system
-//! ([`AffineLanes`]: the structure's slots times the stage signals) and
-//! the oil law's ([`OilLanes`]: each group times its factor). Both do
-//! exactly the arithmetic of the reference ([`crate::model::Affine::rhs`]
-//! and [`crate::integrate::rk4_step`]: the same products and sums in the
-//! same order, no fused operations), so the two agree to the last bit on
-//! every instruction set.
+//! ([`AffineLanes`]: the structure's slots times the stage signals), the
+//! same for up to 8 nodes with dense stage matrices ([`DenseLanes`]), and
+//! the oil law's ([`OilLanes`]: each group times its factor).
+//! [`AffineLanes`] and [`OilLanes`] do exactly the arithmetic of the
+//! reference ([`crate::model::Affine::rhs`] and
+//! [`crate::integrate::rk4_step`]: the same products and sums in the same
+//! order, no fused operations), so they agree with it to the last bit.
+//! [`DenseLanes`] sums the same terms in the same order with each product
+//! fused into its sum (a third of the instructions, and the state in
+//! registers): within the rounding of those sums of the reference. Every
+//! kernel gives the same bits on every instruction set.
 
 use crate::integrate::Segment;
 use crate::model::network::Structure;
@@ -100,6 +105,15 @@ pub trait LaneRhs<const N: usize> {
     fn begin_step(&mut self, i: usize);
     /// `dy` at stage `stage` (0: `t`, 1: `t + h/2`, 2: `t + h`).
     fn eval(&mut self, stage: usize, y: &[Lanes; N], dy: &mut [Lanes; N]);
+    /// One RK4 step `i` of every lane by `h` ([`rk4_lanes`], unless the
+    /// right-hand side has its own form of the same arithmetic).
+    #[inline(always)]
+    fn step(&mut self, i: usize, h: f64, y: &mut [Lanes; N])
+    where
+        Self: Sized,
+    {
+        rk4_lanes(self, i, h, y)
+    }
 }
 
 /// One classic RK4 step of every lane (all `N` rows: a padding row has a
@@ -532,5 +546,299 @@ impl StageSignals<'_> {
     pub fn end_of<'b>(&'b self, i: usize, buf: &'b mut Vec<f64>) -> &'b [f64] {
         let nsig = self.nsig;
         &self.at(i, buf)[2 * nsig..3 * nsig]
+    }
+}
+
+/// The stage matrices of [`DenseLanes`]: per stage, the `N x N` matrix
+/// and the constant column, every entry a lane vector on a line of its
+/// own (entries the network does not have stay 0).
+#[repr(C, align(64))]
+struct DenseStages<const N: usize> {
+    m: [[[Lanes; N]; N]; 3],
+    c: [[Lanes; N]; 3],
+}
+
+/// The right-hand side of a block of constant-oil systems on a ramp, for
+/// networks of up to 8 nodes: the three stage matrices of a step dense
+/// (the zeros are exact no-ops of a fused multiply-add), so that a stage is
+/// `N * N` fused multiply-adds in registers with no index arithmetic, and
+/// each moving slot's stage values are its terms summed by fused
+/// multiply-adds in signal order. The same sums as [`Affine::rhs`] in the
+/// same order, each product fused with its sum: within a few ulps of the
+/// reference per stage, and the same bits on every instruction set.
+pub struct DenseLanes<'a, const N: usize> {
+    signals: &'a StageSignals<'a>,
+    /// The moving slots: (row, column, `N` for the constant term) and the
+    /// end of its terms in `msig`/`mcoef`.
+    mslots: Vec<(usize, usize, usize)>,
+    msig: Vec<usize>,
+    mcoef: Vec<L64>,
+    st: Box<DenseStages<N>>,
+    buf: Vec<f64>,
+    /// The intrinsics the stage values take (all give the same bits).
+    simd: Simd,
+}
+
+/// Which intrinsics a kernel of this module uses where the compiler's own
+/// vectorisation falls short (every choice gives the same bits).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Simd {
+    Avx512,
+    Avx2,
+    Portable,
+}
+
+impl<'a, const N: usize> DenseLanes<'a, N> {
+    /// Whether a network of `n` nodes takes this kernel.
+    pub const fn fits(n: usize) -> bool {
+        n <= N && N <= 8
+    }
+
+    /// The right-hand side of `systems` (one per lane, one structure, no
+    /// oil law) on a stretch whose stage signals are `signals`.
+    /// `simd` is what the CPU has (the caller checked it).
+    pub fn new(systems: &[&Affine; LANES], signals: &'a StageSignals<'a>, simd: Simd) -> DenseLanes<'a, N> {
+        let st: &Structure = &systems[0].structure;
+        debug_assert!(st.groups.len() == 1 && st.n <= N);
+        let n = st.n;
+        let mut stages = Box::new(DenseStages { m: [[[[0.0; LANES]; N]; N]; 3], c: [[[0.0; LANES]; N]; 3] });
+        let (mut mslots, mut msig, mut mcoef) = (Vec::new(), Vec::new(), Vec::new());
+        let mut buf = Vec::new();
+        let first = (signals.seg.steps > 0).then(|| signals.at(0, &mut buf).to_vec());
+        let r = st.group_entries(0);
+        let mut i = r.start;
+        while i < r.end {
+            let (row, col) = (st.entries[i].row as usize, st.entries[i].col as usize);
+            let start = i;
+            while i < r.end && st.entries[i].row as usize == row && st.entries[i].col as usize == col {
+                i += 1;
+            }
+            let col = if col == n { N } else { col };
+            let terms = start..i;
+            if terms.clone().any(|t| signals.moving[st.entries[t].signal as usize]) {
+                for t in terms {
+                    msig.push(st.entries[t].signal as usize);
+                    mcoef.push(L64(std::array::from_fn(|l| systems[l].coef[t])));
+                }
+                mslots.push((row, col, msig.len()));
+            } else if let Some(first) = &first {
+                let mut v = [0.0; LANES];
+                for t in terms {
+                    let s = first[st.entries[t].signal as usize];
+                    for l in 0..LANES {
+                        v[l] = s.mul_add(systems[l].coef[t], v[l]);
+                    }
+                }
+                for k in 0..3 {
+                    match col {
+                        c if c == N => stages.c[k][row] = v,
+                        c => stages.m[k][row][c] = v,
+                    }
+                }
+            }
+        }
+        DenseLanes { signals, mslots, msig, mcoef, st: stages, buf: Vec::new(), simd }
+    }
+}
+
+impl<const N: usize> LaneRhs<N> for DenseLanes<'_, N> {
+    #[inline(always)]
+    fn begin_step(&mut self, i: usize) {
+        if self.mslots.is_empty() {
+            return;
+        }
+        let mut buf = std::mem::take(&mut self.buf);
+        let sig = self.signals.at(i, &mut buf);
+        let (slots, nsig) = ((&self.mslots[..], &self.msig[..], &self.mcoef[..]), self.signals.nsig);
+        match self.simd {
+            // SAFETY: `simd` names only what the CPU has.
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx512 => unsafe { stage_values_avx512(slots, sig, nsig, &mut self.st) },
+            // SAFETY: as above.
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx2 => unsafe { stage_values_avx2(slots, sig, nsig, &mut self.st) },
+            _ => stage_values(slots, sig, nsig, &mut self.st),
+        }
+        self.buf = buf;
+    }
+
+    #[inline(always)]
+    fn step(&mut self, i: usize, h: f64, y: &mut [Lanes; N]) {
+        #[cfg(target_arch = "x86_64")]
+        if self.simd == Simd::Avx512 {
+            LaneRhs::<N>::begin_step(self, i);
+            // SAFETY: `avx512` is set only where the CPU has AVX-512F.
+            unsafe { dense_rk4_avx512(&self.st, h, y) };
+            return;
+        }
+        rk4_lanes(self, i, h, y)
+    }
+
+    #[inline(always)]
+    fn eval(&mut self, stage: usize, y: &[Lanes; N], dy: &mut [Lanes; N]) {
+        let (m, c) = (&self.st.m[stage], &self.st.c[stage]);
+        for r in 0..N {
+            let mut acc = c[r];
+            for j in 0..N {
+                for l in 0..LANES {
+                    acc[l] = m[r][j][l].mul_add(y[j][l], acc[l]);
+                }
+            }
+            dy[r] = acc;
+        }
+    }
+}
+
+/// [`DenseLanes`]' moving slots: each (row, column, end of its terms), the
+/// terms' signals and their coefficients.
+type Slots<'s> = (&'s [(usize, usize, usize)], &'s [usize], &'s [L64]);
+
+/// The moving slots' values at the three stages of a step (stage signals
+/// `sig`, `nsig` per stage) into their places in `st`: each the sum of its
+/// terms by fused multiply-adds in signal order, from 0.
+#[inline(always)]
+fn stage_values<const N: usize>(slots: Slots, sig: &[f64], nsig: usize, st: &mut DenseStages<N>) {
+    let (mslots, msig, mcoef) = slots;
+    let (s0, rest) = sig.split_at(nsig);
+    let (s1, s2) = rest.split_at(nsig);
+    let mut start = 0;
+    for &(row, col, end) in mslots {
+        let (mut a0, mut a1, mut a2) = ([0.0; LANES], [0.0; LANES], [0.0; LANES]);
+        for (&s, L64(c)) in msig[start..end].iter().zip(&mcoef[start..end]) {
+            for l in 0..LANES {
+                a0[l] = s0[s].mul_add(c[l], a0[l]);
+                a1[l] = s1[s].mul_add(c[l], a1[l]);
+                a2[l] = s2[s].mul_add(c[l], a2[l]);
+            }
+        }
+        if col == N {
+            (st.c[0][row], st.c[1][row], st.c[2][row]) = (a0, a1, a2);
+        } else {
+            (st.m[0][row][col], st.m[1][row][col], st.m[2][row][col]) = (a0, a1, a2);
+        }
+        start = end;
+    }
+}
+
+/// [`stage_values`] with AVX-512 intrinsics (the compiler kept the lanes of
+/// the portable loop in scalar registers): the same fused operations in the
+/// same order, so the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn stage_values_avx512<const N: usize>(slots: Slots, sig: &[f64], nsig: usize, st: &mut DenseStages<N>) {
+    use std::arch::x86_64::*;
+    let (mslots, msig, mcoef) = slots;
+    let (s0, rest) = sig.split_at(nsig);
+    let (s1, s2) = rest.split_at(nsig);
+    let mut start = 0;
+    for &(row, col, end) in mslots {
+        let (mut a0, mut a1, mut a2) = (_mm512_setzero_pd(), _mm512_setzero_pd(), _mm512_setzero_pd());
+        for (&s, L64(c)) in msig[start..end].iter().zip(&mcoef[start..end]) {
+            // SAFETY: `c` is 8 doubles on a 64-byte line.
+            let c = unsafe { _mm512_load_pd(c.as_ptr()) };
+            a0 = _mm512_fmadd_pd(_mm512_set1_pd(s0[s]), c, a0);
+            a1 = _mm512_fmadd_pd(_mm512_set1_pd(s1[s]), c, a1);
+            a2 = _mm512_fmadd_pd(_mm512_set1_pd(s2[s]), c, a2);
+        }
+        let dst = if col == N {
+            let [c0, c1, c2] = &mut st.c;
+            [&mut c0[row], &mut c1[row], &mut c2[row]]
+        } else {
+            let [m0, m1, m2] = &mut st.m;
+            [&mut m0[row][col], &mut m1[row][col], &mut m2[row][col]]
+        };
+        // SAFETY: each destination is 8 doubles on a 64-byte line (the
+        // stages are 64-byte aligned, each entry 64 bytes).
+        unsafe {
+            _mm512_store_pd(dst[0].as_mut_ptr(), a0);
+            _mm512_store_pd(dst[1].as_mut_ptr(), a1);
+            _mm512_store_pd(dst[2].as_mut_ptr(), a2);
+        }
+        start = end;
+    }
+}
+
+/// [`rk4_lanes`] on [`DenseLanes`]' stage matrices with AVX-512
+/// intrinsics, the state and the stages in registers: the same operations
+/// in the same order as the portable form ([`DenseLanes::eval`]'s fused
+/// rows, the combinations multiplied and added apart; `k1 + 2 k2 + 2 k3 +
+/// k4` summed as it goes, which is the same sum since doubling is exact),
+/// so the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn dense_rk4_avx512<const N: usize>(st: &DenseStages<N>, h: f64, y: &mut [Lanes; N]) {
+    use std::arch::x86_64::*;
+    // SAFETY (every load and store): `Lanes` is 8 doubles.
+    let ld = |p: &Lanes| unsafe { _mm512_loadu_pd(p.as_ptr()) };
+    let eval = |k: usize, x: &[__m512d; N]| -> [__m512d; N] {
+        let (m, c) = (&st.m[k], &st.c[k]);
+        std::array::from_fn(|r| {
+            let mut acc = ld(&c[r]);
+            for j in 0..N {
+                acc = _mm512_fmadd_pd(ld(&m[r][j]), x[j], acc);
+            }
+            acc
+        })
+    };
+    let y0: [__m512d; N] = std::array::from_fn(|r| ld(&y[r]));
+    let (half, full, sixth, two) =
+        (_mm512_set1_pd(0.5 * h), _mm512_set1_pd(h), _mm512_set1_pd(h / 6.0), _mm512_set1_pd(2.0));
+    let axpy = |a: __m512d, d: &[__m512d; N]| -> [__m512d; N] {
+        std::array::from_fn(|r| _mm512_add_pd(y0[r], _mm512_mul_pd(a, d[r])))
+    };
+    let k1 = eval(0, &y0);
+    let mut sum = k1;
+    let k2 = eval(1, &axpy(half, &k1));
+    for r in 0..N {
+        sum[r] = _mm512_add_pd(sum[r], _mm512_mul_pd(two, k2[r]));
+    }
+    let k3 = eval(1, &axpy(half, &k2));
+    for r in 0..N {
+        sum[r] = _mm512_add_pd(sum[r], _mm512_mul_pd(two, k3[r]));
+    }
+    let k4 = eval(2, &axpy(full, &k3));
+    for r in 0..N {
+        sum[r] = _mm512_add_pd(sum[r], k4[r]);
+        unsafe { _mm512_storeu_pd(y[r].as_mut_ptr(), _mm512_add_pd(y0[r], _mm512_mul_pd(sixth, sum[r]))) };
+    }
+}
+
+/// [`stage_values`] with AVX2 intrinsics, each lane vector as two halves:
+/// the same fused operations in the same order, so the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn stage_values_avx2<const N: usize>(slots: Slots, sig: &[f64], nsig: usize, st: &mut DenseStages<N>) {
+    use std::arch::x86_64::*;
+    let (mslots, msig, mcoef) = slots;
+    let (s0, rest) = sig.split_at(nsig);
+    let (s1, s2) = rest.split_at(nsig);
+    let mut start = 0;
+    for &(row, col, end) in mslots {
+        let z = _mm256_setzero_pd();
+        let mut a = [[z; 2]; 3];
+        for (&s, L64(c)) in msig[start..end].iter().zip(&mcoef[start..end]) {
+            // SAFETY: `c` is 8 doubles on a 64-byte line.
+            let c = unsafe { [_mm256_load_pd(c.as_ptr()), _mm256_load_pd(c.as_ptr().add(4))] };
+            for (acc, sv) in a.iter_mut().zip([s0[s], s1[s], s2[s]]) {
+                let b = _mm256_set1_pd(sv);
+                acc[0] = _mm256_fmadd_pd(b, c[0], acc[0]);
+                acc[1] = _mm256_fmadd_pd(b, c[1], acc[1]);
+            }
+        }
+        let dst = if col == N {
+            let [c0, c1, c2] = &mut st.c;
+            [&mut c0[row], &mut c1[row], &mut c2[row]]
+        } else {
+            let [m0, m1, m2] = &mut st.m;
+            [&mut m0[row][col], &mut m1[row][col], &mut m2[row][col]]
+        };
+        for (d, acc) in dst.into_iter().zip(a) {
+            // SAFETY: each destination is 8 doubles on a 64-byte line.
+            unsafe {
+                _mm256_store_pd(d.as_mut_ptr(), acc[0]);
+                _mm256_store_pd(d.as_mut_ptr().add(4), acc[1]);
+            }
+        }
+        start = end;
     }
 }

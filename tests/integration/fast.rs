@@ -48,6 +48,10 @@ fn same_bits_on_every_instruction_set(file: &str, samples: u64) {
     let native = outputs(&p, &CpuBackend::default());
     let portable = outputs(&p, &CpuBackend::portable());
     assert_eq!(native, portable, "{file}: simd level {}", eha_sweep::engine::cpu::simd_level());
+    // The AVX2 kernels too, where this CPU has AVX-512 (else they are the
+    // native or the portable ones again).
+    let avx2 = outputs(&p, &CpuBackend::avx2());
+    assert_eq!(avx2, portable, "{file}: the AVX2 kernels");
 }
 
 #[test]
@@ -88,10 +92,12 @@ fn exact_integrator_agrees_with_fine_rk4() {
 }
 
 /// A schedule on which every channel moves all the time: every step goes
-/// through the vectorised ramp kernel, which does the reference's
-/// arithmetic, so the results are the same to the bit.
+/// through the vectorised ramp kernel, which sums the reference's terms in
+/// the reference's order with each product fused into its sum, so the
+/// results agree within the rounding of the stage sums (the peaks and
+/// finals within 1e-9 K, the first crossings to the step).
 #[test]
-fn the_ramp_kernel_is_the_reference_to_the_bit() {
+fn the_ramp_kernel_is_the_reference_within_rounding() {
     use eha_sweep::integrate::TimeGrid;
     let p = plan("tests/fixtures/small-sweep.toml", 13);
     let sched = crate::common::every_channel_ramps();
@@ -112,7 +118,9 @@ fn the_ramp_kernel_is_the_reference_to_the_bit() {
             ChunkJob { systems: sys, y0: &y0, schedule: sched, grid: &grid, band_steps: &samples, limits: &limits };
         let fast = CpuBackend::default().run(&job).unwrap();
         let reference = ReferenceBackend.run(&job).unwrap();
-        assert_eq!(fast, reference, "the ramp kernel differs from the reference RK4");
+        assert_close(&fast, &reference, 1e-9);
+        // Not a test that cannot fail: the fused sums do round differently.
+        assert_ne!(fast, reference, "the ramp kernel no longer fuses its sums: tighten this test");
     }
     // And the hot-day mission (ramps between constant stretches) to 1e-9 K
     // on every instruction set: see the tests above.
