@@ -12,6 +12,7 @@
 use crate::model::schedule::Schedule;
 use crate::model::{Affine, Matrix};
 use nalgebra::{Complex, DMatrix};
+use std::sync::atomic::Ordering::Relaxed;
 
 /// `|R(z)|^2` of classic RK4, `R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24`.
 pub fn rk4_amplification_sq(z: Complex<f64>) -> f64 {
@@ -131,9 +132,70 @@ fn probe_matrices(aff: &Affine, probes: &Probes) -> Vec<Matrix> {
 
 /// The signals at every knot and segment midpoint of a schedule up to a
 /// horizon, where a stability bound is evaluated (computed once per case).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug)]
 pub struct Probes {
     pub signals: Vec<Vec<f64>>,
+    /// What the first constant-oil system checked at these points leaves
+    /// for the others of its structure ([`ProbeScales`]).
+    scales: std::sync::OnceLock<ProbeScales>,
+}
+
+impl PartialEq for Probes {
+    fn eq(&self, other: &Probes) -> bool {
+        self.signals == other.signals
+    }
+}
+
+/// For one network structure (constant oil): the probe points that give
+/// distinct matrices, and for each the scaling of Gershgorin's bound of
+/// the first system checked (`None` where it had none) and its live
+/// nodes. Gershgorin's theorem holds for any positive scaling, so another
+/// draw's matrix at the same point is bounded with it by one pass over its
+/// rows, without solving for its own scaling ([`scaled_disc_step`]).
+#[derive(Debug)]
+struct ProbeScales {
+    /// The structure these are for (its address: every system of a case
+    /// shares one).
+    structure: usize,
+    unique: Vec<usize>,
+    scale: Vec<Option<(Vec<f64>, u64)>>,
+    /// Per probe point, how often the contraction test was tried and how
+    /// often it cleared the matrix: where it almost never does, it is
+    /// skipped for the eigenvalues (which decide either way).
+    contraction: Vec<[std::sync::atomic::AtomicU32; 2]>,
+}
+
+impl Clone for ProbeScales {
+    fn clone(&self) -> ProbeScales {
+        ProbeScales {
+            structure: self.structure,
+            unique: self.unique.clone(),
+            scale: self.scale.clone(),
+            contraction: self.unique.iter().map(|_| Default::default()).collect(),
+        }
+    }
+}
+
+impl ProbeScales {
+    /// Tries of the contraction test before its record counts.
+    const TRIES: u32 = 64;
+
+    /// Whether the contraction test is worth trying at probe `u`: until it
+    /// has been tried [`Self::TRIES`] times, and after that where it
+    /// cleared at least one matrix in 16.
+    fn try_contraction(&self, u: usize) -> bool {
+        let [tries, wins] = &self.contraction[u];
+        let (t, w) = (tries.load(Relaxed), wins.load(Relaxed));
+        t < Self::TRIES || w * 16 >= t
+    }
+
+    fn record_contraction(&self, u: usize, cleared: bool) {
+        let [tries, wins] = &self.contraction[u];
+        tries.fetch_add(1, Relaxed);
+        if cleared {
+            wins.fetch_add(1, Relaxed);
+        }
+    }
 }
 
 impl Probes {
@@ -144,8 +206,125 @@ impl Probes {
                 signals.push(s);
             }
         }
-        Probes { signals }
+        Probes { signals, scales: std::sync::OnceLock::new() }
     }
+
+    /// The scales for `aff`'s structure, made from `aff` on first use;
+    /// `None` where the oil follows a law or another structure made them.
+    fn scales_for(&self, aff: &Affine) -> Option<&ProbeScales> {
+        if aff.oil.is_some() || aff.n > 64 {
+            return None;
+        }
+        let key = std::sync::Arc::as_ptr(&aff.structure) as usize;
+        let sc = self.scales.get_or_init(|| {
+            let unique = unique_matrix_probes(aff, self);
+            let scale = unique
+                .iter()
+                .map(|&p| {
+                    let a = aff.eval(&self.signals[p]);
+                    gershgorin(&a).1.map(|x| (x, live_mask(&a)))
+                })
+                .collect();
+            let contraction = unique.iter().map(|_| Default::default()).collect();
+            ProbeScales { structure: key, unique, scale, contraction }
+        });
+        (sc.structure == key).then_some(sc)
+    }
+}
+
+/// The probe points of `probes` whose matrices differ for `aff`'s
+/// structure: only the signals of the temperatures' coefficients enter the
+/// matrix, so points that share them give one matrix.
+fn unique_matrix_probes(aff: &Affine, probes: &Probes) -> Vec<usize> {
+    let n = aff.n;
+    let mut in_matrix = vec![false; aff.nsig()];
+    for e in &aff.structure.entries {
+        if (e.col as usize) < n {
+            in_matrix[e.signal as usize] = true;
+        }
+    }
+    let mut seen: Vec<Vec<u64>> = Vec::new();
+    let mut out = Vec::new();
+    for (p, s) in probes.signals.iter().enumerate() {
+        let key: Vec<u64> = s.iter().zip(&in_matrix).filter(|(_, m)| **m).map(|(x, _)| x.to_bits()).collect();
+        if !seen.contains(&key) {
+            seen.push(key);
+            out.push(p);
+        }
+    }
+    out
+}
+
+/// The live nodes of `a` (up to 64) as a bit mask.
+fn live_mask(a: &Matrix) -> u64 {
+    live_nodes(a).iter().fold(0, |m, &k| m | 1 << k)
+}
+
+/// [`scaled_disc_step`] with the scaling `x`, and failing that with `x`
+/// moved twice towards `a`'s own scaling (a Jacobi sweep of `M x = 1` for
+/// `a`'s comparison matrix `M`, which [`gershgorin`] solves exactly): the
+/// largest of the three bounds, each a valid one.
+fn refined_disc_step(a: &Matrix, x: &[f64], live: u64, h: f64) -> f64 {
+    let mut best = scaled_disc_step(a, x, live);
+    let n = a.n();
+    let mut x = x.to_vec();
+    for _ in 0..2 {
+        if best >= h {
+            break;
+        }
+        let next: Vec<f64> = (0..n)
+            .map(|k| {
+                if live & (1 << k) == 0 {
+                    return 0.0;
+                }
+                let row = &a[k][..n];
+                let off: f64 = row.iter().enumerate().filter(|&(j, _)| j != k).map(|(j, v)| v.abs() * x[j]).sum();
+                (1.0 + off) / -row[k]
+            })
+            .collect();
+        if next.iter().enumerate().any(|(k, &v)| live & (1 << k) != 0 && !(v > 0.0 && v.is_finite())) {
+            break;
+        }
+        x = next;
+        best = best.max(scaled_disc_step(a, &x, live));
+    }
+    best
+}
+
+/// Gershgorin's bound of `a` ([`gershgorin_step`]'s discs in RK4's disk)
+/// with a given scaling `x` of the live nodes `live`: 0 where a disc is
+/// not inside (a row not dominant in this scaling), or where `a`'s live
+/// nodes are not `live`. Never above the exact bound, like any scaling's.
+fn scaled_disc_step(a: &Matrix, x: &[f64], live: u64) -> f64 {
+    let n = a.n();
+    let mut h = f64::INFINITY;
+    let mut seen = 0u64;
+    for k in 0..n {
+        let row = &a[k][..n];
+        if row.iter().all(|&v| v == 0.0) {
+            continue;
+        }
+        seen |= 1 << k;
+        if live & (1 << k) == 0 {
+            return 0.0;
+        }
+        let d = -row[k];
+        let mut radius = 0.0;
+        for (j, &v) in row.iter().enumerate() {
+            if j != k {
+                radius += v.abs() * x[j];
+            }
+        }
+        let radius = radius / x[k];
+        if !(d > 0.0 && d.is_finite() && radius <= d) {
+            return 0.0;
+        }
+        h = h.min(2.0 * RK4_DISK / (d + radius));
+    }
+    if seen != live {
+        return 0.0;
+    }
+    h * (1.0 - 1e-9)
 }
 
 /// Span of the uniform probe states above the initial temperature (K).
@@ -218,6 +397,12 @@ fn matrix_step_stable(a: &Matrix, h: f64, g: f64, x: Option<&[f64]>) -> bool {
     if g >= h || x.is_some_and(|x| step_map_contracts(a, h, x)) {
         return true;
     }
+    eigenvalues_stable(a, h)
+}
+
+/// Whether `h` is a stable RK4 step of `a` by its eigenvalues: every one
+/// with a negative real part inside the stability region.
+fn eigenvalues_stable(a: &Matrix, h: f64) -> bool {
     let ev = eigenvalues(a);
     !ev.iter().any(|&l| l.re.is_nan() || (l.re < 0.0 && rk4_amplification_sq(l * h) > 1.0 + 1e-12))
 }
@@ -442,8 +627,38 @@ pub fn is_stable_step(aff: &Affine, schedule: &Schedule, t_end: f64, dt: f64) ->
     is_stable_step_at(aff, &Probes::of(schedule, t_end), dt)
 }
 
-/// [`is_stable_step`] at the probe points `probes`.
+/// [`is_stable_step`] at the probe points `probes`. With constant oil,
+/// each probe matrix is first bounded with the scaling that the first
+/// system's matrix at the same point gave ([`scaled_disc_step`], one pass
+/// over its rows); only where that does not clear `dt` does it get its own
+/// scaling, the contraction test and the eigenvalues. The answer is the
+/// same: each test only proves stability, and the eigenvalues decide the
+/// rest.
 pub fn is_stable_step_at(aff: &Affine, probes: &Probes, dt: f64) -> bool {
+    if let Some(sc) = probes.scales_for(aff) {
+        let mut a = Matrix::zeros(aff.n);
+        for (u, (&p, scale)) in sc.unique.iter().zip(&sc.scale).enumerate() {
+            aff.eval_group_into(0, &probes.signals[p], &mut a);
+            if scale.as_ref().is_some_and(|(x, live)| refined_disc_step(&a, x, *live, dt) >= dt) {
+                continue;
+            }
+            let (g, x) = gershgorin(&a);
+            if g >= dt {
+                continue;
+            }
+            if let Some(x) = x.as_deref().filter(|_| sc.try_contraction(u)) {
+                let cleared = step_map_contracts(&a, dt, x);
+                sc.record_contraction(u, cleared);
+                if cleared {
+                    continue;
+                }
+            }
+            if !eigenvalues_stable(&a, dt) {
+                return false;
+            }
+        }
+        return true;
+    }
     for (g, a, x) in probes_by_bound(aff, probes) {
         if g >= dt {
             return true; // and so are the rest, whose bounds are larger

@@ -373,6 +373,42 @@ proptest! {
     }
 }
 
+/// The plan's check of a step on many draws of one study: the first draw
+/// checked leaves its Gershgorin scalings for the others' probe matrices,
+/// and the contraction test is skipped where it stops clearing any; the
+/// decision is still exactly the eigenvalues' for every draw, at steps from
+/// half to one and a half times each draw's exact bound.
+#[test]
+fn the_step_check_with_shared_scalings_decides_as_the_eigenvalues_do() {
+    let p = crate::common::plan("sweeps/certification-hot-day.toml", 400);
+    let t_end = p.case.simulation.t_end_s;
+    let probes = eha_sweep::integrate::Probes::of(&p.case.schedule, t_end);
+    let points = p.case.schedule.probe_points(t_end);
+    let exactly = |a: &eha_sweep::model::Affine, h: f64| {
+        points.iter().all(|sig| {
+            eha_sweep::integrate::eigenvalues(&a.eval(sig))
+                .iter()
+                .all(|&l| l.re >= 0.0 || eha_sweep::integrate::rk4_amplification_sq(l * h) <= 1.0 + 1e-12)
+        })
+    };
+    let (mut stable, mut unstable) = (0, 0);
+    for i in 0..p.total_runs() {
+        let a = p.system(&p.params(i));
+        let exact = eha_sweep::integrate::stable_step_below_at(&a, &probes, f64::INFINITY);
+        for frac in [0.5, 0.8, 0.9, 0.97, 0.99, 0.999, 1.001, 1.01, 1.05, 1.5] {
+            let h = frac * exact;
+            let fast = eha_sweep::integrate::is_stable_step_at(&a, &probes, h);
+            assert_eq!(fast, exactly(&a, h), "draw {i}, h = {h} ({frac} x the exact bound {exact})");
+            if fast {
+                stable += 1;
+            } else {
+                unstable += 1;
+            }
+        }
+    }
+    assert!(stable > 1000 && unstable > 1000, "{stable} stable and {unstable} unstable decisions");
+}
+
 #[test]
 fn the_disk_of_the_cheap_bound_lies_in_the_stability_region() {
     // |R| is analytic, so its largest modulus on the disk is on the circle.
