@@ -341,11 +341,11 @@ fn set_threads(threads: Option<usize>) -> Result<()> {
 /// (accurate: ...), backend cpu (...)`.
 pub(crate) fn study_line(plan: &Plan, backend: &dyn Backend) -> String {
     format!(
-        "network {} ({} nodes), {} dt = {} s x {} steps ({}), backend {} ({})",
+        "network {} ({} nodes), {} dt = {} x {} steps ({}), backend {} ({})",
         plan.model().name(),
         plan.model().node_count(),
         plan.case.simulation.integrator.name(),
-        plan.dt,
+        plan.dt_text(),
         plan.steps(),
         plan.step_check.describe(),
         backend.name(),
@@ -611,7 +611,7 @@ fn cmd_bench(path: &Path, choice: BackendChoice, ov: &Overrides, baseline: u64, 
     if failed > 0 {
         println!("{failed} variants failed");
     }
-    println!("integrator: {}, dt = {} s", plan.case.simulation.integrator.name(), plan.dt);
+    println!("integrator: {}, dt = {}", plan.case.simulation.integrator.name(), plan.dt_text());
     println!(
         "variant_steps_per_s={vsps:.4e} backend={} adapter={:?} variants={} steps={steps} wall_s={wall:.3}",
         backend.name(),
@@ -733,9 +733,9 @@ fn cmd_simulate(path: &Path, out: Option<PathBuf>, force: bool) -> Result<()> {
 
 fn print_simulation(case: &Case, sim: &Simulation) {
     println!(
-        "{}: RK4, dt = {} s ({} steps; stable up to {:.3} s; {})",
+        "{}: RK4, dt = {} ({} steps; stable up to {:.3} s; {})",
         case.name,
-        sim.dt_s,
+        crate::integrate::step_text(sim.dt_s, case.step_cap()),
         sim.steps,
         sim.stable_step_s,
         sim.step_check.describe()

@@ -160,7 +160,13 @@ impl Plan {
     /// The integrator, its step and the grid's steps, as the reports' "Run"
     /// tables give them (`rk4, dt = 0.2 s, 18000 steps`).
     pub fn integrator_text(&self) -> String {
-        format!("{}, dt = {} s, {} steps", self.case.simulation.integrator.name(), self.dt, self.steps())
+        format!("{}, dt = {}, {} steps", self.case.simulation.integrator.name(), self.dt_text(), self.steps())
+    }
+
+    /// The step as [`crate::integrate::step_text`] writes it (`0.2 s`,
+    /// `10/57 s = 0.17544 s`).
+    pub fn dt_text(&self) -> String {
+        crate::integrate::step_text(self.dt, self.case.step_cap())
     }
 
     /// The model every variant runs.

@@ -754,6 +754,41 @@ pub fn step_at_most(target: f64, cap: f64) -> f64 {
     }
 }
 
+/// A step (s) as a person reads it, unit included: as written where it is
+/// a short decimal (`0.2 s`, or a user's own `0.0125 s`), else as the
+/// fraction of the output interval `cap` that [`step_at_most`] made it, with
+/// its value to five significant digits (`10/57 s = 0.17544 s`), else with
+/// every digit.
+///
+/// ```
+/// use eha_sweep::integrate::step_text;
+/// assert_eq!(step_text(0.2, 10.0), "0.2 s");
+/// assert_eq!(step_text(10.0 / 57.0, 10.0), "10/57 s = 0.17544 s");
+/// assert_eq!(step_text(0.1 + 0.2, 10.0), "0.30000000000000004 s");
+/// ```
+pub fn step_text(dt: f64, cap: f64) -> String {
+    let plain = format!("{dt}");
+    if plain.trim_start_matches("0.").len() <= 8 {
+        return format!("{plain} s");
+    }
+    let n = (cap / dt).round();
+    if (2.0..1e9).contains(&n) && cap / n == dt {
+        return format!("{cap}/{n} s = {} s", significant(dt, 5));
+    }
+    format!("{plain} s")
+}
+
+/// `x` to `digits` significant digits, without trailing zeros.
+fn significant(x: f64, digits: i32) -> String {
+    let decimals = (digits - 1 - x.abs().log10().floor() as i32).max(0) as usize;
+    let s = format!("{x:.decimals$}");
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
+}
+
 /// `target` rounded down to 1, 2, 2.5 or 5 times a power of ten, and no
 /// longer than `cap`.
 pub fn round_step(target: f64, cap: f64) -> f64 {
