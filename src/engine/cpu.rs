@@ -576,8 +576,8 @@ fn run_block_n<const N: usize>(
             let run = runaways.as_ref().expect("with the oil law");
             general_steps(isa, &mut b, &mut rhs, seg, any_limit, &mut step_index, |b, rhs, i, step| {
                 if !run.is_empty() {
-                    let f = rhs.factors(&b.y).to_vec();
-                    let hit = run.check(signals.end_of(i, &mut buf), &f);
+                    let f = rhs.factors_kept(&b.y);
+                    let hit = run.check(signals.end_of(i, &mut buf), f);
                     for l in 0..LANES {
                         if let (Some(flow), 0) = (hit[l], runaway_at[l].0) {
                             runaway_at[l] = (step, flow);

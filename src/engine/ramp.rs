@@ -368,6 +368,9 @@ pub struct OilLanes<'a> {
     /// Scratch: the ratios and the factors at the current stage.
     r: Vec<Lanes>,
     f: Vec<Lanes>,
+    /// The state whose factors `f` holds, where [`OilLanes::factors_kept`]
+    /// left them for the next step's first stage (at the same state).
+    kept: Option<Vec<f64>>,
 }
 
 impl<'a> OilLanes<'a> {
@@ -415,13 +418,35 @@ impl<'a> OilLanes<'a> {
             nu_ref: std::array::from_fn(|l| oils[l].law.nu_ref),
             r: vec![[0.0; LANES]; st.rnodes.len()],
             f: vec![[1.0; LANES]; st.groups.len()],
+            kept: None,
         }
+    }
+
+    /// [`OilLanes::factors`] at the state after a step, kept for the next
+    /// step's first stage, which evaluates them at the same state (the
+    /// runaway check and the next `k1` share one evaluation of the law).
+    pub fn factors_kept<const N: usize>(&mut self, y: &[Lanes; N]) -> &[Lanes] {
+        self.factors(y);
+        let mut kept = self.kept.take().unwrap_or_default();
+        kept.clear();
+        kept.extend_from_slice(y.as_flattened());
+        self.kept = Some(kept);
+        &self.f
+    }
+
+    /// Whether `f` holds the factors at `y` ([`OilLanes::factors_kept`]).
+    fn holds<const N: usize>(&self, y: &[Lanes; N]) -> bool {
+        let y = y.as_flattened();
+        self.kept.as_ref().is_some_and(|k| k.len() == y.len() && k.iter().zip(y).all(|(a, b)| a.to_bits() == b.to_bits()))
     }
 
     /// Every group's factor at state `y`, lane by lane (the loops
     /// vectorise): [`crate::model::oil::OilTerms::factors`] to the bit.
     #[inline(always)]
     pub fn factors<const N: usize>(&mut self, y: &[Lanes; N]) -> &[Lanes] {
+        if let Some(k) = &mut self.kept {
+            k.clear();
+        }
         let r = &mut self.r;
         for (i, &node) in self.rnodes.iter().enumerate() {
             if !self.needed[i] {
@@ -479,7 +504,9 @@ impl<const N: usize> LaneRhs<N> for OilLanes<'_> {
     #[inline(always)]
     fn eval(&mut self, stage: usize, y: &[Lanes; N], dy: &mut [Lanes; N]) {
         LaneRhs::<N>::eval(&mut self.groups[0], stage, y, dy);
-        self.factors(y);
+        if !(stage == 0 && self.holds(y)) {
+            self.factors(y);
+        }
         for (g, grp) in self.groups.iter().enumerate().skip(1) {
             grp.eval_add(stage, y, &self.f[g], dy);
         }
