@@ -63,21 +63,32 @@ impl Bands {
         self.add_all(&[values_k]);
     }
 
-    /// Add several variants' samples: histogram by histogram, so that one
-    /// histogram stays in cache while every variant adds to it (the
-    /// histograms together are tens of megabytes).
+    /// Add several variants' samples: a few histograms at a time, so that
+    /// they stay in cache while every variant adds to them (the histograms
+    /// together are tens of megabytes), and each variant's samples for
+    /// them are read as one cache line rather than one line per sample.
     pub fn add_all(&mut self, variants: &[&[f32]]) {
         let slots = self.samples * self.nodes;
         debug_assert!(variants.iter().all(|v| v.len() == slots));
-        for i in 0..slots {
-            let h = &mut self.counts[i * BINS..(i + 1) * BINS];
+        for i0 in (0..slots).step_by(Self::GROUP) {
+            let i1 = (i0 + Self::GROUP).min(slots);
+            let hs = &mut self.counts[i0 * BINS..i1 * BINS];
             for v in variants {
-                let (b, clipped) = Bands::bin(v[i] as f64 - crate::model::params::KELVIN_OFFSET);
-                h[b] += 1;
-                self.clipped += clipped as u64;
+                for (h, &x) in hs.chunks_exact_mut(BINS).zip(&v[i0..i1]) {
+                    let (b, clipped) = Bands::bin(x as f64 - crate::model::params::KELVIN_OFFSET);
+                    h[b] += 1;
+                    self.clipped += clipped as u64;
+                }
             }
         }
     }
+
+    /// Histograms filled together by [`Bands::add_all`]: 8 samples are half
+    /// a 64-byte line of a variant's `f32` samples, and their histograms
+    /// (160 KB) stay in the level-2 cache. Measured on the main job (`perf`
+    /// share of the whole command): 8.2 % one at a time, 4.0 % by 4, 2.9 %
+    /// by 8, 3.8 % by 16, 4.8 % by 32.
+    const GROUP: usize = 8;
 
     /// Add another set of histograms (a shard).
     pub fn merge(&mut self, other: &Bands) -> Result<(), BandsError> {

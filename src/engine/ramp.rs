@@ -437,7 +437,9 @@ impl<'a> OilLanes<'a> {
     /// Whether `f` holds the factors at `y` ([`OilLanes::factors_kept`]).
     fn holds<const N: usize>(&self, y: &[Lanes; N]) -> bool {
         let y = y.as_flattened();
-        self.kept.as_ref().is_some_and(|k| k.len() == y.len() && k.iter().zip(y).all(|(a, b)| a.to_bits() == b.to_bits()))
+        self.kept
+            .as_ref()
+            .is_some_and(|k| k.len() == y.len() && k.iter().zip(y).all(|(a, b)| a.to_bits() == b.to_bits()))
     }
 
     /// Every group's factor at state `y`, lane by lane (the loops
