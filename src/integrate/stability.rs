@@ -159,10 +159,19 @@ struct ProbeScales {
     structure: usize,
     unique: Vec<usize>,
     scale: Vec<Option<(Vec<f64>, u64)>>,
-    /// Per probe point, how often the contraction test was tried and how
-    /// often it cleared the matrix: where it almost never does, it is
-    /// skipped for the eigenvalues (which decide either way).
-    contraction: Vec<[std::sync::atomic::AtomicU32; 2]>,
+    /// Per probe point and test (0: the matrix's own Gershgorin scaling
+    /// where the shared one fell short, 1: the contraction test), how often
+    /// it was tried and how often it cleared the matrix: a test that almost
+    /// never does there is skipped for the eigenvalues (which decide either
+    /// way).
+    tally: Vec<[[std::sync::atomic::AtomicU32; 2]; 2]>,
+}
+
+/// The tests whose record [`ProbeScales`] keeps.
+#[derive(Clone, Copy)]
+enum Test {
+    OwnScaling = 0,
+    Contraction = 1,
 }
 
 impl Clone for ProbeScales {
@@ -171,26 +180,26 @@ impl Clone for ProbeScales {
             structure: self.structure,
             unique: self.unique.clone(),
             scale: self.scale.clone(),
-            contraction: self.unique.iter().map(|_| Default::default()).collect(),
+            tally: self.unique.iter().map(|_| Default::default()).collect(),
         }
     }
 }
 
 impl ProbeScales {
-    /// Tries of the contraction test before its record counts.
+    /// Tries of a test before its record counts.
     const TRIES: u32 = 64;
 
-    /// Whether the contraction test is worth trying at probe `u`: until it
-    /// has been tried [`Self::TRIES`] times, and after that where it
-    /// cleared at least one matrix in 16.
-    fn try_contraction(&self, u: usize) -> bool {
-        let [tries, wins] = &self.contraction[u];
-        let (t, w) = (tries.load(Relaxed), wins.load(Relaxed));
-        t < Self::TRIES || w * 16 >= t
+    /// Whether test `t` is worth trying at probe `u`: until it has been
+    /// tried [`Self::TRIES`] times, and after that where it cleared at least
+    /// one matrix in 16.
+    fn worth(&self, u: usize, t: Test) -> bool {
+        let [tries, wins] = &self.tally[u][t as usize];
+        let (n, w) = (tries.load(Relaxed), wins.load(Relaxed));
+        n < Self::TRIES || w * 16 >= n
     }
 
-    fn record_contraction(&self, u: usize, cleared: bool) {
-        let [tries, wins] = &self.contraction[u];
+    fn record(&self, u: usize, t: Test, cleared: bool) {
+        let [tries, wins] = &self.tally[u][t as usize];
         tries.fetch_add(1, Relaxed);
         if cleared {
             wins.fetch_add(1, Relaxed);
@@ -225,8 +234,8 @@ impl Probes {
                     gershgorin(&a).1.map(|x| (x, live_mask(&a)))
                 })
                 .collect();
-            let contraction = unique.iter().map(|_| Default::default()).collect();
-            ProbeScales { structure: key, unique, scale, contraction }
+            let tally = unique.iter().map(|_| Default::default()).collect();
+            ProbeScales { structure: key, unique, scale, tally }
         });
         (sc.structure == key).then_some(sc)
     }
@@ -642,15 +651,21 @@ pub fn is_stable_step_at(aff: &Affine, probes: &Probes, dt: f64) -> bool {
             if scale.as_ref().is_some_and(|(x, live)| refined_disc_step(&a, x, *live, dt) >= dt) {
                 continue;
             }
-            let (g, x) = gershgorin(&a);
-            if g >= dt {
-                continue;
-            }
-            if let Some(x) = x.as_deref().filter(|_| sc.try_contraction(u)) {
-                let cleared = step_map_contracts(&a, dt, x);
-                sc.record_contraction(u, cleared);
-                if cleared {
+            let (own, contraction) = (sc.worth(u, Test::OwnScaling), sc.worth(u, Test::Contraction));
+            if own || contraction {
+                let (g, x) = gershgorin(&a);
+                if own {
+                    sc.record(u, Test::OwnScaling, g >= dt);
+                }
+                if g >= dt {
                     continue;
+                }
+                if let Some(x) = x.as_deref().filter(|_| contraction) {
+                    let cleared = step_map_contracts(&a, dt, x);
+                    sc.record(u, Test::Contraction, cleared);
+                    if cleared {
+                        continue;
+                    }
                 }
             }
             if !eigenvalues_stable(&a, dt) {
