@@ -678,15 +678,18 @@ impl<const N: usize> LaneRhs<N> for DenseLanes<'_, N> {
         }
         let mut buf = std::mem::take(&mut self.buf);
         let sig = self.signals.at(i, &mut buf);
-        let (slots, nsig) = ((&self.mslots[..], &self.msig[..], &self.mcoef[..]), self.signals.nsig);
+        let slots = (&self.mslots[..], &self.msig[..], &self.mcoef[..]);
+        let (s0, rest) = sig.split_at(self.signals.nsig);
+        let (s1, s2) = rest.split_at(self.signals.nsig);
+        let sig = [s0, s1, s2];
         match self.simd {
             // SAFETY: `simd` names only what the CPU has.
             #[cfg(target_arch = "x86_64")]
-            Simd::Avx512 => unsafe { stage_values_avx512(slots, sig, nsig, &mut self.st) },
+            Simd::Avx512 => unsafe { stage_values_avx512(slots, sig, &mut self.st) },
             // SAFETY: as above.
             #[cfg(target_arch = "x86_64")]
-            Simd::Avx2 => unsafe { stage_values_avx2(slots, sig, nsig, &mut self.st) },
-            _ => stage_values(slots, sig, nsig, &mut self.st),
+            Simd::Avx2 => unsafe { stage_values_avx2(slots, sig, &mut self.st) },
+            _ => stage_values(slots, sig, &mut self.st),
         }
         self.buf = buf;
     }
@@ -722,14 +725,28 @@ impl<const N: usize> LaneRhs<N> for DenseLanes<'_, N> {
 /// terms' signals and their coefficients.
 type Slots<'s> = (&'s [(usize, usize, usize)], &'s [usize], &'s [L64]);
 
+/// The stage signals of one step: at `t`, `t + h/2` and `t + h`.
+type StageSig<'s> = [&'s [f64]; 3];
+
+/// Where a moving slot's three stage values go: row `row`'s column `col`
+/// of each stage matrix, or its constant term where `col` is `N`.
+#[inline(always)]
+fn slot_places<const N: usize>(st: &mut DenseStages<N>, row: usize, col: usize) -> [&mut Lanes; 3] {
+    if col == N {
+        let [c0, c1, c2] = &mut st.c;
+        [&mut c0[row], &mut c1[row], &mut c2[row]]
+    } else {
+        let [m0, m1, m2] = &mut st.m;
+        [&mut m0[row][col], &mut m1[row][col], &mut m2[row][col]]
+    }
+}
+
 /// The moving slots' values at the three stages of a step (stage signals
-/// `sig`, `nsig` per stage) into their places in `st`: each the sum of its
+/// `sig`) into their places in `st`: each the sum of its
 /// terms by fused multiply-adds in signal order, from 0.
 #[inline(always)]
-fn stage_values<const N: usize>(slots: Slots, sig: &[f64], nsig: usize, st: &mut DenseStages<N>) {
+fn stage_values<const N: usize>(slots: Slots, [s0, s1, s2]: StageSig, st: &mut DenseStages<N>) {
     let (mslots, msig, mcoef) = slots;
-    let (s0, rest) = sig.split_at(nsig);
-    let (s1, s2) = rest.split_at(nsig);
     let mut start = 0;
     for &(row, col, end) in mslots {
         let (mut a0, mut a1, mut a2) = ([0.0; LANES], [0.0; LANES], [0.0; LANES]);
@@ -740,11 +757,8 @@ fn stage_values<const N: usize>(slots: Slots, sig: &[f64], nsig: usize, st: &mut
                 a2[l] = s2[s].mul_add(c[l], a2[l]);
             }
         }
-        if col == N {
-            (st.c[0][row], st.c[1][row], st.c[2][row]) = (a0, a1, a2);
-        } else {
-            (st.m[0][row][col], st.m[1][row][col], st.m[2][row][col]) = (a0, a1, a2);
-        }
+        let [d0, d1, d2] = slot_places(st, row, col);
+        (*d0, *d1, *d2) = (a0, a1, a2);
         start = end;
     }
 }
@@ -754,11 +768,9 @@ fn stage_values<const N: usize>(slots: Slots, sig: &[f64], nsig: usize, st: &mut
 /// same order, so the same bits.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn stage_values_avx512<const N: usize>(slots: Slots, sig: &[f64], nsig: usize, st: &mut DenseStages<N>) {
+unsafe fn stage_values_avx512<const N: usize>(slots: Slots, [s0, s1, s2]: StageSig, st: &mut DenseStages<N>) {
     use std::arch::x86_64::*;
     let (mslots, msig, mcoef) = slots;
-    let (s0, rest) = sig.split_at(nsig);
-    let (s1, s2) = rest.split_at(nsig);
     let mut start = 0;
     for &(row, col, end) in mslots {
         let (mut a0, mut a1, mut a2) = (_mm512_setzero_pd(), _mm512_setzero_pd(), _mm512_setzero_pd());
@@ -769,13 +781,7 @@ unsafe fn stage_values_avx512<const N: usize>(slots: Slots, sig: &[f64], nsig: u
             a1 = _mm512_fmadd_pd(_mm512_set1_pd(s1[s]), c, a1);
             a2 = _mm512_fmadd_pd(_mm512_set1_pd(s2[s]), c, a2);
         }
-        let dst = if col == N {
-            let [c0, c1, c2] = &mut st.c;
-            [&mut c0[row], &mut c1[row], &mut c2[row]]
-        } else {
-            let [m0, m1, m2] = &mut st.m;
-            [&mut m0[row][col], &mut m1[row][col], &mut m2[row][col]]
-        };
+        let dst = slot_places(st, row, col);
         // SAFETY: each destination is 8 doubles on a 64-byte line (the
         // stages are 64-byte aligned, each entry 64 bytes).
         unsafe {
@@ -836,11 +842,9 @@ unsafe fn dense_rk4_avx512<const N: usize>(st: &DenseStages<N>, h: f64, y: &mut 
 /// the same fused operations in the same order, so the same bits.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn stage_values_avx2<const N: usize>(slots: Slots, sig: &[f64], nsig: usize, st: &mut DenseStages<N>) {
+unsafe fn stage_values_avx2<const N: usize>(slots: Slots, [s0, s1, s2]: StageSig, st: &mut DenseStages<N>) {
     use std::arch::x86_64::*;
     let (mslots, msig, mcoef) = slots;
-    let (s0, rest) = sig.split_at(nsig);
-    let (s1, s2) = rest.split_at(nsig);
     let mut start = 0;
     for &(row, col, end) in mslots {
         let z = _mm256_setzero_pd();
@@ -854,13 +858,7 @@ unsafe fn stage_values_avx2<const N: usize>(slots: Slots, sig: &[f64], nsig: usi
                 acc[1] = _mm256_fmadd_pd(b, c[1], acc[1]);
             }
         }
-        let dst = if col == N {
-            let [c0, c1, c2] = &mut st.c;
-            [&mut c0[row], &mut c1[row], &mut c2[row]]
-        } else {
-            let [m0, m1, m2] = &mut st.m;
-            [&mut m0[row][col], &mut m1[row][col], &mut m2[row][col]]
-        };
+        let dst = slot_places(st, row, col);
         for (d, acc) in dst.into_iter().zip(a) {
             // SAFETY: each destination is 8 doubles on a 64-byte line.
             unsafe {

@@ -104,20 +104,9 @@ pub fn stable_step_matrix(a: &Matrix) -> f64 {
 /// states it visits, [`check_state_step`]).
 fn probe_matrices(aff: &Affine, probes: &Probes) -> Vec<Matrix> {
     let n = aff.n;
-    let mut in_matrix = vec![false; aff.nsig()];
-    for e in &aff.structure.entries {
-        if (e.col as usize) < n {
-            in_matrix[e.signal as usize] = true;
-        }
-    }
-    let mut seen: Vec<Vec<u64>> = Vec::new();
     let mut out = Vec::new();
-    for s in &probes.signals {
-        let key: Vec<u64> = s.iter().zip(&in_matrix).filter(|(_, m)| **m).map(|(x, _)| x.to_bits()).collect();
-        if seen.contains(&key) {
-            continue;
-        }
-        seen.push(key);
+    for p in unique_matrix_probes(aff, probes) {
+        let s = &probes.signals[p];
         match &aff.oil {
             None => out.push(aff.eval(s)),
             Some(_) => {
