@@ -627,11 +627,13 @@ pub fn is_stable_step(aff: &Affine, schedule: &Schedule, t_end: f64, dt: f64) ->
 
 /// [`is_stable_step`] at the probe points `probes`. With constant oil,
 /// each probe matrix is first bounded with the scaling that the first
-/// system's matrix at the same point gave ([`scaled_disc_step`], one pass
-/// over its rows); only where that does not clear `dt` does it get its own
-/// scaling, the contraction test and the eigenvalues. The answer is the
-/// same: each test only proves stability, and the eigenvalues decide the
-/// rest.
+/// system's matrix at the same point gave (`scaled_disc_step`, one pass
+/// over its rows, and two Jacobi sweeps towards its own); only where that
+/// does not clear `dt` does it get its own scaling, the contraction test
+/// and the eigenvalues, each of the first two skipped at a probe point
+/// where it has stopped clearing matrices (`ProbeScales::worth`). The
+/// answer is the same: each test only proves stability, and the
+/// eigenvalues decide the rest.
 pub fn is_stable_step_at(aff: &Affine, probes: &Probes, dt: f64) -> bool {
     if let Some(sc) = probes.scales_for(aff) {
         let mut a = Matrix::zeros(aff.n);
