@@ -394,6 +394,8 @@ impl Backend for CpuBackend {
     fn adapter(&self) -> String {
         let level = match self.isa {
             Isa::Portable => "portable",
+            // (Where the CPU has no AVX2, `Isa::Avx2` runs the portable kernels.)
+            Isa::Avx2 if simd_level() == "baseline" => "portable",
             Isa::Avx2 => "avx2",
             Isa::Native => simd_level(),
         };
@@ -624,7 +626,8 @@ fn run_block_n<const N: usize>(
             }
         } else {
             // The schedule ramps a signal of the Jacobian: the general
-            // vectorised RK4 kernel, the same arithmetic as the reference.
+            // vectorised RK4 kernel (dense and fused up to 8 nodes, the
+            // reference's arithmetic above).
             let signals = ramps.of(si).expect("stage signals of every ramp");
             let mut after = |b: &Block<N>, step: u64| {
                 if next_band < bt && job.band_steps[next_band] as u64 + 1 == step {

@@ -93,9 +93,39 @@ impl<'a> StageSignals<'a> {
         }
     }
 
+    /// The stage signals of step `i` by stage (`t`, `t + h/2`, `t + h`),
+    /// computed into `buf` where there is no table.
+    #[inline(always)]
+    fn stages<'b>(&'b self, i: usize, buf: &'b mut Vec<f64>) -> StageSig<'b> {
+        let (s0, rest) = self.at(i, buf).split_at(self.nsig);
+        let (s1, s2) = rest.split_at(self.nsig);
+        [s0, s1, s2]
+    }
+
     pub fn nsig(&self) -> usize {
         self.nsig
     }
+}
+
+/// The stage signals of one step: at `t`, `t + h/2` and `t + h`.
+type StageSig<'s> = [&'s [f64]; 3];
+
+/// A group's slots in the structure's order (its entries come sorted by
+/// row, then column, then signal): each slot's row, column (`n` for the
+/// constant term) and range of entries, one term each.
+fn slot_entries(st: &Structure, g: usize) -> Vec<(usize, usize, std::ops::Range<usize>)> {
+    let r = st.group_entries(g);
+    let mut out = Vec::new();
+    let mut i = r.start;
+    while i < r.end {
+        let (row, col) = (st.entries[i].row as usize, st.entries[i].col as usize);
+        let start = i;
+        while i < r.end && st.entries[i].row as usize == row && st.entries[i].col as usize == col {
+            i += 1;
+        }
+        out.push((row, col, start..i));
+    }
+    out
 }
 
 /// A right-hand side `dy/dt = f(t, y)` evaluated for a block of lanes on
@@ -209,15 +239,9 @@ impl<'a> AffineLanes<'a> {
         let mut slots: Vec<Vec<(usize, Lanes)>> = Vec::new();
         let mut rows: Vec<LaneRow> = Vec::new();
         let mut cols = Vec::new();
-        let r = st.group_entries(g);
-        let mut i = r.start;
-        while i < r.end {
-            let (row, col) = (st.entries[i].row as usize, st.entries[i].col as usize);
-            let mut terms = Vec::new();
-            while i < r.end && st.entries[i].row as usize == row && st.entries[i].col as usize == col {
-                terms.push((st.entries[i].signal as usize, std::array::from_fn(|l| systems[l].coef[i])));
-                i += 1;
-            }
+        for (row, col, entries) in slot_entries(st, g) {
+            let terms: Vec<(usize, Lanes)> =
+                entries.map(|i| (st.entries[i].signal as usize, std::array::from_fn(|l| systems[l].coef[i]))).collect();
             if rows.last().is_none_or(|x| x.node != row) {
                 rows.push(LaneRow { node: row, konst: None, cols: cols.len()..cols.len() });
             }
@@ -308,11 +332,7 @@ impl<const N: usize> LaneRhs<N> for AffineLanes<'_> {
         if self.mslots.is_empty() {
             return;
         }
-        let nsig = self.signals.nsig;
-        let mut buf = std::mem::take(&mut self.buf);
-        let sig = self.signals.at(i, &mut buf);
-        let (s0, rest) = sig.split_at(nsig);
-        let (s1, s2) = rest.split_at(nsig);
+        let [s0, s1, s2] = self.signals.stages(i, &mut self.buf);
         let mut start = 0;
         for &(e, end) in &self.mslots {
             let mut acc = [[0.0; LANES]; 3];
@@ -327,7 +347,6 @@ impl<const N: usize> LaneRhs<N> for AffineLanes<'_> {
             self.stage[e] = acc.map(L64);
             start = end;
         }
-        self.buf = buf;
     }
 
     #[inline(always)]
@@ -573,8 +592,7 @@ impl RunawayLanes {
 impl StageSignals<'_> {
     /// The signals at the end of step `i` (its stage 2).
     pub fn end_of<'b>(&'b self, i: usize, buf: &'b mut Vec<f64>) -> &'b [f64] {
-        let nsig = self.nsig;
-        &self.at(i, buf)[2 * nsig..3 * nsig]
+        self.stages(i, buf)[2]
     }
 }
 
@@ -633,24 +651,16 @@ impl<'a, const N: usize> DenseLanes<'a, N> {
         let mut stages = Box::new(DenseStages { m: [[[[0.0; LANES]; N]; N]; 3], c: [[[0.0; LANES]; N]; 3] });
         let (mut mslots, mut msig, mut mcoef) = (Vec::new(), Vec::new(), Vec::new());
         let mut buf = Vec::new();
-        let first = (signals.seg.steps > 0).then(|| signals.at(0, &mut buf).to_vec());
-        let r = st.group_entries(0);
-        let mut i = r.start;
-        while i < r.end {
-            let (row, col) = (st.entries[i].row as usize, st.entries[i].col as usize);
-            let start = i;
-            while i < r.end && st.entries[i].row as usize == row && st.entries[i].col as usize == col {
-                i += 1;
-            }
+        let first = if signals.seg.steps > 0 { Some(signals.at(0, &mut buf)) } else { None };
+        for (row, col, terms) in slot_entries(st, 0) {
             let col = if col == n { N } else { col };
-            let terms = start..i;
             if terms.clone().any(|t| signals.moving[st.entries[t].signal as usize]) {
                 for t in terms {
                     msig.push(st.entries[t].signal as usize);
                     mcoef.push(L64(std::array::from_fn(|l| systems[l].coef[t])));
                 }
                 mslots.push((row, col, msig.len()));
-            } else if let Some(first) = &first {
+            } else if let Some(first) = first {
                 let mut v = [0.0; LANES];
                 for t in terms {
                     let s = first[st.entries[t].signal as usize];
@@ -658,11 +668,8 @@ impl<'a, const N: usize> DenseLanes<'a, N> {
                         v[l] = s.mul_add(systems[l].coef[t], v[l]);
                     }
                 }
-                for k in 0..3 {
-                    match col {
-                        c if c == N => stages.c[k][row] = v,
-                        c => stages.m[k][row][c] = v,
-                    }
+                for place in slot_places(&mut stages, row, col) {
+                    *place = v;
                 }
             }
         }
@@ -676,12 +683,8 @@ impl<const N: usize> LaneRhs<N> for DenseLanes<'_, N> {
         if self.mslots.is_empty() {
             return;
         }
-        let mut buf = std::mem::take(&mut self.buf);
-        let sig = self.signals.at(i, &mut buf);
+        let sig = self.signals.stages(i, &mut self.buf);
         let slots = (&self.mslots[..], &self.msig[..], &self.mcoef[..]);
-        let (s0, rest) = sig.split_at(self.signals.nsig);
-        let (s1, s2) = rest.split_at(self.signals.nsig);
-        let sig = [s0, s1, s2];
         match self.simd {
             // SAFETY: `simd` names only what the CPU has.
             #[cfg(target_arch = "x86_64")]
@@ -691,7 +694,6 @@ impl<const N: usize> LaneRhs<N> for DenseLanes<'_, N> {
             Simd::Avx2 => unsafe { stage_values_avx2(slots, sig, &mut self.st) },
             _ => stage_values(slots, sig, &mut self.st),
         }
-        self.buf = buf;
     }
 
     #[inline(always)]
@@ -724,9 +726,6 @@ impl<const N: usize> LaneRhs<N> for DenseLanes<'_, N> {
 /// [`DenseLanes`]' moving slots: each (row, column, end of its terms), the
 /// terms' signals and their coefficients.
 type Slots<'s> = (&'s [(usize, usize, usize)], &'s [usize], &'s [L64]);
-
-/// The stage signals of one step: at `t`, `t + h/2` and `t + h`.
-type StageSig<'s> = [&'s [f64]; 3];
 
 /// Where a moving slot's three stage values go: row `row`'s column `col`
 /// of each stage matrix, or its constant term where `col` is `N`.
