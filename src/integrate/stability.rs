@@ -121,12 +121,19 @@ fn probe_matrices(aff: &Affine, probes: &Probes) -> Vec<Matrix> {
 
 /// The signals at every knot and segment midpoint of a schedule up to a
 /// horizon, where a stability bound is evaluated (computed once per case).
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct Probes {
     pub signals: Vec<Vec<f64>>,
     /// What the first constant-oil system checked at these points leaves
     /// for the others of its structure ([`ProbeScales`]).
     scales: std::sync::OnceLock<ProbeScales>,
+}
+
+/// A copy has the same points; its scales are made again on first use.
+impl Clone for Probes {
+    fn clone(&self) -> Probes {
+        Probes { signals: self.signals.clone(), scales: std::sync::OnceLock::new() }
+    }
 }
 
 impl PartialEq for Probes {
@@ -161,17 +168,6 @@ struct ProbeScales {
 enum Test {
     OwnScaling = 0,
     Contraction = 1,
-}
-
-impl Clone for ProbeScales {
-    fn clone(&self) -> ProbeScales {
-        ProbeScales {
-            structure: self.structure,
-            unique: self.unique.clone(),
-            scale: self.scale.clone(),
-            tally: self.unique.iter().map(|_| Default::default()).collect(),
-        }
-    }
 }
 
 impl ProbeScales {
@@ -220,7 +216,7 @@ impl Probes {
                 .iter()
                 .map(|&p| {
                     let a = aff.eval(&self.signals[p]);
-                    gershgorin(&a).1.map(|x| (x, live_mask(&a)))
+                    gershgorin(&a).1.map(|x| (x, live_mask(&live_nodes(&a))))
                 })
                 .collect();
             let tally = unique.iter().map(|_| Default::default()).collect();
@@ -253,9 +249,9 @@ fn unique_matrix_probes(aff: &Affine, probes: &Probes) -> Vec<usize> {
     out
 }
 
-/// The live nodes of `a` (up to 64) as a bit mask.
-fn live_mask(a: &Matrix) -> u64 {
-    live_nodes(a).iter().fold(0, |m, &k| m | 1 << k)
+/// Live nodes (up to 64, from [`live_nodes`]) as a bit mask.
+fn live_mask(live: &[usize]) -> u64 {
+    live.iter().fold(0, |m, &k| m | 1 << k)
 }
 
 /// [`scaled_disc_step`] with the scaling `x`, and failing that with `x`
@@ -265,26 +261,29 @@ fn live_mask(a: &Matrix) -> u64 {
 fn refined_disc_step(a: &Matrix, x: &[f64], live: u64, h: f64) -> f64 {
     let mut best = scaled_disc_step(a, x, live);
     let n = a.n();
-    let mut x = x.to_vec();
+    // On the stack: this runs for most probe matrices of every draw (the
+    // shared scalings are for networks of up to 64 nodes).
+    let shared = x;
+    let (mut x, mut next) = ([0.0; 64], [0.0; 64]);
+    x[..n].copy_from_slice(&shared[..n]);
     for _ in 0..2 {
         if best >= h {
             break;
         }
-        let next: Vec<f64> = (0..n)
-            .map(|k| {
-                if live & (1 << k) == 0 {
-                    return 0.0;
-                }
+        for (k, nk) in next[..n].iter_mut().enumerate() {
+            *nk = if live & (1 << k) == 0 {
+                0.0
+            } else {
                 let row = &a[k][..n];
                 let off: f64 = row.iter().enumerate().filter(|&(j, _)| j != k).map(|(j, v)| v.abs() * x[j]).sum();
                 (1.0 + off) / -row[k]
-            })
-            .collect();
-        if next.iter().enumerate().any(|(k, &v)| live & (1 << k) != 0 && !(v > 0.0 && v.is_finite())) {
+            };
+        }
+        if next[..n].iter().enumerate().any(|(k, &v)| live & (1 << k) != 0 && !(v > 0.0 && v.is_finite())) {
             break;
         }
         x = next;
-        best = best.max(scaled_disc_step(a, &x, live));
+        best = best.max(scaled_disc_step(a, &x[..n], live));
     }
     best
 }
@@ -307,9 +306,12 @@ fn scaled_disc_step(a: &Matrix, x: &[f64], live: u64) -> f64 {
             return 0.0;
         }
         let d = -row[k];
+        // The radius from the scaled row itself over the live columns (not
+        // from an identity of the scaling, so that round-off in a solve
+        // cannot shrink it).
         let mut radius = 0.0;
         for (j, &v) in row.iter().enumerate() {
-            if j != k {
+            if j != k && live & (1 << j) != 0 {
                 radius += v.abs() * x[j];
             }
         }
@@ -322,6 +324,7 @@ fn scaled_disc_step(a: &Matrix, x: &[f64], live: u64) -> f64 {
     if seen != live {
         return 0.0;
     }
+    // A safety factor for the round-off of the bound itself.
     h * (1.0 - 1e-9)
 }
 
@@ -499,19 +502,7 @@ fn gershgorin_cap<const CAP: usize>(a: &Matrix) -> (f64, Option<Vec<f64>>) {
         }
         scale[k] = x[r];
     }
-    let mut h = f64::INFINITY;
-    for &k in &live {
-        let d = -a[k][k];
-        // The radius from the scaled row itself (not from the identity
-        // r = d - 1/x, so that round-off in the solve cannot shrink it).
-        let radius: f64 = live.iter().filter(|&&j| j != k).map(|&j| a[k][j].abs() * scale[j]).sum::<f64>() / scale[k];
-        if radius > d {
-            return (0.0, Some(scale));
-        }
-        h = h.min(2.0 * RK4_DISK / (d + radius));
-    }
-    // A safety factor for the round-off of the bound itself.
-    (h * (1.0 - 1e-9), Some(scale))
+    (scaled_disc_step(a, &scale, live_mask(&live)), Some(scale))
 }
 
 /// Whether RK4's step map `R(h A)` is provably a contraction in the norm
