@@ -395,7 +395,7 @@ pub fn check_state_step(aff: &Affine, s: &[f64], y: &[f64], h: f64) -> Result<()
 /// bound `g` and scaling `x`: the bound first, then the contraction of the
 /// step map in the scaled norm, the eigenvalues only where both fail.
 fn matrix_step_stable(a: &Matrix, h: f64, g: f64, x: Option<&[f64]>) -> bool {
-    if g >= h || x.is_some_and(|x| step_map_contracts(a, h, x)) {
+    if g >= h || x.is_some_and(|x| step_map_contracts(a, h, x)) || spectral_radius_clears(a, h) {
         return true;
     }
     eigenvalues_stable(a, h)
@@ -556,6 +556,139 @@ fn step_map_contracts_cap<const CAP: usize>(a: &Matrix, h: f64, x: &[f64]) -> bo
     })
 }
 
+/// The radius of the left half-disk `|z| <= r, Re z <= 0` inside RK4's
+/// stability region: the region's boundary in the left half-plane comes
+/// no nearer the origin than 2.61558... (at 122.7 degrees); this is
+/// rounded down. A test checks the half-disk's boundary.
+pub const RK4_HALF_DISK: f64 = 2.615;
+
+/// Squarings of the power bound of [`spectral_radius_clears`]: up to
+/// `h A` to the 64th.
+const POWER_SQUARINGS: usize = 6;
+
+/// Whether every eigenvalue of `h a` lies within [`RK4_HALF_DISK`] of the
+/// origin, proven by the bound `rho(Z) <= ||Z^k||^(1/k)` for `k = 1, 2, 4,
+/// ..., 64` (the smaller of the infinity and the 1 norm). That puts every
+/// eigenvalue with a negative real part inside RK4's stability region, and
+/// the others are growth, not a step limit: what [`eigenvalues_stable`]
+/// checks. On a thermal network the fastest modes dominate the powers
+/// within a few squarings, so this clears matrices whose fast modes are
+/// well inside the region, also where a flow loop makes them a complex
+/// pair that neither Gershgorin's discs nor the contraction of the step
+/// map can clear; `k = 1` alone clears the slow probe points in one pass.
+pub fn spectral_radius_clears(a: &Matrix, h: f64) -> bool {
+    match a.n() {
+        0..=8 => spectral_radius_clears_8(a, h),
+        9..=16 => spectral_radius_clears_cap::<16>(a, h),
+        17..=32 => spectral_radius_clears_cap::<32>(a, h),
+        _ => spectral_radius_clears_cap::<64>(a, h),
+    }
+}
+
+/// [`spectral_radius_clears_cap`] for up to 8 nodes, compiled for the
+/// widest vectors this CPU has (each row of the products is one AVX-512
+/// register; a separate multiply and add, so every instruction set gives
+/// the same bits).
+fn spectral_radius_clears_8(a: &Matrix, h: f64) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f")]
+        unsafe fn avx512(a: &Matrix, h: f64) -> bool {
+            spectral_radius_clears_cap::<8>(a, h)
+        }
+        #[target_feature(enable = "avx2")]
+        unsafe fn avx2(a: &Matrix, h: f64) -> bool {
+            spectral_radius_clears_cap::<8>(a, h)
+        }
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F (checked on the line above).
+            return unsafe { avx512(a, h) };
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked on the line above).
+            return unsafe { avx2(a, h) };
+        }
+    }
+    spectral_radius_clears_cap::<8>(a, h)
+}
+
+/// [`spectral_radius_clears`] with its working arrays on the stack. Up to
+/// 8 nodes the products run over all 8 rows and columns (zero padding adds
+/// only zero eigenvalues), so that their loops have a fixed length and each
+/// row is one vector. The powers are rescaled by exact powers of two (no
+/// overflow, no rounding in the scaling), and the bound carries a margin
+/// far above the round-off of the products.
+#[inline(always)]
+fn spectral_radius_clears_cap<const CAP: usize>(a: &Matrix, h: f64) -> bool {
+    let n = a.n();
+    let m = if CAP == 8 { 8 } else { n };
+    let mut b = [[0.0; CAP]; CAP];
+    for (row, k) in b.iter_mut().zip(0..n) {
+        for (v, &x) in row.iter_mut().zip(&a[k][..n]) {
+            *v = h * x;
+        }
+    }
+    let norm = |b: &[[f64; CAP]; CAP]| {
+        let mut cols = [0.0f64; CAP];
+        let mut rows = 0.0f64;
+        for r in &b[..m] {
+            let mut sum = 0.0;
+            for (c, v) in cols[..m].iter_mut().zip(&r[..m]) {
+                sum += v.abs();
+                *c += v.abs();
+            }
+            // Not f64::max: a NaN has to reach the test below.
+            rows = if sum > rows || sum.is_nan() { sum } else { rows };
+        }
+        let cols = cols[..m].iter().fold(0.0, |x: f64, &y| if y > x || y.is_nan() { y } else { x });
+        if rows < cols {
+            rows
+        } else {
+            cols
+        }
+    };
+    // Z^k = 2^e B: the test ||Z^k|| <= target^k is ||B|| <= target^k 2^-e.
+    let pow2 = |e: i64| f64::from_bits(((1023 + e) as u64) << 52);
+    let (mut e, mut target) = (0i64, RK4_HALF_DISK * (1.0 - 1e-6));
+    let mut nrm = norm(&b);
+    for squarings in 0..=POWER_SQUARINGS {
+        if !nrm.is_finite() || e.abs() > 900 {
+            // Not a matrix of numbers, or exponents beyond the test's range.
+            return false;
+        }
+        if nrm < f64::MIN_POSITIVE {
+            // Z^k has vanished: every eigenvalue is 0.
+            return true;
+        }
+        if nrm <= target * pow2(-e) {
+            return true;
+        }
+        if squarings == POWER_SQUARINGS {
+            return false;
+        }
+        let shift = ((nrm.to_bits() >> 52) & 0x7ff) as i64 - 1023;
+        let scale = pow2(-shift);
+        for row in b[..m].iter_mut() {
+            for v in row[..m].iter_mut() {
+                *v *= scale;
+            }
+        }
+        let mut sq = [[0.0; CAP]; CAP];
+        for (out, brow) in sq[..m].iter_mut().zip(&b[..m]) {
+            for (&brt, bt) in brow[..m].iter().zip(&b[..m]) {
+                for (o, &v) in out[..m].iter_mut().zip(&bt[..m]) {
+                    *o += brt * v;
+                }
+            }
+        }
+        b = sq;
+        e = 2 * (e + shift);
+        target *= target;
+        nrm = norm(&b);
+    }
+    false
+}
+
 /// A probe matrix with its Gershgorin bound and the scaling of the bound.
 type Probe = (f64, Matrix, Option<Vec<f64>>);
 
@@ -630,6 +763,9 @@ pub fn is_stable_step_at(aff: &Affine, probes: &Probes, dt: f64) -> bool {
         let mut a = Matrix::zeros(aff.n);
         for (u, (&p, scale)) in sc.unique.iter().zip(&sc.scale).enumerate() {
             aff.eval_group_into(0, &probes.signals[p], &mut a);
+            if spectral_radius_clears(&a, dt) {
+                continue;
+            }
             if scale.as_ref().is_some_and(|(x, live)| refined_disc_step(&a, x, *live, dt) >= dt) {
                 continue;
             }

@@ -422,12 +422,15 @@ impl Affine {
 
     /// [`Affine::eval_group`] into `out` (of this system's size).
     pub fn eval_group_into(&self, g: usize, s: &[f64], out: &mut Matrix) {
-        out.data.iter_mut().for_each(|x| *x = 0.0);
-        for i in self.structure.group_entries(g) {
-            let e = self.structure.entries[i];
+        out.data.fill(0.0);
+        let width = out.n + 1;
+        let r = self.structure.group_entries(g);
+        // Entry by entry into the flat rows (one index computation each:
+        // this runs for every probe matrix of every draw in a plan).
+        for (e, &c) in self.structure.entries[r.clone()].iter().zip(&self.coef[r]) {
             let sv = s[e.signal as usize];
             if sv != 0.0 {
-                out[e.row as usize][e.col as usize] += sv * self.coef[i];
+                out.data[e.row as usize * width + e.col as usize] += sv * c;
             }
         }
     }

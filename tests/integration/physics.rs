@@ -419,3 +419,89 @@ fn the_disk_of_the_cheap_bound_lies_in_the_stability_region() {
         assert!(eha_sweep::integrate::rk4_amplification_sq(z) <= 1.0, "|R|^2 > 1 at {z}");
     }
 }
+
+#[test]
+fn the_half_disk_of_the_power_bound_lies_in_the_stability_region() {
+    // |R| is analytic, so its largest modulus on the half-disk is on its
+    // boundary: the arc and the segment of the imaginary axis.
+    let r = eha_sweep::integrate::RK4_HALF_DISK;
+    for i in 0..=100_000 {
+        let th = std::f64::consts::FRAC_PI_2 + std::f64::consts::PI * i as f64 / 100_000.0;
+        let z = nalgebra::Complex::new(r * th.cos(), r * th.sin());
+        assert!(eha_sweep::integrate::rk4_amplification_sq(z) <= 1.0, "|R|^2 > 1 at {z}");
+        let y = nalgebra::Complex::new(0.0, r * (2.0 * i as f64 / 100_000.0 - 1.0));
+        // On the axis |R|^2 = 1 - y^6/72 + y^8/576 rounds to 1 near 0: the
+        // eigenvalue test's tolerance.
+        assert!(eha_sweep::integrate::rk4_amplification_sq(y) <= 1.0 + 1e-12, "|R|^2 > 1 at {y}");
+    }
+    // And it is the largest such radius to three digits: the boundary
+    // comes within 0.001 of it.
+    let near = (0..=100_000).any(|i| {
+        let th = std::f64::consts::FRAC_PI_2 + std::f64::consts::PI * i as f64 / 100_000.0;
+        let z = nalgebra::Complex::new((r + 0.001) * th.cos(), (r + 0.001) * th.sin());
+        eha_sweep::integrate::rk4_amplification_sq(z) > 1.0
+    });
+    assert!(near, "the half-disk could be larger than {r}");
+}
+
+/// Whether every eigenvalue of `h m` with a negative real part is inside
+/// RK4's stability region (what the step check decides).
+fn eigen_stable(m: &eha_sweep::model::Matrix, h: f64) -> bool {
+    eha_sweep::integrate::eigenvalues(m)
+        .iter()
+        .all(|&l| l.re >= 0.0 || eha_sweep::integrate::rk4_amplification_sq(l * h) <= 1.0 + 1e-12)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(400))]
+    /// The power bound never clears a matrix that has an eigenvalue of
+    /// `h A` outside the half-disk, whatever its entries (growth, complex
+    /// pairs, far from any thermal network), nor one the eigenvalues find
+    /// unstable.
+    #[test]
+    fn the_power_bound_clears_only_what_the_eigenvalues_clear(
+        n in 1usize..12, entries in prop::collection::vec(-3.0f64..3.0, 144), h in 0.01f64..2.0, zeros in 0usize..100
+    ) {
+        let mut m = eha_sweep::model::Matrix::zeros(n);
+        for r in 0..n {
+            for c in 0..n {
+                // Some entries zero, as in a network's sparse matrix.
+                m[r][c] = if (r * 12 + c) % 100 < zeros { 0.0 } else { entries[r * 12 + c] };
+            }
+        }
+        if eha_sweep::integrate::spectral_radius_clears(&m, h) {
+            let rho = eha_sweep::integrate::eigenvalues(&m).iter().map(|l| l.norm()).fold(0.0, f64::max);
+            prop_assert!(h * rho <= eha_sweep::integrate::RK4_HALF_DISK, "cleared with h rho = {}", h * rho);
+            prop_assert!(eigen_stable(&m, h));
+        }
+    }
+}
+
+/// On the hot day's draws at the plan's test step (`2 dt`) the power
+/// bound clears every probe matrix that Gershgorin's discs cannot (the
+/// flow loop's fast complex pair), which the eigenvalues had to decide
+/// before; and near each draw's exact bound it clears only stable ones.
+#[test]
+fn the_power_bound_clears_the_hot_days_stiff_probes() {
+    let p = crate::common::plan("sweeps/certification-hot-day.toml", 300);
+    let points = p.case.schedule.probe_points(p.case.simulation.t_end_s);
+    let (mut stiff, mut cleared) = (0, 0);
+    for i in 0..p.total_runs() {
+        let a = p.system(&p.params(i));
+        for sig in &points {
+            let m = a.eval(sig);
+            if eha_sweep::integrate::gershgorin_step(&m) < 0.4 {
+                stiff += 1;
+                cleared += eha_sweep::integrate::spectral_radius_clears(&m, 0.4) as usize;
+            }
+            let exact = eha_sweep::integrate::stable_step_matrix(&m);
+            for frac in [0.9, 0.95, 0.99, 1.001, 1.01, 1.1] {
+                let h = frac * exact;
+                if eha_sweep::integrate::spectral_radius_clears(&m, h) {
+                    assert!(eigen_stable(&m, h), "draw {i}: cleared at {frac} x the exact bound");
+                }
+            }
+        }
+    }
+    assert!(stiff > 1000 && cleared == stiff, "{cleared} of {stiff} stiff probe matrices cleared");
+}
