@@ -155,6 +155,9 @@ struct ProbeScales {
     structure: usize,
     unique: Vec<usize>,
     scale: Vec<Option<(Vec<f64>, u64)>>,
+    /// Per probe point, the balancing of the first system's matrix there
+    /// ([`balancing`]), for the power bound of the others'.
+    balance: Vec<Vec<f64>>,
     /// Per probe point and test (0: the matrix's own Gershgorin scaling
     /// where the shared one fell short, 1: the contraction test), how often
     /// it was tried and how often it cleared the matrix: a test that almost
@@ -219,8 +222,9 @@ impl Probes {
                     gershgorin(&a).1.map(|x| (x, live_mask(&live_nodes(&a))))
                 })
                 .collect();
+            let balance = unique.iter().map(|&p| balancing(&aff.eval(&self.signals[p]))).collect();
             let tally = unique.iter().map(|_| Default::default()).collect();
-            ProbeScales { structure: key, unique, scale, tally }
+            ProbeScales { structure: key, unique, scale, balance, tally }
         });
         (sc.structure == key).then_some(sc)
     }
@@ -395,7 +399,7 @@ pub fn check_state_step(aff: &Affine, s: &[f64], y: &[f64], h: f64) -> Result<()
 /// bound `g` and scaling `x`: the bound first, then the contraction of the
 /// step map in the scaled norm, the eigenvalues only where both fail.
 fn matrix_step_stable(a: &Matrix, h: f64, g: f64, x: Option<&[f64]>) -> bool {
-    if g >= h || x.is_some_and(|x| step_map_contracts(a, h, x)) || spectral_radius_clears(a, h) {
+    if g >= h || x.is_some_and(|x| step_map_contracts(a, h, x)) || spectral_radius_clears(a, h, None) {
         return true;
     }
     eigenvalues_stable(a, h)
@@ -576,40 +580,66 @@ const POWER_SQUARINGS: usize = 6;
 /// well inside the region, also where a flow loop makes them a complex
 /// pair that neither Gershgorin's discs nor the contraction of the step
 /// map can clear; `k = 1` alone clears the slow probe points in one pass.
-pub fn spectral_radius_clears(a: &Matrix, h: f64) -> bool {
+/// The norms are of `D^-1 Z D` for the diagonal similarity `d` where one
+/// is given (any positive one gives a valid bound; [`balancing`] one that
+/// needs fewer squarings).
+pub fn spectral_radius_clears(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
     match a.n() {
-        0..=8 => spectral_radius_clears_8(a, h),
-        9..=16 => spectral_radius_clears_cap::<16>(a, h),
-        17..=32 => spectral_radius_clears_cap::<32>(a, h),
-        _ => spectral_radius_clears_cap::<64>(a, h),
+        0..=8 => spectral_radius_clears_8(a, h, d),
+        9..=16 => spectral_radius_clears_cap::<16>(a, h, d),
+        17..=32 => spectral_radius_clears_cap::<32>(a, h, d),
+        _ => spectral_radius_clears_cap::<64>(a, h, d),
     }
+}
+
+/// A diagonal similarity `d` that balances `a` (Osborne's iteration, as
+/// LAPACK's `gebal` does): the off-diagonal row and column sums of
+/// `D^-1 a D` made about equal, which shrinks its norms towards its
+/// spectral radius, so that [`spectral_radius_clears`] needs fewer
+/// squarings. Any positive `d` gives a valid bound.
+pub fn balancing(a: &Matrix) -> Vec<f64> {
+    let n = a.n();
+    let mut d = vec![1.0; n];
+    for _ in 0..8 {
+        for i in 0..n {
+            let (mut r, mut c) = (0.0, 0.0);
+            for j in (0..n).filter(|&j| j != i) {
+                r += a[i][j].abs() * d[j] / d[i];
+                c += a[j][i].abs() * d[i] / d[j];
+            }
+            if r > 0.0 && c > 0.0 && r.is_finite() && c.is_finite() {
+                d[i] *= (r / c).sqrt();
+            }
+        }
+    }
+    d
 }
 
 /// [`spectral_radius_clears_cap`] for up to 8 nodes, compiled for the
 /// widest vectors this CPU has (each row of the products is one AVX-512
 /// register; a separate multiply and add, so every instruction set gives
 /// the same bits).
-fn spectral_radius_clears_8(a: &Matrix, h: f64) -> bool {
+fn spectral_radius_clears_8(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         #[target_feature(enable = "avx512f")]
-        unsafe fn avx512(a: &Matrix, h: f64) -> bool {
-            spectral_radius_clears_cap::<8>(a, h)
+        unsafe fn avx512(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
+            spectral_radius_clears_cap::<8>(a, h, d)
         }
         #[target_feature(enable = "avx2")]
-        unsafe fn avx2(a: &Matrix, h: f64) -> bool {
-            spectral_radius_clears_cap::<8>(a, h)
+        unsafe fn avx2(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
+            spectral_radius_clears_cap::<8>(a, h, d)
         }
         if std::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU has AVX-512F (checked on the line above).
-            return unsafe { avx512(a, h) };
+            return unsafe { avx512(a, h, d) };
         }
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2 (checked on the line above).
-            return unsafe { avx2(a, h) };
+            return unsafe { avx2(a, h, d) };
         }
     }
-    spectral_radius_clears_cap::<8>(a, h)
+    spectral_radius_clears_cap::<8>(a, h, d)
 }
 
 /// [`spectral_radius_clears`] with its working arrays on the stack. Up to
@@ -619,13 +649,24 @@ fn spectral_radius_clears_8(a: &Matrix, h: f64) -> bool {
 /// overflow, no rounding in the scaling), and the bound carries a margin
 /// far above the round-off of the products.
 #[inline(always)]
-fn spectral_radius_clears_cap<const CAP: usize>(a: &Matrix, h: f64) -> bool {
+fn spectral_radius_clears_cap<const CAP: usize>(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
     let n = a.n();
     let m = if CAP == 8 { 8 } else { n };
+    // Z = D^-1 (h A) D.
     let mut b = [[0.0; CAP]; CAP];
-    for (row, k) in b.iter_mut().zip(0..n) {
-        for (v, &x) in row.iter_mut().zip(&a[k][..n]) {
-            *v = h * x;
+    for (k, row) in b.iter_mut().enumerate().take(n) {
+        match d {
+            Some(d) => {
+                let hk = h / d[k];
+                for ((v, &x), &dj) in row.iter_mut().zip(&a[k][..n]).zip(&d[..n]) {
+                    *v = hk * x * dj;
+                }
+            }
+            None => {
+                for (v, &x) in row.iter_mut().zip(&a[k][..n]) {
+                    *v = h * x;
+                }
+            }
         }
     }
     let norm = |b: &[[f64; CAP]; CAP]| {
@@ -763,7 +804,7 @@ pub fn is_stable_step_at(aff: &Affine, probes: &Probes, dt: f64) -> bool {
         let mut a = Matrix::zeros(aff.n);
         for (u, (&p, scale)) in sc.unique.iter().zip(&sc.scale).enumerate() {
             aff.eval_group_into(0, &probes.signals[p], &mut a);
-            if spectral_radius_clears(&a, dt) {
+            if spectral_radius_clears(&a, dt, Some(&sc.balance[u])) {
                 continue;
             }
             if scale.as_ref().is_some_and(|(x, live)| refined_disc_step(&a, x, *live, dt) >= dt) {

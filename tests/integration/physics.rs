@@ -460,7 +460,8 @@ proptest! {
     /// unstable.
     #[test]
     fn the_power_bound_clears_only_what_the_eigenvalues_clear(
-        n in 1usize..12, entries in prop::collection::vec(-3.0f64..3.0, 144), h in 0.01f64..2.0, zeros in 0usize..100
+        n in 1usize..12, entries in prop::collection::vec(-3.0f64..3.0, 144), h in 0.01f64..2.0, zeros in 0usize..100,
+        scales in prop::collection::vec(-3.0f64..3.0, 12)
     ) {
         let mut m = eha_sweep::model::Matrix::zeros(n);
         for r in 0..n {
@@ -469,10 +470,15 @@ proptest! {
                 m[r][c] = if (r * 12 + c) % 100 < zeros { 0.0 } else { entries[r * 12 + c] };
             }
         }
-        if eha_sweep::integrate::spectral_radius_clears(&m, h) {
-            let rho = eha_sweep::integrate::eigenvalues(&m).iter().map(|l| l.norm()).fold(0.0, f64::max);
-            prop_assert!(h * rho <= eha_sweep::integrate::RK4_HALF_DISK, "cleared with h rho = {}", h * rho);
-            prop_assert!(eigen_stable(&m, h));
+        // Unscaled, balanced, and with an arbitrary positive similarity.
+        let balanced = eha_sweep::integrate::balancing(&m);
+        let arbitrary: Vec<f64> = scales[..n].iter().map(|&x| 10f64.powf(x)).collect();
+        for d in [None, Some(&balanced[..]), Some(&arbitrary[..])] {
+            if eha_sweep::integrate::spectral_radius_clears(&m, h, d) {
+                let rho = eha_sweep::integrate::eigenvalues(&m).iter().map(|l| l.norm()).fold(0.0, f64::max);
+                prop_assert!(h * rho <= eha_sweep::integrate::RK4_HALF_DISK, "cleared with h rho = {} ({d:?})", h * rho);
+                prop_assert!(eigen_stable(&m, h));
+            }
         }
     }
 }
@@ -490,14 +496,15 @@ fn the_power_bound_clears_the_hot_days_stiff_probes() {
         let a = p.system(&p.params(i));
         for sig in &points {
             let m = a.eval(sig);
+            let d = eha_sweep::integrate::balancing(&m);
             if eha_sweep::integrate::gershgorin_step(&m) < 0.4 {
                 stiff += 1;
-                cleared += eha_sweep::integrate::spectral_radius_clears(&m, 0.4) as usize;
+                cleared += eha_sweep::integrate::spectral_radius_clears(&m, 0.4, Some(&d)) as usize;
             }
             let exact = eha_sweep::integrate::stable_step_matrix(&m);
             for frac in [0.9, 0.95, 0.99, 1.001, 1.01, 1.1] {
                 let h = frac * exact;
-                if eha_sweep::integrate::spectral_radius_clears(&m, h) {
+                if eha_sweep::integrate::spectral_radius_clears(&m, h, Some(&d)) {
                     assert!(eigen_stable(&m, h), "draw {i}: cleared at {frac} x the exact bound");
                 }
             }
