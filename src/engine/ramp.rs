@@ -50,6 +50,10 @@ pub struct StageSignals<'a> {
     /// Whether each signal takes more than one value on the stretch (all,
     /// where there is no table).
     moving: Vec<bool>,
+    /// Per step, whether its signals at `t` are those of the step before
+    /// at `t + h`, to the bit (false where there is no table): then so are
+    /// its stage values at `t`, which [`DenseLanes`] carries over.
+    carried: Vec<bool>,
 }
 
 impl<'a> StageSignals<'a> {
@@ -60,13 +64,25 @@ impl<'a> StageSignals<'a> {
     /// uses (`t`, `t + h/2`, `t + h` with `t = t0 + i h`).
     pub fn new(schedule: &'a Schedule, seg: &Segment) -> StageSignals<'a> {
         let nsig = schedule.nsig();
-        let mut out = StageSignals { schedule, seg: *seg, nsig, table: None, moving: vec![true; nsig] };
+        let mut out = StageSignals {
+            schedule,
+            seg: *seg,
+            nsig,
+            table: None,
+            moving: vec![true; nsig],
+            carried: vec![false; seg.steps],
+        };
         if seg.steps * 3 * nsig <= Self::MAX_TABLE {
             let mut table = vec![0.0; seg.steps * 3 * nsig];
             for i in 0..seg.steps {
                 out.compute(i, &mut table[i * 3 * nsig..(i + 1) * 3 * nsig]);
             }
             out.moving = (0..nsig).map(|k| table.chunks(nsig).any(|s| s[k].to_bits() != table[k].to_bits())).collect();
+            let same = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+            for i in 1..seg.steps {
+                let end_before = &table[((i - 1) * 3 + 2) * nsig..(i * 3) * nsig];
+                out.carried[i] = same(&table[i * 3 * nsig..(i * 3 + 1) * nsig], end_before);
+            }
             out.table = Some(table);
         }
         out
@@ -622,6 +638,8 @@ pub struct DenseLanes<'a, const N: usize> {
     mcoef: Vec<L64>,
     st: Box<DenseStages<N>>,
     buf: Vec<f64>,
+    /// The step whose stage values `st` holds, if any.
+    last: Option<usize>,
     /// The intrinsics the stage values take (all give the same bits).
     simd: Simd,
 }
@@ -673,7 +691,7 @@ impl<'a, const N: usize> DenseLanes<'a, N> {
                 }
             }
         }
-        DenseLanes { signals, mslots, msig, mcoef, st: stages, buf: Vec::new(), simd }
+        DenseLanes { signals, mslots, msig, mcoef, st: stages, buf: Vec::new(), last: None, simd }
     }
 }
 
@@ -683,16 +701,27 @@ impl<const N: usize> LaneRhs<N> for DenseLanes<'_, N> {
         if self.mslots.is_empty() {
             return;
         }
+        // The values at `t` are the last step's at `t + h` where the
+        // signals are (the same sums of the same numbers).
+        let carry = i > 0 && self.last == Some(i - 1) && self.signals.carried[i];
+        self.last = Some(i);
         let sig = self.signals.stages(i, &mut self.buf);
         let slots = (&self.mslots[..], &self.msig[..], &self.mcoef[..]);
-        match self.simd {
+        match (self.simd, carry) {
             // SAFETY: `simd` names only what the CPU has.
             #[cfg(target_arch = "x86_64")]
-            Simd::Avx512 => unsafe { stage_values_avx512(slots, sig, &mut self.st) },
+            (Simd::Avx512, false) => unsafe { stage_values_avx512::<N, false>(slots, sig, &mut self.st) },
             // SAFETY: as above.
             #[cfg(target_arch = "x86_64")]
-            Simd::Avx2 => unsafe { stage_values_avx2(slots, sig, &mut self.st) },
-            _ => stage_values(slots, sig, &mut self.st),
+            (Simd::Avx512, true) => unsafe { stage_values_avx512::<N, true>(slots, sig, &mut self.st) },
+            // SAFETY: as above.
+            #[cfg(target_arch = "x86_64")]
+            (Simd::Avx2, false) => unsafe { stage_values_avx2::<N, false>(slots, sig, &mut self.st) },
+            // SAFETY: as above.
+            #[cfg(target_arch = "x86_64")]
+            (Simd::Avx2, true) => unsafe { stage_values_avx2::<N, true>(slots, sig, &mut self.st) },
+            (_, false) => stage_values::<N, false>(slots, sig, &mut self.st),
+            (_, true) => stage_values::<N, true>(slots, sig, &mut self.st),
         }
     }
 
@@ -742,21 +771,29 @@ fn slot_places<const N: usize>(st: &mut DenseStages<N>, row: usize, col: usize) 
 
 /// The moving slots' values at the three stages of a step (stage signals
 /// `sig`) into their places in `st`: each the sum of its
-/// terms by fused multiply-adds in signal order, from 0.
+/// terms by fused multiply-adds in signal order, from 0. With `CARRY` the
+/// values at `t` are the ones `st` holds at `t + h` (the step before's,
+/// where [`StageSignals`] found the signals the same), and only the other
+/// two stages are summed.
 #[inline(always)]
-fn stage_values<const N: usize>(slots: Slots, [s0, s1, s2]: StageSig, st: &mut DenseStages<N>) {
+fn stage_values<const N: usize, const CARRY: bool>(slots: Slots, [s0, s1, s2]: StageSig, st: &mut DenseStages<N>) {
     let (mslots, msig, mcoef) = slots;
     let mut start = 0;
     for &(row, col, end) in mslots {
         let (mut a0, mut a1, mut a2) = ([0.0; LANES], [0.0; LANES], [0.0; LANES]);
         for (&s, L64(c)) in msig[start..end].iter().zip(&mcoef[start..end]) {
             for l in 0..LANES {
-                a0[l] = s0[s].mul_add(c[l], a0[l]);
+                if !CARRY {
+                    a0[l] = s0[s].mul_add(c[l], a0[l]);
+                }
                 a1[l] = s1[s].mul_add(c[l], a1[l]);
                 a2[l] = s2[s].mul_add(c[l], a2[l]);
             }
         }
         let [d0, d1, d2] = slot_places(st, row, col);
+        if CARRY {
+            a0 = *d2;
+        }
         (*d0, *d1, *d2) = (a0, a1, a2);
         start = end;
     }
@@ -767,7 +804,11 @@ fn stage_values<const N: usize>(slots: Slots, [s0, s1, s2]: StageSig, st: &mut D
 /// same order, so the same bits.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn stage_values_avx512<const N: usize>(slots: Slots, [s0, s1, s2]: StageSig, st: &mut DenseStages<N>) {
+unsafe fn stage_values_avx512<const N: usize, const CARRY: bool>(
+    slots: Slots,
+    [s0, s1, s2]: StageSig,
+    st: &mut DenseStages<N>,
+) {
     use std::arch::x86_64::*;
     let (mslots, msig, mcoef) = slots;
     let mut start = 0;
@@ -776,7 +817,9 @@ unsafe fn stage_values_avx512<const N: usize>(slots: Slots, [s0, s1, s2]: StageS
         for (&s, L64(c)) in msig[start..end].iter().zip(&mcoef[start..end]) {
             // SAFETY: `c` is 8 doubles on a 64-byte line.
             let c = unsafe { _mm512_load_pd(c.as_ptr()) };
-            a0 = _mm512_fmadd_pd(_mm512_set1_pd(s0[s]), c, a0);
+            if !CARRY {
+                a0 = _mm512_fmadd_pd(_mm512_set1_pd(s0[s]), c, a0);
+            }
             a1 = _mm512_fmadd_pd(_mm512_set1_pd(s1[s]), c, a1);
             a2 = _mm512_fmadd_pd(_mm512_set1_pd(s2[s]), c, a2);
         }
@@ -784,6 +827,9 @@ unsafe fn stage_values_avx512<const N: usize>(slots: Slots, [s0, s1, s2]: StageS
         // SAFETY: each destination is 8 doubles on a 64-byte line (the
         // stages are 64-byte aligned, each entry 64 bytes).
         unsafe {
+            if CARRY {
+                a0 = _mm512_load_pd(dst[2].as_ptr());
+            }
             _mm512_store_pd(dst[0].as_mut_ptr(), a0);
             _mm512_store_pd(dst[1].as_mut_ptr(), a1);
             _mm512_store_pd(dst[2].as_mut_ptr(), a2);
@@ -841,7 +887,11 @@ unsafe fn dense_rk4_avx512<const N: usize>(st: &DenseStages<N>, h: f64, y: &mut 
 /// the same fused operations in the same order, so the same bits.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn stage_values_avx2<const N: usize>(slots: Slots, [s0, s1, s2]: StageSig, st: &mut DenseStages<N>) {
+unsafe fn stage_values_avx2<const N: usize, const CARRY: bool>(
+    slots: Slots,
+    [s0, s1, s2]: StageSig,
+    st: &mut DenseStages<N>,
+) {
     use std::arch::x86_64::*;
     let (mslots, msig, mcoef) = slots;
     let mut start = 0;
@@ -851,13 +901,20 @@ unsafe fn stage_values_avx2<const N: usize>(slots: Slots, [s0, s1, s2]: StageSig
         for (&s, L64(c)) in msig[start..end].iter().zip(&mcoef[start..end]) {
             // SAFETY: `c` is 8 doubles on a 64-byte line.
             let c = unsafe { [_mm256_load_pd(c.as_ptr()), _mm256_load_pd(c.as_ptr().add(4))] };
-            for (acc, sv) in a.iter_mut().zip([s0[s], s1[s], s2[s]]) {
+            for (k, (acc, sv)) in a.iter_mut().zip([s0[s], s1[s], s2[s]]).enumerate() {
+                if CARRY && k == 0 {
+                    continue;
+                }
                 let b = _mm256_set1_pd(sv);
                 acc[0] = _mm256_fmadd_pd(b, c[0], acc[0]);
                 acc[1] = _mm256_fmadd_pd(b, c[1], acc[1]);
             }
         }
         let dst = slot_places(st, row, col);
+        if CARRY {
+            // SAFETY: 8 doubles on a 64-byte line.
+            a[0] = unsafe { [_mm256_load_pd(dst[2].as_ptr()), _mm256_load_pd(dst[2].as_ptr().add(4))] };
+        }
         for (d, acc) in dst.into_iter().zip(a) {
             // SAFETY: each destination is 8 doubles on a 64-byte line.
             unsafe {
