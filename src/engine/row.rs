@@ -109,12 +109,10 @@ impl Field {
             Field::Sampled(j) => write!(out, "{:?}", r.sampled[j]),
             f => {
                 let x = f.get(r);
-                let d = f.decimals().unwrap_or(4);
                 if x.is_finite() {
-                    write!(out, "{x:.d$}")
-                } else {
-                    Ok(())
+                    push_fixed(out, x, f.decimals().unwrap_or(4));
                 }
+                Ok(())
             }
         };
     }
@@ -208,6 +206,47 @@ pub fn rounded(x: f64, decimals: usize) -> f64 {
     }
 }
 
+/// `x` (finite) with `d` decimals appended to `out`: the text of
+/// `format!("{x:.d$}")`, by integer formatting where the scaled value is
+/// provably not near a half (the decimal formatting of the standard
+/// library took a few per cent of the main job). Elsewhere, and for more
+/// than 15 decimals, the standard formatting itself.
+pub fn push_fixed(out: &mut String, x: f64, d: usize) {
+    use std::fmt::Write as _;
+    const POW: [u64; 16] = {
+        let mut p = [1u64; 16];
+        let mut i = 1;
+        while i < 16 {
+            p[i] = p[i - 1] * 10;
+            i += 1;
+        }
+        p
+    };
+    if let Some(&p) = POW.get(d) {
+        // 10^d is exact; y is x 10^d within half an ulp of y.
+        let y = x.abs() * p as f64;
+        if y < (1u64 << 50) as f64 {
+            let whole = y.floor();
+            // Exact below 2^50; far enough from a half that the rounding of
+            // y cannot have moved the exact product across it.
+            let frac = y - whole;
+            if (frac - 0.5).abs() > 4.0 * f64::EPSILON * y {
+                let n = whole as u64 + u64::from(frac > 0.5);
+                if x.is_sign_negative() {
+                    out.push('-');
+                }
+                // Writing to a String cannot fail.
+                let _ = write!(out, "{}", n / p);
+                if d > 0 {
+                    let _ = write!(out, ".{:0d$}", n % p);
+                }
+                return;
+            }
+        }
+    }
+    let _ = write!(out, "{x:.d$}");
+}
+
 impl Row {
     /// The row of a variant that has no results.
     pub fn failed(index: u64, sampled: Vec<f64>, limits: usize, why: Failure) -> Row {
@@ -258,6 +297,43 @@ impl Row {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fixed_decimals_are_the_standard_formatting() {
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed
+        };
+        let mut out = String::new();
+        let mut check = |x: f64, d: usize| {
+            out.clear();
+            push_fixed(&mut out, x, d);
+            assert_eq!(out, format!("{x:.d$}"), "{x:e} with {d} decimals");
+        };
+        for i in 0..400_000u64 {
+            let bits = next();
+            let d = (bits % 7) as usize;
+            // Temperatures, times and any magnitude, and exact ties (k + 1/2
+            // scaled, which the standard rounds half to even).
+            let x = match i % 4 {
+                0 => -60.0 + (bits >> 11) as f64 / (1u64 << 53) as f64 * 400.0,
+                1 => rounded(-60.0 + (bits >> 11) as f64 / (1u64 << 53) as f64 * 400.0, d),
+                2 => f64::from_bits(bits) % 1e17,
+                _ => ((bits % 2_000_001) as f64 - 1e6 + 0.5) / 10f64.powi(d as i32),
+            };
+            if x.is_finite() {
+                check(x, d);
+            }
+        }
+        for x in [0.0, -0.0, 0.5, 1.5, 2.5, -0.5, 1e-320, -1e-5, 0.125, 0.375, 1e15, 2f64.powi(50), 123.456_75] {
+            for d in 0..17 {
+                check(x, d);
+            }
+        }
+    }
 
     #[test]
     fn rounding_reads_back_identically() {

@@ -33,11 +33,11 @@ impl Table {
 
 /// `x` with `d` decimals, empty when not finite.
 pub fn num(x: f64, d: usize) -> String {
+    let mut s = String::new();
     if x.is_finite() {
-        format!("{x:.d$}")
-    } else {
-        String::new()
+        crate::engine::row::push_fixed(&mut s, x, d);
     }
+    s
 }
 
 fn onum(x: Option<f64>, d: usize) -> String {
