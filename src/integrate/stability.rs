@@ -615,24 +615,30 @@ pub fn balancing(a: &Matrix) -> Vec<f64> {
     d
 }
 
-/// [`spectral_radius_clears_cap`] for up to 8 nodes, compiled for the
-/// widest vectors this CPU has (each row of the products is one AVX-512
-/// register; a separate multiply and add, so every instruction set gives
-/// the same bits).
+/// [`spectral_radius_clears`] by the portable loops on every CPU (the
+/// tests compare the AVX-512 form with it).
+pub fn spectral_radius_clears_portable(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
+    match a.n() {
+        0..=8 => spectral_radius_clears_cap::<8>(a, h, d),
+        9..=16 => spectral_radius_clears_cap::<16>(a, h, d),
+        17..=32 => spectral_radius_clears_cap::<32>(a, h, d),
+        _ => spectral_radius_clears_cap::<64>(a, h, d),
+    }
+}
+
+/// [`spectral_radius_clears_cap`] for up to 8 nodes: with AVX-512
+/// intrinsics where the CPU has them ([`power_bound_avx512`]), else the
+/// portable loops compiled for AVX2 where it has that.
 fn spectral_radius_clears_8(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        #[target_feature(enable = "avx512f")]
-        unsafe fn avx512(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
-            spectral_radius_clears_cap::<8>(a, h, d)
-        }
         #[target_feature(enable = "avx2")]
         unsafe fn avx2(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
             spectral_radius_clears_cap::<8>(a, h, d)
         }
         if std::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU has AVX-512F (checked on the line above).
-            return unsafe { avx512(a, h, d) };
+            return unsafe { power_bound_avx512(a, h, d) };
         }
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2 (checked on the line above).
@@ -640,6 +646,110 @@ fn spectral_radius_clears_8(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
         }
     }
     spectral_radius_clears_cap::<8>(a, h, d)
+}
+
+/// [`spectral_radius_clears_cap`] for up to 8 nodes with the eight rows of
+/// `D^-1 Z D` and of its powers in AVX-512 registers: a squaring is 64
+/// fused multiply-adds, the norms vector sums (the portable loops spent
+/// most of their time moving the rows through memory). The same test,
+/// rounded differently; every bound it proves is as valid. The caller
+/// checks that the CPU has AVX-512F; `a` has at most 8 nodes and `d`, if
+/// given, a value for each.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn power_bound_avx512(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
+    use std::arch::x86_64::*;
+    let n = a.n();
+    debug_assert!(n <= 8);
+    // k = 1 by scalar loads: `a` has just been written entry by entry, and
+    // vector loads of it would stall on those stores; most probe matrices
+    // stop here.
+    let mut inv = [h; 8];
+    if let Some(d) = d {
+        for (v, &dk) in inv.iter_mut().zip(&d[..n]) {
+            *v = h / dk;
+        }
+    }
+    let (mut rows, mut cols) = (0.0f64, [0.0f64; 8]);
+    for k in 0..n {
+        let mut sum = 0.0;
+        for (j, (c, &x)) in cols.iter_mut().zip(&a[k][..n]).enumerate() {
+            let v = (inv[k] * x * d.map_or(1.0, |d| d[j])).abs();
+            sum += v;
+            *c += v;
+        }
+        rows = if sum > rows || sum.is_nan() { sum } else { rows };
+    }
+    let cols = cols[..n].iter().fold(0.0, |x: f64, &y| if y > x || y.is_nan() { y } else { x });
+    let first = if rows < cols { rows } else { cols };
+    if !first.is_finite() {
+        return false;
+    }
+    if first <= RK4_HALF_DISK * (1.0 - 1e-6) {
+        return true;
+    }
+    let mask = ((1u32 << n) - 1) as __mmask8;
+    // SAFETY (the masked loads): row k of `a` has n + 1 values, `d` n.
+    let dv = match d {
+        Some(d) => unsafe { _mm512_maskz_loadu_pd(mask, d.as_ptr()) },
+        None => _mm512_set1_pd(1.0),
+    };
+    let mut r = [_mm512_setzero_pd(); 8];
+    for (k, row) in r.iter_mut().enumerate().take(n) {
+        let hk = _mm512_set1_pd(inv[k]);
+        *row = _mm512_mul_pd(_mm512_mul_pd(hk, unsafe { _mm512_maskz_loadu_pd(mask, a[k].as_ptr()) }), dv);
+    }
+    // min(||B||_1, ||B||_inf); NaN where an entry is not a number.
+    let norm = |r: &[__m512d; 8]| -> f64 {
+        let mut cols = _mm512_abs_pd(r[0]);
+        let mut rows = _mm512_reduce_add_pd(cols);
+        for row in &r[1..] {
+            let ab = _mm512_abs_pd(*row);
+            cols = _mm512_add_pd(cols, ab);
+            let sum = _mm512_reduce_add_pd(ab);
+            rows = if sum > rows || sum.is_nan() { sum } else { rows };
+        }
+        if _mm512_cmp_pd_mask::<_CMP_UNORD_Q>(cols, cols) != 0 {
+            return f64::NAN;
+        }
+        rows.min(_mm512_reduce_max_pd(cols))
+    };
+    let pow2 = |e: i64| f64::from_bits(((1023 + e) as u64) << 52);
+    let (mut e, mut target) = (0i64, RK4_HALF_DISK * (1.0 - 1e-6));
+    let mut nrm = norm(&r);
+    for squarings in 0..=POWER_SQUARINGS {
+        if !nrm.is_finite() || e.abs() > 900 {
+            return false;
+        }
+        if nrm < f64::MIN_POSITIVE || nrm <= target * pow2(-e) {
+            return true;
+        }
+        if squarings == POWER_SQUARINGS {
+            return false;
+        }
+        let shift = ((nrm.to_bits() >> 52) & 0x7ff) as i64 - 1023;
+        let scale = _mm512_set1_pd(pow2(-shift));
+        #[repr(C, align(64))]
+        struct Rows([[f64; 8]; 8]);
+        let mut buf = Rows([[0.0; 8]; 8]);
+        for (row, out) in r.iter_mut().zip(buf.0.iter_mut()) {
+            *row = _mm512_mul_pd(*row, scale);
+            // SAFETY: 8 doubles on a 64-byte line.
+            unsafe { _mm512_store_pd(out.as_mut_ptr(), *row) };
+        }
+        let sq: [__m512d; 8] = std::array::from_fn(|i| {
+            let mut acc = _mm512_mul_pd(_mm512_set1_pd(buf.0[i][0]), r[0]);
+            for t in 1..8 {
+                acc = _mm512_fmadd_pd(_mm512_set1_pd(buf.0[i][t]), r[t], acc);
+            }
+            acc
+        });
+        r = sq;
+        e = 2 * (e + shift);
+        target *= target;
+        nrm = norm(&r);
+    }
+    false
 }
 
 /// [`spectral_radius_clears`] with its working arrays on the stack. Up to

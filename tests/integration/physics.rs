@@ -474,7 +474,9 @@ proptest! {
         let balanced = eha_sweep::integrate::balancing(&m);
         let arbitrary: Vec<f64> = scales[..n].iter().map(|&x| 10f64.powf(x)).collect();
         for d in [None, Some(&balanced[..]), Some(&arbitrary[..])] {
-            if eha_sweep::integrate::spectral_radius_clears(&m, h, d) {
+            let fast = eha_sweep::integrate::spectral_radius_clears(&m, h, d);
+            prop_assert_eq!(fast, eha_sweep::integrate::spectral_radius_clears_portable(&m, h, d), "this CPU's form and the portable one");
+            if fast {
                 let rho = eha_sweep::integrate::eigenvalues(&m).iter().map(|l| l.norm()).fold(0.0, f64::max);
                 prop_assert!(h * rho <= eha_sweep::integrate::RK4_HALF_DISK, "cleared with h rho = {} ({d:?})", h * rho);
                 prop_assert!(eigen_stable(&m, h));
@@ -499,7 +501,9 @@ fn the_power_bound_clears_the_hot_days_stiff_probes() {
             let d = eha_sweep::integrate::balancing(&m);
             if eha_sweep::integrate::gershgorin_step(&m) < 0.4 {
                 stiff += 1;
-                cleared += eha_sweep::integrate::spectral_radius_clears(&m, 0.4, Some(&d)) as usize;
+                let c = eha_sweep::integrate::spectral_radius_clears(&m, 0.4, Some(&d));
+                assert_eq!(c, eha_sweep::integrate::spectral_radius_clears_portable(&m, 0.4, Some(&d)));
+                cleared += c as usize;
             }
             let exact = eha_sweep::integrate::stable_step_matrix(&m);
             for frac in [0.9, 0.95, 0.99, 1.001, 1.01, 1.1] {
