@@ -574,7 +574,7 @@ const POWER_SQUARINGS: usize = 6;
 /// origin, proven by the bound `rho(Z) <= ||Z^k||^(1/k)` for `k = 1, 2, 4,
 /// ..., 64` (the smaller of the infinity and the 1 norm). That puts every
 /// eigenvalue with a negative real part inside RK4's stability region, and
-/// the others are growth, not a step limit: what [`eigenvalues_stable`]
+/// the others are growth, not a step limit: what the eigenvalue test
 /// checks. On a thermal network the fastest modes dominate the powers
 /// within a few squarings, so this clears matrices whose fast modes are
 /// well inside the region, also where a flow loop makes them a complex
