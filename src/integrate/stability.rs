@@ -648,6 +648,29 @@ fn spectral_radius_clears_8(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
     spectral_radius_clears_cap::<8>(a, h, d)
 }
 
+/// `min(||B||_1, ||B||_inf)` of `B = diag(inv) a D` (up to 8 nodes; `D`
+/// the identity where `d` is `None`), by scalar loads; NaN where an
+/// entry is not a number.
+fn scaled_norm(a: &Matrix, inv: &[f64; 8], d: Option<&[f64]>) -> f64 {
+    let n = a.n();
+    let (mut rows, mut cols) = (0.0f64, [0.0f64; 8]);
+    for k in 0..n {
+        let mut sum = 0.0;
+        for (j, (c, &x)) in cols.iter_mut().zip(&a[k][..n]).enumerate() {
+            let v = (inv[k] * x * d.map_or(1.0, |d| d[j])).abs();
+            sum += v;
+            *c += v;
+        }
+        rows = if sum > rows || sum.is_nan() { sum } else { rows };
+    }
+    let cols = cols[..n].iter().fold(0.0, |x: f64, &y| if y > x || y.is_nan() { y } else { x });
+    if rows < cols {
+        rows
+    } else {
+        cols
+    }
+}
+
 /// [`spectral_radius_clears_cap`] for up to 8 nodes with the eight rows of
 /// `D^-1 Z D` and of its powers in AVX-512 registers: a squaring is 64
 /// fused multiply-adds, the norms vector sums (the portable loops spent
@@ -670,18 +693,7 @@ unsafe fn power_bound_avx512(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
             *v = h / dk;
         }
     }
-    let (mut rows, mut cols) = (0.0f64, [0.0f64; 8]);
-    for k in 0..n {
-        let mut sum = 0.0;
-        for (j, (c, &x)) in cols.iter_mut().zip(&a[k][..n]).enumerate() {
-            let v = (inv[k] * x * d.map_or(1.0, |d| d[j])).abs();
-            sum += v;
-            *c += v;
-        }
-        rows = if sum > rows || sum.is_nan() { sum } else { rows };
-    }
-    let cols = cols[..n].iter().fold(0.0, |x: f64, &y| if y > x || y.is_nan() { y } else { x });
-    let first = if rows < cols { rows } else { cols };
+    let first = scaled_norm(a, &inv, d);
     if !first.is_finite() {
         return false;
     }
@@ -699,24 +711,9 @@ unsafe fn power_bound_avx512(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
         let hk = _mm512_set1_pd(inv[k]);
         *row = _mm512_mul_pd(_mm512_mul_pd(hk, unsafe { _mm512_maskz_loadu_pd(mask, a[k].as_ptr()) }), dv);
     }
-    // min(||B||_1, ||B||_inf); NaN where an entry is not a number.
-    let norm = |r: &[__m512d; 8]| -> f64 {
-        let mut cols = _mm512_abs_pd(r[0]);
-        let mut rows = _mm512_reduce_add_pd(cols);
-        for row in &r[1..] {
-            let ab = _mm512_abs_pd(*row);
-            cols = _mm512_add_pd(cols, ab);
-            let sum = _mm512_reduce_add_pd(ab);
-            rows = if sum > rows || sum.is_nan() { sum } else { rows };
-        }
-        if _mm512_cmp_pd_mask::<_CMP_UNORD_Q>(cols, cols) != 0 {
-            return f64::NAN;
-        }
-        rows.min(_mm512_reduce_max_pd(cols))
-    };
     let pow2 = |e: i64| f64::from_bits(((1023 + e) as u64) << 52);
     let (mut e, mut target) = (0i64, RK4_HALF_DISK * (1.0 - 1e-6));
-    let mut nrm = norm(&r);
+    let mut nrm = rows_norm_avx512(&r);
     for squarings in 0..=POWER_SQUARINGS {
         if !nrm.is_finite() || e.abs() > 900 {
             return false;
@@ -747,9 +744,29 @@ unsafe fn power_bound_avx512(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
         r = sq;
         e = 2 * (e + shift);
         target *= target;
-        nrm = norm(&r);
+        nrm = rows_norm_avx512(&r);
     }
     false
+}
+
+/// `min(||B||_1, ||B||_inf)` of the matrix whose rows are `r`; NaN where
+/// an entry is not a number.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn rows_norm_avx512(r: &[std::arch::x86_64::__m512d; 8]) -> f64 {
+    use std::arch::x86_64::*;
+    let mut cols = _mm512_abs_pd(r[0]);
+    let mut rows = _mm512_reduce_add_pd(cols);
+    for row in &r[1..] {
+        let ab = _mm512_abs_pd(*row);
+        cols = _mm512_add_pd(cols, ab);
+        let sum = _mm512_reduce_add_pd(ab);
+        rows = if sum > rows || sum.is_nan() { sum } else { rows };
+    }
+    if _mm512_cmp_pd_mask::<_CMP_UNORD_Q>(cols, cols) != 0 {
+        return f64::NAN;
+    }
+    rows.min(_mm512_reduce_max_pd(cols))
 }
 
 /// [`spectral_radius_clears`] with its working arrays on the stack. Up to
