@@ -382,9 +382,9 @@ pub fn oil_probe_temperatures(aff: &Affine, s: &[f64]) -> Vec<f64> {
 }
 
 /// For a system whose oil follows a law: whether `h` is a stable RK4 step
-/// of its Jacobian at state `y` and signals `s` (Gershgorin's bound first,
-/// the eigenvalues only where it does not clear `h`); `Err` is the largest
-/// stable step there.
+/// of its Jacobian at state `y` and signals `s` (Gershgorin's bound, the
+/// contraction test and the power bound first, the eigenvalues only where
+/// none clears `h`); `Err` is the largest stable step there.
 pub fn check_state_step(aff: &Affine, s: &[f64], y: &[f64], h: f64) -> Result<(), f64> {
     let j = aff.jacobian(s, y);
     let (g, x) = gershgorin(&j);
@@ -397,7 +397,8 @@ pub fn check_state_step(aff: &Affine, s: &[f64], y: &[f64], h: f64) -> Result<()
 
 /// Whether `h` is a stable RK4 step of matrix `a`, given its Gershgorin
 /// bound `g` and scaling `x`: the bound first, then the contraction of the
-/// step map in the scaled norm, the eigenvalues only where both fail.
+/// step map in the scaled norm and the power bound of the spectral radius
+/// ([`spectral_radius_clears`]), the eigenvalues only where all fail.
 fn matrix_step_stable(a: &Matrix, h: f64, g: f64, x: Option<&[f64]>) -> bool {
     if g >= h || x.is_some_and(|x| step_map_contracts(a, h, x)) || spectral_radius_clears(a, h, None) {
         return true;
