@@ -649,22 +649,22 @@ fn spectral_radius_clears_8(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
     spectral_radius_clears_cap::<8>(a, h, d)
 }
 
-/// `min(||B||_1, ||B||_inf)` of `B = diag(inv) a D` (up to 8 nodes; `D`
-/// the identity where `d` is `None`), by scalar loads; NaN where an
-/// entry is not a number.
-fn scaled_norm(a: &Matrix, inv: &[f64; 8], d: Option<&[f64]>) -> f64 {
-    let n = a.n();
-    let (mut rows, mut cols) = (0.0f64, [0.0f64; 8]);
-    for k in 0..n {
+/// `min(||B||_1, ||B||_inf)` of the `m x m` matrix whose entry `(k, j)` is
+/// `entry(k, j)` (`m <= CAP`); NaN where an entry is not a number (not
+/// `f64::max`, which would drop it).
+#[inline(always)]
+fn min_norm<const CAP: usize>(m: usize, entry: impl Fn(usize, usize) -> f64) -> f64 {
+    let (mut rows, mut cols) = (0.0f64, [0.0f64; CAP]);
+    for k in 0..m {
         let mut sum = 0.0;
-        for (j, (c, &x)) in cols.iter_mut().zip(&a[k][..n]).enumerate() {
-            let v = (inv[k] * x * d.map_or(1.0, |d| d[j])).abs();
+        for (j, c) in cols[..m].iter_mut().enumerate() {
+            let v = entry(k, j).abs();
             sum += v;
             *c += v;
         }
         rows = if sum > rows || sum.is_nan() { sum } else { rows };
     }
-    let cols = cols[..n].iter().fold(0.0, |x: f64, &y| if y > x || y.is_nan() { y } else { x });
+    let cols = cols[..m].iter().fold(0.0, |x: f64, &y| if y > x || y.is_nan() { y } else { x });
     if rows < cols {
         rows
     } else {
@@ -694,7 +694,7 @@ unsafe fn power_bound_avx512(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
             *v = h / dk;
         }
     }
-    let first = scaled_norm(a, &inv, d);
+    let first = min_norm::<8>(n, |k, j| inv[k] * a[k][j] * d.map_or(1.0, |d| d[j]));
     if !first.is_finite() {
         return false;
     }
@@ -712,21 +712,13 @@ unsafe fn power_bound_avx512(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
         let hk = _mm512_set1_pd(inv[k]);
         *row = _mm512_mul_pd(_mm512_mul_pd(hk, unsafe { _mm512_maskz_loadu_pd(mask, a[k].as_ptr()) }), dv);
     }
-    let pow2 = |e: i64| f64::from_bits(((1023 + e) as u64) << 52);
-    let (mut e, mut target) = (0i64, RK4_HALF_DISK * (1.0 - 1e-6));
+    let mut test = PowerTest::new();
     let mut nrm = rows_norm_avx512(&r);
-    for squarings in 0..=POWER_SQUARINGS {
-        if !nrm.is_finite() || e.abs() > 900 {
-            return false;
+    loop {
+        if let Some(answer) = test.verdict(nrm) {
+            return answer;
         }
-        if nrm < f64::MIN_POSITIVE || nrm <= target * pow2(-e) {
-            return true;
-        }
-        if squarings == POWER_SQUARINGS {
-            return false;
-        }
-        let shift = ((nrm.to_bits() >> 52) & 0x7ff) as i64 - 1023;
-        let scale = _mm512_set1_pd(pow2(-shift));
+        let scale = _mm512_set1_pd(test.rescale(nrm));
         #[repr(C, align(64))]
         struct Rows([[f64; 8]; 8]);
         let mut buf = Rows([[0.0; 8]; 8]);
@@ -743,11 +735,8 @@ unsafe fn power_bound_avx512(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
             acc
         });
         r = sq;
-        e = 2 * (e + shift);
-        target *= target;
         nrm = rows_norm_avx512(&r);
     }
-    false
 }
 
 /// `min(||B||_1, ||B||_inf)` of the matrix whose rows are `r`; NaN where
@@ -797,46 +786,14 @@ fn spectral_radius_clears_cap<const CAP: usize>(a: &Matrix, h: f64, d: Option<&[
             }
         }
     }
-    let norm = |b: &[[f64; CAP]; CAP]| {
-        let mut cols = [0.0f64; CAP];
-        let mut rows = 0.0f64;
-        for r in &b[..m] {
-            let mut sum = 0.0;
-            for (c, v) in cols[..m].iter_mut().zip(&r[..m]) {
-                sum += v.abs();
-                *c += v.abs();
-            }
-            // Not f64::max: a NaN has to reach the test below.
-            rows = if sum > rows || sum.is_nan() { sum } else { rows };
-        }
-        let cols = cols[..m].iter().fold(0.0, |x: f64, &y| if y > x || y.is_nan() { y } else { x });
-        if rows < cols {
-            rows
-        } else {
-            cols
-        }
-    };
-    // Z^k = 2^e B: the test ||Z^k|| <= target^k is ||B|| <= target^k 2^-e.
-    let pow2 = |e: i64| f64::from_bits(((1023 + e) as u64) << 52);
-    let (mut e, mut target) = (0i64, RK4_HALF_DISK * (1.0 - 1e-6));
+    let norm = |b: &[[f64; CAP]; CAP]| min_norm::<CAP>(m, |k, j| b[k][j]);
+    let mut test = PowerTest::new();
     let mut nrm = norm(&b);
-    for squarings in 0..=POWER_SQUARINGS {
-        if !nrm.is_finite() || e.abs() > 900 {
-            // Not a matrix of numbers, or exponents beyond the test's range.
-            return false;
+    loop {
+        if let Some(answer) = test.verdict(nrm) {
+            return answer;
         }
-        if nrm < f64::MIN_POSITIVE {
-            // Z^k has vanished: every eigenvalue is 0.
-            return true;
-        }
-        if nrm <= target * pow2(-e) {
-            return true;
-        }
-        if squarings == POWER_SQUARINGS {
-            return false;
-        }
-        let shift = ((nrm.to_bits() >> 52) & 0x7ff) as i64 - 1023;
-        let scale = pow2(-shift);
+        let scale = test.rescale(nrm);
         for row in b[..m].iter_mut() {
             for v in row[..m].iter_mut() {
                 *v *= scale;
@@ -851,11 +808,54 @@ fn spectral_radius_clears_cap<const CAP: usize>(a: &Matrix, h: f64, d: Option<&[
             }
         }
         b = sq;
-        e = 2 * (e + shift);
-        target *= target;
         nrm = norm(&b);
     }
-    false
+}
+
+/// The bookkeeping of the power bound: the current power `Z^k = 2^e B`,
+/// so that `||Z^k|| <= target^k` is `||B|| <= target^k 2^-e`, with `B`
+/// rescaled by an exact power of two before each squaring (no overflow,
+/// no rounding in the scaling).
+struct PowerTest {
+    e: i64,
+    /// `RK4_HALF_DISK^k`, less a margin far above the round-off of the
+    /// products.
+    target: f64,
+    squarings: usize,
+}
+
+impl PowerTest {
+    fn new() -> PowerTest {
+        PowerTest { e: 0, target: RK4_HALF_DISK * (1.0 - 1e-6), squarings: 0 }
+    }
+
+    fn pow2(e: i64) -> f64 {
+        f64::from_bits(((1023 + e) as u64) << 52)
+    }
+
+    /// The answer where `||B|| = nrm` gives one: `false` for a norm that
+    /// is not a number, exponents beyond the test's range or the last
+    /// power; `true` where `Z^k` has vanished (every eigenvalue 0) or is
+    /// within the target; `None` to square on.
+    fn verdict(&self, nrm: f64) -> Option<bool> {
+        if !nrm.is_finite() || self.e.abs() > 900 {
+            return Some(false);
+        }
+        if nrm < f64::MIN_POSITIVE || nrm <= self.target * Self::pow2(-self.e) {
+            return Some(true);
+        }
+        (self.squarings == POWER_SQUARINGS).then_some(false)
+    }
+
+    /// The power of two to multiply `B` (of norm `nrm`) by before it is
+    /// squared, and the bookkeeping of the square.
+    fn rescale(&mut self, nrm: f64) -> f64 {
+        let shift = ((nrm.to_bits() >> 52) & 0x7ff) as i64 - 1023;
+        self.e = 2 * (self.e + shift);
+        self.target *= self.target;
+        self.squarings += 1;
+        Self::pow2(-shift)
+    }
 }
 
 /// A probe matrix with its Gershgorin bound and the scaling of the bound.
