@@ -918,6 +918,68 @@ pub fn is_stable_step(aff: &Affine, schedule: &Schedule, t_end: f64, dt: f64) ->
     is_stable_step_at(aff, &Probes::of(schedule, t_end), dt)
 }
 
+/// Per signal, the absolute row and column sums of a system's matrix
+/// coefficients that carry it: `||A(s)|| <= sum_sig |s_sig| ||C_sig||`
+/// for the infinity and the 1 norm (the triangle inequality over the
+/// entries), so a probe point's norm is bounded without building its
+/// matrix.
+struct SignalSums {
+    n: usize,
+    /// The signals with a matrix coefficient, and per signal its `n` row
+    /// sums then its `n` column sums.
+    signals: Vec<(usize, Vec<f64>)>,
+}
+
+impl SignalSums {
+    fn of(aff: &Affine) -> SignalSums {
+        let n = aff.n;
+        let mut signals: Vec<(usize, Vec<f64>)> = Vec::new();
+        let st = &aff.structure;
+        for i in st.group_entries(0) {
+            let e = st.entries[i];
+            let (row, col, sig) = (e.row as usize, e.col as usize, e.signal as usize);
+            if col >= n {
+                continue;
+            }
+            let at = match signals.iter().position(|(s, _)| *s == sig) {
+                Some(at) => at,
+                None => {
+                    signals.push((sig, vec![0.0; 2 * n]));
+                    signals.len() - 1
+                }
+            };
+            let sums = &mut signals[at].1;
+            sums[row] += aff.coef[i].abs();
+            sums[n + col] += aff.coef[i].abs();
+        }
+        SignalSums { n, signals }
+    }
+
+    /// A bound of `min(||A(s)||_1, ||A(s)||_inf)` at signals `s` (NaN where
+    /// a coefficient is not a number).
+    fn norm_bound(&self, s: &[f64]) -> f64 {
+        let mut acc = [0.0f64; 128];
+        let acc = &mut acc[..2 * self.n.min(64)];
+        if self.n > 64 {
+            return f64::INFINITY;
+        }
+        for (sig, sums) in &self.signals {
+            let w = s[*sig].abs();
+            for (a, &x) in acc.iter_mut().zip(sums) {
+                *a += w * x;
+            }
+        }
+        let (rows, cols) = acc.split_at(self.n);
+        let max = |v: &[f64]| v.iter().fold(0.0, |x: f64, &y| if y > x || y.is_nan() { y } else { x });
+        let (r, c) = (max(rows), max(cols));
+        if r < c {
+            r
+        } else {
+            c
+        }
+    }
+}
+
 /// [`is_stable_step`] at the probe points `probes`. With constant oil,
 /// each probe matrix is first bounded with the scaling that the first
 /// system's matrix at the same point gave (`scaled_disc_step`, one pass
@@ -930,7 +992,13 @@ pub fn is_stable_step(aff: &Affine, schedule: &Schedule, t_end: f64, dt: f64) ->
 pub fn is_stable_step_at(aff: &Affine, probes: &Probes, dt: f64) -> bool {
     if let Some(sc) = probes.scales_for(aff) {
         let mut a = Matrix::zeros(aff.n);
+        let sums = SignalSums::of(aff);
         for (u, (&p, scale)) in sc.unique.iter().zip(&sc.scale).enumerate() {
+            if dt * sums.norm_bound(&probes.signals[p]) <= RK4_HALF_DISK * (1.0 - 1e-6) {
+                // The power bound's first norm, by the triangle inequality,
+                // without the matrix.
+                continue;
+            }
             aff.eval_group_into(0, &probes.signals[p], &mut a);
             if spectral_radius_clears(&a, dt, Some(&sc.balance[u])) {
                 continue;
