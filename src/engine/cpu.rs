@@ -460,6 +460,62 @@ fn dispatch_ramp_step<const N: usize>(isa: Isa, b: &mut Block<N>, rhs: &mut impl
     ramp_step(b, rhs, s)
 }
 
+/// The runaway check after a step with the oil law: the group factors at
+/// the state `y` (kept for the next step's first stage) and each lane's
+/// first flow that has run away at the step's end signals `s`, compiled
+/// for the widest vectors the CPU has, like the step itself (the law's
+/// evaluation had run on the baseline's two lanes here: 19 % of the fluid
+/// study). The same operations on every instruction set, so the same bits.
+fn runaway_hits<const N: usize>(
+    isa: Isa,
+    rhs: &mut OilLanes,
+    run: &RunawayLanes,
+    y: &[Lanes; N],
+    s: &[f64],
+) -> [Option<usize>; LANES] {
+    #[inline(always)]
+    fn hits<const N: usize>(
+        rhs: &mut OilLanes,
+        run: &RunawayLanes,
+        y: &[Lanes; N],
+        s: &[f64],
+    ) -> [Option<usize>; LANES] {
+        let f = rhs.factors_kept(y);
+        run.check(s, f)
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f")]
+        unsafe fn avx512<const N: usize>(
+            rhs: &mut OilLanes,
+            run: &RunawayLanes,
+            y: &[Lanes; N],
+            s: &[f64],
+        ) -> [Option<usize>; LANES] {
+            hits(rhs, run, y, s)
+        }
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn avx2<const N: usize>(
+            rhs: &mut OilLanes,
+            run: &RunawayLanes,
+            y: &[Lanes; N],
+            s: &[f64],
+        ) -> [Option<usize>; LANES] {
+            hits(rhs, run, y, s)
+        }
+        if isa.avx512() {
+            // SAFETY: the CPU supports AVX-512F (checked by `avx512`).
+            return unsafe { avx512(rhs, run, y, s) };
+        }
+        if isa.avx2() {
+            // SAFETY: the CPU supports AVX2 and FMA (checked by `avx2`).
+            return unsafe { avx2(rhs, run, y, s) };
+        }
+    }
+    let _ = isa;
+    hits(rhs, run, y, s)
+}
+
 /// The stage signals of every stretch of a job's grid that the general
 /// kernel steps, computed once for all its blocks.
 pub struct Ramps<'a>(Vec<Option<StageSignals<'a>>>);
@@ -578,8 +634,7 @@ fn run_block_n<const N: usize>(
             let run = runaways.as_ref().expect("with the oil law");
             general_steps(isa, &mut b, &mut rhs, seg, any_limit, &mut step_index, |b, rhs, i, step| {
                 if !run.is_empty() {
-                    let f = rhs.factors_kept(&b.y);
-                    let hit = run.check(signals.end_of(i, &mut buf), f);
+                    let hit = runaway_hits(isa, rhs, run, &b.y, signals.end_of(i, &mut buf));
                     for l in 0..LANES {
                         if let (Some(flow), 0) = (hit[l], runaway_at[l].0) {
                             runaway_at[l] = (step, flow);

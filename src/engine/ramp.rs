@@ -460,6 +460,7 @@ impl<'a> OilLanes<'a> {
     /// [`OilLanes::factors`] at the state after a step, kept for the next
     /// step's first stage, which evaluates them at the same state (the
     /// runaway check and the next `k1` share one evaluation of the law).
+    #[inline(always)]
     pub fn factors_kept<const N: usize>(&mut self, y: &[Lanes; N]) -> &[Lanes] {
         self.factors(y);
         let mut kept = self.kept.take().unwrap_or_default();
@@ -584,6 +585,7 @@ impl RunawayLanes {
 
     /// Per lane, the first flow that has run away for group factors `f` at
     /// signals `s`: [`crate::model::oil::runaway_of`] lane by lane.
+    #[inline(always)]
     pub fn check(&self, s: &[f64], f: &[Lanes]) -> [Option<usize>; LANES] {
         let mut out = [None; LANES];
         for (fi, terms) in self.flows.iter().enumerate() {
