@@ -1029,10 +1029,14 @@ pub fn is_stable_step_at(aff: &Affine, probes: &Probes, dt: f64) -> bool {
         }
         return true;
     }
-    for (g, a, x) in probes_by_bound(aff, probes) {
-        if g >= dt {
-            return true; // and so are the rest, whose bounds are larger
+    // The power bound first (no solve), Gershgorin's discs where it falls
+    // short (with the oil law: 138 Jacobians a hot-day draw, most cleared
+    // by the first).
+    for a in probe_matrices(aff, probes) {
+        if spectral_radius_clears(&a, dt, None) {
+            continue;
         }
+        let (g, x) = gershgorin(&a);
         if !matrix_step_stable(&a, dt, g, x.as_deref()) {
             return false;
         }
