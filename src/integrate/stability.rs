@@ -387,20 +387,23 @@ pub fn oil_probe_temperatures(aff: &Affine, s: &[f64]) -> Vec<f64> {
 /// none clears `h`); `Err` is the largest stable step there.
 pub fn check_state_step(aff: &Affine, s: &[f64], y: &[f64], h: f64) -> Result<(), f64> {
     let j = aff.jacobian(s, y);
-    let (g, x) = gershgorin(&j);
-    if matrix_step_stable(&j, h, g, x.as_deref()) {
+    if matrix_step_stable(&j, h) {
         Ok(())
     } else {
         Err(stable_step_matrix(&j))
     }
 }
 
-/// Whether `h` is a stable RK4 step of matrix `a`, given its Gershgorin
-/// bound `g` and scaling `x`: the bound first, then the contraction of the
-/// step map in the scaled norm and the power bound of the spectral radius
-/// ([`spectral_radius_clears`]), the eigenvalues only where all fail.
-fn matrix_step_stable(a: &Matrix, h: f64, g: f64, x: Option<&[f64]>) -> bool {
-    if g >= h || x.is_some_and(|x| step_map_contracts(a, h, x)) || spectral_radius_clears(a, h, None) {
+/// Whether `h` is a stable RK4 step of matrix `a`: the power bound of the
+/// spectral radius first ([`spectral_radius_clears`], no solve), then
+/// Gershgorin's bound, then the contraction of the step map in its scaled
+/// norm, the eigenvalues only where all fail.
+fn matrix_step_stable(a: &Matrix, h: f64) -> bool {
+    if spectral_radius_clears(a, h, None) {
+        return true;
+    }
+    let (g, x) = gershgorin(a);
+    if g >= h || x.is_some_and(|x| step_map_contracts(a, h, &x)) {
         return true;
     }
     eigenvalues_stable(a, h)
@@ -585,11 +588,10 @@ const POWER_SQUARINGS: usize = 6;
 /// is given (any positive one gives a valid bound; [`balancing`] one that
 /// needs fewer squarings).
 pub fn spectral_radius_clears(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
-    match a.n() {
-        0..=8 => spectral_radius_clears_8(a, h, d),
-        9..=16 => spectral_radius_clears_cap::<16>(a, h, d),
-        17..=32 => spectral_radius_clears_cap::<32>(a, h, d),
-        _ => spectral_radius_clears_cap::<64>(a, h, d),
+    if a.n() <= 8 {
+        spectral_radius_clears_8(a, h, d)
+    } else {
+        spectral_radius_clears_portable(a, h, d)
     }
 }
 
@@ -616,8 +618,8 @@ pub fn balancing(a: &Matrix) -> Vec<f64> {
     d
 }
 
-/// [`spectral_radius_clears`] by the portable loops on every CPU (the
-/// tests compare the AVX-512 form with it).
+/// [`spectral_radius_clears`] by the portable loops on every CPU (what it
+/// runs above 8 nodes; the tests compare the AVX-512 form with it).
 pub fn spectral_radius_clears_portable(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
     match a.n() {
         0..=8 => spectral_radius_clears_cap::<8>(a, h, d),
@@ -662,13 +664,24 @@ fn min_norm<const CAP: usize>(m: usize, entry: impl Fn(usize, usize) -> f64) -> 
             sum += v;
             *c += v;
         }
-        rows = if sum > rows || sum.is_nan() { sum } else { rows };
+        rows = nan_max(rows, sum);
     }
-    let cols = cols[..m].iter().fold(0.0, |x: f64, &y| if y > x || y.is_nan() { y } else { x });
+    let cols = cols[..m].iter().fold(0.0, |x, &y| nan_max(x, y));
     if rows < cols {
         rows
     } else {
         cols
+    }
+}
+
+/// The larger of `x` and `y`, NaN where either is (not `f64::max`, which
+/// would drop it): a norm with a NaN must fail the tests.
+#[inline(always)]
+fn nan_max(x: f64, y: f64) -> f64 {
+    if y > x || y.is_nan() {
+        y
+    } else {
+        x
     }
 }
 
@@ -750,8 +763,7 @@ fn rows_norm_avx512(r: &[std::arch::x86_64::__m512d; 8]) -> f64 {
     for row in &r[1..] {
         let ab = _mm512_abs_pd(*row);
         cols = _mm512_add_pd(cols, ab);
-        let sum = _mm512_reduce_add_pd(ab);
-        rows = if sum > rows || sum.is_nan() { sum } else { rows };
+        rows = nan_max(rows, _mm512_reduce_add_pd(ab));
     }
     if _mm512_cmp_pd_mask::<_CMP_UNORD_Q>(cols, cols) != 0 {
         return f64::NAN;
@@ -958,11 +970,11 @@ impl SignalSums {
     /// A bound of `min(||A(s)||_1, ||A(s)||_inf)` at signals `s` (NaN where
     /// a coefficient is not a number).
     fn norm_bound(&self, s: &[f64]) -> f64 {
-        let mut acc = [0.0f64; 128];
-        let acc = &mut acc[..2 * self.n.min(64)];
         if self.n > 64 {
             return f64::INFINITY;
         }
+        let mut acc = [0.0f64; 128];
+        let acc = &mut acc[..2 * self.n];
         for (sig, sums) in &self.signals {
             let w = s[*sig].abs();
             for (a, &x) in acc.iter_mut().zip(sums) {
@@ -970,7 +982,7 @@ impl SignalSums {
             }
         }
         let (rows, cols) = acc.split_at(self.n);
-        let max = |v: &[f64]| v.iter().fold(0.0, |x: f64, &y| if y > x || y.is_nan() { y } else { x });
+        let max = |v: &[f64]| v.iter().fold(0.0, |x, &y| nan_max(x, y));
         let (r, c) = (max(rows), max(cols));
         if r < c {
             r
@@ -1029,19 +1041,9 @@ pub fn is_stable_step_at(aff: &Affine, probes: &Probes, dt: f64) -> bool {
         }
         return true;
     }
-    // The power bound first (no solve), Gershgorin's discs where it falls
-    // short (with the oil law: 138 Jacobians a hot-day draw, most cleared
-    // by the first).
-    for a in probe_matrices(aff, probes) {
-        if spectral_radius_clears(&a, dt, None) {
-            continue;
-        }
-        let (g, x) = gershgorin(&a);
-        if !matrix_step_stable(&a, dt, g, x.as_deref()) {
-            return false;
-        }
-    }
-    true
+    // With the oil law: 138 Jacobians a hot-day draw, most cleared by the
+    // power bound without a Gershgorin solve.
+    probe_matrices(aff, probes).iter().all(|a| matrix_step_stable(a, dt))
 }
 
 /// [`is_stable_step`], or the largest stable step where `dt` is not.
