@@ -530,7 +530,8 @@ fn cmd_verify(path: &Path, samples: Option<u64>, tolerance: f64) -> Result<()> {
 
 /// One timed pass of a backend over a plan (no results written).
 fn time_backend(plan: &Plan, backend: &dyn Backend) -> Result<(f64, usize)> {
-    let out = crate::engine::driver::run_plan(plan, backend, |_| Ok(()), |_| {})?;
+    // No fallback: a figure is the backend's own or none.
+    let out = crate::engine::driver::run_plan_alone(plan, backend)?;
     let failed = out.rows.iter().filter(|r| r.failure.is_some()).count();
     Ok((out.wall_s, failed))
 }
@@ -551,7 +552,7 @@ fn time_pipeline(path: &Path, ov: &Overrides, backend: &dyn Backend) -> Result<(
     mark("load and check");
     let plan = Plan::new(case, spec, Shard::WHOLE)?;
     mark("plan (step, stability, accuracy)");
-    let out = crate::engine::driver::run_plan(&plan, backend, |_| Ok(()), |_| {})?;
+    let out = crate::engine::driver::run_plan_alone(&plan, backend)?;
     mark("integration");
     let stats = crate::stats::sweep::compute(&plan, &out.rows);
     std::hint::black_box(&stats);

@@ -57,6 +57,13 @@ pub fn run_plan(
     run_plan_from(plan, backend, Some(&CpuBackend::default()), None, None, |rows, _, _| sink(rows), progress)
 }
 
+/// [`run_plan`] with no backend to fall back to and no sink: a chunk
+/// `backend` fails twice fails the run. For `verify` and `bench`, whose
+/// figures must be the backend's own, never the CPU's in its place.
+pub fn run_plan_alone(plan: &Plan, backend: &dyn Backend) -> Result<Outcome, RunError> {
+    run_plan_from(plan, backend, None, None, None, |_, _, _| Ok(()), |_| {})
+}
+
 /// Where a resumed run starts: the rows and bands of the chunks already done.
 pub struct Resume {
     pub rows: Vec<Row>,

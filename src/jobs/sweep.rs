@@ -2,7 +2,7 @@
 //! and a backend to a results folder, atomically and one job at a time.
 
 use crate::engine::bands::Bands;
-use crate::engine::driver::{run_plan, run_plan_from, Resume};
+use crate::engine::driver::{run_plan_alone, run_plan_from, Resume};
 use crate::engine::plan::{Plan, Shard};
 use crate::engine::row::{columns, Quantity, Row};
 use crate::engine::Backend;
@@ -691,10 +691,12 @@ pub struct Verification {
     pub wall_b_s: f64,
 }
 
-/// Run the plan on two backends and compare.
+/// Run the plan on two backends and compare. Neither falls back to the
+/// CPU: a chunk that fails twice on either is an error, not a comparison
+/// of the CPU with itself.
 pub fn verify(plan: &Plan, a: &dyn Backend, b: &dyn Backend) -> Result<Verification> {
-    let ra = run_plan(plan, a, |_| Ok(()), |_| {})?;
-    let rb = run_plan(plan, b, |_| Ok(()), |_| {})?;
+    let ra = run_plan_alone(plan, a)?;
+    let rb = run_plan_alone(plan, b)?;
     let mismatched = ra.rows.iter().zip(&rb.rows).filter(|(x, y)| x.failure.is_some() != y.failure.is_some()).count();
     Ok(Verification {
         columns: compare_rows(plan, &ra.rows, &rb.rows),

@@ -3,9 +3,10 @@
 
 use crate::common::{root, run_in, scratch, stderr};
 use eha_sweep::engine::cpu::CpuBackend;
+use eha_sweep::engine::driver::run_plan_alone;
 use eha_sweep::engine::plan::{Plan, Shard};
 use eha_sweep::engine::{Backend, BackendError, ChunkJob, VariantOutput};
-use eha_sweep::jobs::sweep::{load_sweep, run_sweep, Overrides, RunOptions};
+use eha_sweep::jobs::sweep::{load_sweep, run_sweep, verify, Overrides, RunOptions};
 use proptest::prelude::*;
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -169,6 +170,27 @@ fn a_failing_chunk_is_retried_then_computed_on_the_cpu() {
     let once = Flaky { fail: 1, calls: AtomicUsize::new(0) };
     let rep = run_sweep(&plan, &once, Some(&CpuBackend::default()), &dir.path().join("o"), opts).unwrap();
     assert!(rep.fallback_chunks.is_empty());
+}
+
+#[test]
+fn verify_and_bench_never_measure_the_fallback() {
+    // `run` hands a chunk its backend fails twice to the CPU; `verify`
+    // and `bench` must not, or they would compare the CPU with itself and
+    // print its figure under the backend's name.
+    let plan = small_plan();
+    let flaky = Flaky { fail: 2, calls: AtomicUsize::new(0) };
+    let err = match verify(&plan, &flaky, &CpuBackend::default()) {
+        Ok(_) => panic!("verify passed on a backend that failed twice"),
+        Err(e) => e.to_string(),
+    };
+    assert!(err.contains("device lost (injected)") && err.contains("no fallback"), "{err}");
+    let err = run_plan_alone(&plan, &Flaky { fail: 2, calls: AtomicUsize::new(0) }).err().expect("an error");
+    assert!(err.to_string().contains("device lost (injected)"), "{err}");
+    // One failure: the retry succeeds, and verify compares.
+    let once = Flaky { fail: 1, calls: AtomicUsize::new(0) };
+    let v = verify(&plan, &once, &CpuBackend::default()).unwrap();
+    assert_eq!(v.mismatched, 0);
+    assert!(v.columns.iter().all(|c| c.max_abs == 0.0), "the flaky backend computes on the CPU");
 }
 
 fn toml_value() -> impl Strategy<Value = String> {
