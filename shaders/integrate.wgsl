@@ -2,7 +2,9 @@
 // one variant per invocation. The shader knows no physics: the coefficients
 // come from Rust (the network compiler, src/model/network/, shifted to the
 // rise u = T - T_ref in f64), the signals of every RK4 stage from the
-// schedule (src/engine/gpu/pack.rs).
+// schedule (src/engine/gpu/pack.rs). Each stretch has its own words: the
+// signals that hold still on it are folded into the coefficients (summed
+// in f64), so that only the moving ones are read from the signal table.
 //
 // Where the oil follows a viscosity law (the pipeline with OIL) every
 // pattern entry names its group g; group 0's factor is 1, the others' are
@@ -47,9 +49,12 @@ struct Dispatch {
     row_stride: u32,
     // First global step of the current stretch (the affine kernel's n = 0).
     seg_first: u32,
-    pad0: u32,
-    pad1: u32,
-    pad2: u32,
+    // The RK4 kernel's words of `pattern`: n_entries from pattern_base, the
+    // first n_folded of them with the stretch's still signals folded into
+    // their coefficients.
+    pattern_base: u32,
+    n_folded: u32,
+    pad: u32,
     // The node of limit j at [j / 4][j % 4].
     limit_node: array<vec4<u32>, LIMIT_VEC4S>,
 }
@@ -100,23 +105,22 @@ fn pw(r: f32, e: f32) -> f32 {
 }
 
 // dy = A(stage) y + b(stage) for variant v, stage signals at sigtab[sbase..]
-// (with OIL, each entry times its group's factor at y).
-fn deriv(v: u32, sbase: u32, y: ptr<function, Nodes>, dy: ptr<function, Nodes>) {
-    var f: Factors;
-    if (OIL) {
-        group_factors(v, y, &f);
-    }
+// (with OIL, each entry times its group's factor f at y): the stretch's
+// folded words, then those of its moving signals.
+fn deriv(v: u32, sbase: u32, f: ptr<function, Factors>, y: ptr<function, Nodes>, dy: ptr<function, Nodes>) {
     for (var k = 0u; k < MAX_NODES; k = k + 1u) {
         (*dy)[k] = 0.0;
     }
     for (var e = 0u; e < d.n_entries; e = e + 1u) {
-        let p = pattern[e];
-        let s = p & PATTERN_MASK;
+        let p = pattern[d.pattern_base + e];
         let row = (p >> PATTERN_BITS) & PATTERN_MASK;
         let col = (p >> (2u * PATTERN_BITS)) & PATTERN_MASK;
-        var c = coef[e * d.n_variants + v] * sigtab[sbase + s];
+        var c = coef[e * d.n_variants + v];
+        if (e >= d.n_folded) {
+            c = c * sigtab[sbase + (p & PATTERN_MASK)];
+        }
         if (OIL) {
-            c = c * f[p >> GROUP_SHIFT];
+            c = c * (*f)[p >> GROUP_SHIFT];
         }
         if (col == CONST_COL) {
             (*dy)[row] = (*dy)[row] + c;
@@ -126,6 +130,15 @@ fn deriv(v: u32, sbase: u32, y: ptr<function, Nodes>, dy: ptr<function, Nodes>) 
     }
 }
 
+// dy as `deriv`, with the group factors at y computed first.
+fn deriv_at(v: u32, sbase: u32, y: ptr<function, Nodes>, dy: ptr<function, Nodes>) {
+    var f: Factors;
+    if (OIL) {
+        group_factors(v, y, &f);
+    }
+    deriv(v, sbase, &f, y, dy);
+}
+
 fn non_finite(x: f32) -> bool {
     return (bitcast<u32>(x) & 0x7f800000u) == 0x7f800000u;
 }
@@ -133,11 +146,9 @@ fn non_finite(x: f32) -> bool {
 // Add the step's increment to the state (Kahan-compensated: the increment
 // is a thousandth of the state, so plain f32 addition would lose its low
 // digits every step), then track peaks, limit crossings and band samples
-// after global step i. Returns false if the state stopped being finite or,
-// with OIL, a flow ran away at the state (signals of the step's end at
-// sigtab[send..]).
-fn advance(v: u32, i: u32, send: u32, inc: ptr<function, Nodes>, y: ptr<function, Nodes>,
-           comp: ptr<function, Nodes>, st: ptr<function, VState>) -> bool {
+// after global step i. Returns false if the state stopped being finite.
+fn advance(v: u32, i: u32, inc: ptr<function, Nodes>, y: ptr<function, Nodes>, comp: ptr<function, Nodes>,
+           st: ptr<function, VState>) -> bool {
     var bad = false;
     for (var k = 0u; k < MAX_NODES; k = k + 1u) {
         let a = (*inc)[k] - (*comp)[k];
@@ -154,15 +165,6 @@ fn advance(v: u32, i: u32, send: u32, inc: ptr<function, Nodes>, y: ptr<function
         (*st).status = STATUS_NON_FINITE;
         (*st).fail_step = i + 1u;
         return false;
-    }
-    if (OIL) {
-        let flow = runaway_flow(v, send, y);
-        if (flow != 0u) {
-            (*st).status = STATUS_RUNAWAY;
-            (*st).fail_step = i + 1u;
-            (*st).fail_flow = flow;
-            return false;
-        }
     }
     for (var j = 0u; j < d.n_limits; j = j + 1u) {
         let node = d.limit_node[j / 4u][j % 4u];
@@ -201,6 +203,11 @@ fn integrate(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     var y = st.y;
     var comp = st.comp;
+    // The group factors at y.
+    var fy: Factors;
+    if (OIL) {
+        group_factors(v, &y, &fy);
+    }
     for (var i = d.step_begin; i < d.step_end; i = i + 1u) {
         let base = i * 3u * SIGW;
         let h = sigtab[base + SIGW - 1u];
@@ -209,25 +216,37 @@ fn integrate(@builtin(global_invocation_id) gid: vec3<u32>) {
         var k3: Nodes;
         var k4: Nodes;
         var tmp: Nodes;
-        deriv(v, base, &y, &k1);
+        deriv(v, base, &fy, &y, &k1);
         for (var k = 0u; k < MAX_NODES; k = k + 1u) {
             tmp[k] = y[k] + 0.5 * h * k1[k];
         }
-        deriv(v, base + SIGW, &tmp, &k2);
+        deriv_at(v, base + SIGW, &tmp, &k2);
         for (var k = 0u; k < MAX_NODES; k = k + 1u) {
             tmp[k] = y[k] + 0.5 * h * k2[k];
         }
-        deriv(v, base + SIGW, &tmp, &k3);
+        deriv_at(v, base + SIGW, &tmp, &k3);
         for (var k = 0u; k < MAX_NODES; k = k + 1u) {
             tmp[k] = y[k] + h * k3[k];
         }
-        deriv(v, base + 2u * SIGW, &tmp, &k4);
+        deriv_at(v, base + 2u * SIGW, &tmp, &k4);
         var inc: Nodes;
         for (var k = 0u; k < MAX_NODES; k = k + 1u) {
             inc[k] = h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k]);
         }
-        if (!advance(v, i, base + 2u * SIGW, &inc, &y, &comp, &st)) {
+        if (!advance(v, i, &inc, &y, &comp, &st)) {
             break;
+        }
+        if (OIL) {
+            // The factors at the new state: for the runaway rule (the
+            // signals of the step's end) and the next step's first stage.
+            group_factors(v, &y, &fy);
+            let flow = runaway_flow(v, base + 2u * SIGW, &fy);
+            if (flow != 0u) {
+                st.status = STATUS_RUNAWAY;
+                st.fail_step = i + 1u;
+                st.fail_flow = flow;
+                break;
+            }
         }
     }
     st.y = y;
@@ -284,7 +303,7 @@ fn affine(@builtin(global_invocation_id) gid: vec3<u32>) {
             }
             inc[k] = a;
         }
-        if (!advance(v, i, 0u, &inc, &y, &comp, &st)) {
+        if (!advance(v, i, &inc, &y, &comp, &st)) {
             break;
         }
     }

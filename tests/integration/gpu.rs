@@ -6,6 +6,7 @@
 
 use crate::common::{paper, with};
 use eha_sweep::engine::cpu::CpuBackend;
+use eha_sweep::engine::gpu::pack::{Pack, Stretch};
 use eha_sweep::engine::gpu::{GpuBackend, GpuContext};
 use eha_sweep::engine::reference::ReferenceBackend;
 use eha_sweep::engine::{Backend, ChunkJob, Failure, VariantOutput};
@@ -331,6 +332,79 @@ fn oil_law_runaway_is_reported_by_both_at_the_same_time() {
     assert!(d.iter().all(|&d| d < 0.05), "the nominal variant beside them: {d:?} K");
 }
 
+/// What the RK4 kernel's words of one stretch stand for, read back on the
+/// CPU: per group, the matrix on the rise `u = T - t_ref` at signals `s`
+/// (`M u + b` with `b = M_const + M t_ref`), `sum c` over the folded words
+/// and `sum c s[sig]` over the others.
+fn unfolded(pack: &Pack, x: &Stretch, coef: &[f32], v: usize, s: &[f64], groups: usize, n: usize) -> Vec<Vec<f64>> {
+    use eha_sweep::engine::gpu::PATTERN_BITS;
+    let mask = (1u32 << PATTERN_BITS) - 1;
+    let nv = pack.t_ref.len();
+    let mut m = vec![vec![0.0; n * (n + 1)]; groups];
+    for w in 0..x.words {
+        let p = pack.pattern[x.base + w];
+        let (sig, row, col, g) = (
+            (p & mask) as usize,
+            (p >> PATTERN_BITS & mask) as usize,
+            (p >> (2 * PATTERN_BITS) & mask) as usize,
+            (p >> (3 * PATTERN_BITS)) as usize,
+        );
+        let c = coef[w * nv + v] as f64;
+        m[g][row * (n + 1) + col] += if w < x.folded { c } else { c * s[sig] };
+    }
+    m
+}
+
+#[test]
+fn stretch_words_fold_the_still_signals_into_the_coefficients() {
+    // The oil-law mission: every stretch runs the RK4 kernel; on the held
+    // stretches every signal folds, on the ramps those that move stay.
+    let case = oil_case("");
+    let variants = oil_variants(&case, 5);
+    let (systems, t0, grid, bands) = oil_job_parts(&case, &variants);
+    let j = job(&systems, &t0, &case.schedule, &grid, &bands, &[]);
+    let pack = Pack::new(&j).unwrap();
+    let st = &systems[0].structure;
+    let (n, groups) = (st.n, st.groups.len());
+    assert!(pack.of_segment.iter().all(|x| x.is_some()), "with the law no stretch has step maps");
+    let mut kinds = (0, 0);
+    let mut s = vec![0.0; case.schedule.nsig()];
+    for (seg, x) in grid.segments.iter().zip(&pack.of_segment) {
+        let x = &pack.stretches[x.unwrap()];
+        let all_still = x.folded == x.words;
+        if all_still {
+            kinds.0 += 1
+        } else {
+            kinds.1 += 1
+        }
+        let coef = x.coef(&systems, &pack.t_ref, &case.schedule, seg);
+        assert_eq!(coef.len(), x.words * systems.len());
+        // A stage time inside the stretch (the ramps' signals have moved).
+        let t = seg.t0 + seg.h * (seg.steps / 2) as f64 + 0.5 * seg.h;
+        case.schedule.signals_into(seg.sched_seg, t, &mut s);
+        for (v, a) in systems.iter().enumerate() {
+            let m = unfolded(&pack, x, &coef, v, &s, groups, n);
+            for (g, mg) in m.iter().enumerate() {
+                let want = a.eval_group(g, &s);
+                for row in 0..n {
+                    let mut b = want[row][n];
+                    for col in 0..n {
+                        let w = want[row][col];
+                        b += w * pack.t_ref[v];
+                        let got = mg[row * (n + 1) + col];
+                        assert!((got - w).abs() <= 1e-6 * w.abs() + 1e-12, "group {g} ({row}, {col}): {got} != {w}");
+                    }
+                    let got = mg[row * (n + 1) + n];
+                    assert!((got - b).abs() <= 1e-6 * b.abs() + 1e-9, "group {g} row {row} constant: {got} != {b}");
+                }
+            }
+        }
+    }
+    assert!(kinds.0 > 0 && kinds.1 > 0, "held stretches and ramps: {kinds:?}");
+    // Two patterns of still signals for the whole mission, shared by its stretches.
+    assert!(pack.stretches.len() < grid.segments.len());
+}
+
 /// GPU throughput with the law on against the same variants with constant
 /// oil (variant-steps/s); `cargo test --release --test integration gpu::oil_law_throughput -- --ignored --nocapture`.
 #[test]
@@ -405,7 +479,6 @@ fn shader_structs_match_the_rust_layout() {
     use eha_sweep::engine::gpu::{Access, BINDINGS};
     use std::mem::{offset_of, size_of};
     type D = eha_sweep::engine::gpu::DispatchUniform;
-    let u32_size = size_of::<u32>();
     for shape in shapes() {
         let module = naga::front::wgsl::parse_str(&eha_sweep::engine::gpu::shader_source(&shape))
             .unwrap_or_else(|e| panic!("the shader of {} nodes parses: {e}", shape.n));
@@ -438,10 +511,9 @@ fn shader_structs_match_the_rust_layout() {
                     ("n_limits", offset_of!(D, n_limits), field_size(|d: &D| &d.n_limits)),
                     ("row_stride", offset_of!(D, row_stride), field_size(|d: &D| &d.row_stride)),
                     ("seg_first", offset_of!(D, seg_first), field_size(|d: &D| &d.seg_first)),
-                    // Rust's pad: [u32; 3] is WGSL's pad0, pad1, pad2.
-                    ("pad0", offset_of!(D, pad), u32_size),
-                    ("pad1", offset_of!(D, pad) + u32_size, u32_size),
-                    ("pad2", offset_of!(D, pad) + 2 * u32_size, u32_size),
+                    ("pattern_base", offset_of!(D, pattern_base), field_size(|d: &D| &d.pattern_base)),
+                    ("n_folded", offset_of!(D, n_folded), field_size(|d: &D| &d.n_folded)),
+                    ("pad", offset_of!(D, pad), field_size(|d: &D| &d.pad)),
                     ("limit_node", offset_of!(D, limit_node), field_size(|d: &D| &d.limit_node)),
                 ],
             ),

@@ -218,7 +218,11 @@ pub struct DispatchUniform {
     pub n_limits: u32,
     pub row_stride: u32,
     pub seg_first: u32,
-    pub pad: [u32; 3],
+    /// The RK4 kernel's `n_entries` words of the pattern start here, the
+    /// first `n_folded` of them folded ([`super::pack::Stretch`]).
+    pub pattern_base: u32,
+    pub n_folded: u32,
+    pub pad: u32,
     /// The node of limit `j` at `[j / 4][j % 4]`.
     pub limit_node: [[u32; 4]; LIMIT_VEC4S],
 }
@@ -321,7 +325,9 @@ pub const BINDINGS: [Binding; 8] = [
         access: Access::Read,
         ty: "array<u32>",
         min_size: 4,
-        doc: "Coefficient slots: signal | row << PATTERN_BITS | column << 2 PATTERN_BITS | group << 3 PATTERN_BITS.",
+        doc: "Coefficient slots, one pattern per set of still signals (Dispatch.pattern_base, n_entries): \
+              signal | row << PATTERN_BITS | column << 2 PATTERN_BITS | group << 3 PATTERN_BITS, the first \
+              n_folded without a signal (folded into the coefficient).",
     },
     Binding {
         slot: Slot::Coef,
@@ -329,8 +335,8 @@ pub const BINDINGS: [Binding; 8] = [
         access: Access::Read,
         ty: "array<f32>",
         min_size: 4,
-        doc: "Coefficients, entry-major: coef[e * n_variants + v], so that neighbouring invocations read \
-              neighbouring words; for the affine kernel a stretch's step maps (MAP_*), word-major alike.",
+        doc: "A stretch's coefficients, entry-major: coef[e * n_variants + v], so that neighbouring invocations \
+              read neighbouring words; for the affine kernel a stretch's step maps (MAP_*), word-major alike.",
     },
     Binding {
         slot: Slot::Sigtab,
@@ -467,16 +473,17 @@ pub fn prelude(shape: &Shape) -> String {
     }
     s.push_str("}\n");
     // Runaway: the first flow whose rate is <= 0 while it is > 0 with every r() at 1.
-    s.push_str("\n// 1 + the first flow that has run away at state y, the signals of sigtab[send..], else 0.\n");
-    s.push_str("fn runaway_flow(v: u32, send: u32, y: ptr<function, Nodes>) -> u32 {\n");
+    s.push_str("\n// 1 + the first flow that has run away at a state whose group factors are f, the signals of\n");
+    s.push_str("// sigtab[send..], else 0.\n");
+    s.push_str("fn runaway_flow(v: u32, send: u32, f: ptr<function, Factors>) -> u32 {\n");
     if shape.oil() && !shape.runaway.is_empty() {
-        s.push_str("    var f: Factors;\n    group_factors(v, y, &f);\n    var rate = 0.0;\n    var one = 0.0;\n    var q = 0.0;\n");
+        s.push_str("    var rate = 0.0;\n    var one = 0.0;\n    var q = 0.0;\n");
         let mut w = shape.law().run0;
         for (fi, terms) in shape.runaway.iter().enumerate() {
             s.push_str("    rate = 0.0;\n    one = 0.0;\n");
             for &(g, sig) in terms {
                 let _ = writeln!(s, "    q = oil[{w}u * d.n_variants + v] * sigtab[send + {sig}u];");
-                let _ = writeln!(s, "    one = one + q;\n    rate = rate + q * f[{g}u];");
+                let _ = writeln!(s, "    one = one + q;\n    rate = rate + q * (*f)[{g}u];");
                 w += 1;
             }
             let _ = writeln!(s, "    if (rate <= 0.0 && one > 0.0) {{\n        return {}u;\n    }}", fi + 1);

@@ -354,7 +354,8 @@ impl GpuContext {
             let need = match x.slot {
                 Slot::Dispatch => size_of::<DispatchUniform>() as u64,
                 Slot::Pattern => size_of_val(pack.pattern.as_slice()) as u64,
-                Slot::Coef => size_of_val(pack.coef.as_slice()) as u64,
+                // The largest stretch's coefficients, uploaded stretch by stretch.
+                Slot::Coef => (pack.max_words() * nv * size_of::<f32>()) as u64,
                 Slot::Sigtab => size_of_val(sigtab) as u64,
                 Slot::BandSteps => size_of_val(bsteps.as_slice()) as u64,
                 Slot::State => state_bytes,
@@ -373,7 +374,6 @@ impl GpuContext {
         }
         for (slot, data) in [
             (Slot::Pattern, bytes(&pack.pattern)),
-            (Slot::Coef, bytes(&pack.coef)),
             (Slot::Sigtab, bytes(sigtab)),
             (Slot::BandSteps, bytes(&bsteps)),
             (Slot::State, bytes(&pack.state)),
@@ -401,14 +401,16 @@ impl GpuContext {
         let mut u = DispatchUniform {
             n_variants: nv as u32,
             n_nodes: n as u32,
-            n_entries: pack.pattern.len() as u32,
+            n_entries: 0,
             step_begin: 0,
             step_end: 0,
             band_total: band_total as u32,
             n_limits: job.limits.len() as u32,
             row_stride: gx * self.wg,
             seg_first: 0,
-            pad: [0; 3],
+            pattern_base: 0,
+            n_folded: 0,
+            pad: 0,
             limit_node,
         };
         // Mesa's llvmpipe and lavapipe end a shader invocation's loops after
@@ -420,18 +422,27 @@ impl GpuContext {
         // loops (peaks, limits, a band sample) and a margin.
         const MARGIN: usize = 8;
         let keep = 2 * n + job.limits.len() + MARGIN;
-        let rk4_iters = 4 * (n + pack.pattern.len()) + 4 * n + keep;
+        let rk4_iters = |words: usize| 4 * (n + words) + 4 * n + keep;
         let affine_iters = n * n + n + keep;
         let cap = |iters: usize| if is_hardware(&self.info) { usize::MAX } else { (60_000 / iters).max(1) };
         // Long horizons go in several submissions, sized from the measured
         // rate so that each takes about TARGET_SUBMISSION_S.
         let first_guess = (2_000_000 / nv.max(1)).max(1);
-        let mut per_submit = [first_guess.min(cap(rk4_iters)), first_guess.min(cap(affine_iters))];
+        let mut per_submit = [first_guess, first_guess];
         let mut step0 = 0usize;
-        for seg in &job.grid.segments {
+        for (seg, stretch) in job.grid.segments.iter().zip(&pack.of_segment) {
             // A state-dependent Jacobian (the oil law) has no step map.
-            let affine = !pack.has_oil() && job.systems[0].step_map_on(job.schedule, seg.sched_seg);
-            if affine {
+            let affine = stretch.is_none();
+            if let Some(x) = stretch.map(|i| &pack.stretches[i]) {
+                // The stretch's coefficients, its still signals folded in.
+                let coef = x.coef(job.systems, &pack.t_ref, job.schedule, seg);
+                let scope = dev.push_error_scope(wgpu::ErrorFilter::Validation);
+                self.queue.write_buffer(b.bound(Slot::Coef), 0, bytes(&coef));
+                if let Some(e) = pollster::block_on(scope.pop()) {
+                    return Err(validation("uploading a stretch's coefficients", e));
+                }
+                (u.pattern_base, u.n_entries, u.n_folded) = (x.base as u32, x.words as u32, x.folded as u32);
+            } else {
                 // The stretch's step maps, in f64, moved to the rise, into
                 // the kept maps buffer.
                 let maps = step_maps(job.systems, &pack.t_ref, job.schedule, seg, &pack.shape);
@@ -458,11 +469,11 @@ impl GpuContext {
                 (0, &pipes.rk4, b.rk4_group.as_ref())
             };
             let group = group.expect("the kernel's bind group is made above");
-            let cap_k = cap(if affine { affine_iters } else { rk4_iters });
+            let cap_k = cap(stretch.map_or(affine_iters, |i| rk4_iters(pack.stretches[i].words)));
             let seg_end = step0 + seg.steps;
             let mut done = step0;
             while done < seg_end {
-                let end = (done + per_submit[kind].clamp(1, seg.steps)).min(seg_end);
+                let end = (done + per_submit[kind].min(cap_k).clamp(1, seg.steps)).min(seg_end);
                 u.step_begin = done as u32;
                 u.step_end = end as u32;
                 u.seg_first = step0 as u32;

@@ -7,23 +7,117 @@
 use super::abi::{Shape, StateLayout, PATTERN_BITS, STATUS_NON_FINITE, STATUS_RUNAWAY, STATUS_RUNNING};
 use crate::engine::{ChunkJob, Failure, StepClock, VariantOutput, NEVER};
 use crate::integrate::{rk4_step_map, Segment, StepMap};
+use crate::model::network::Structure;
 use crate::model::schedule::Schedule;
-use crate::model::Affine;
+use crate::model::{step_map_on, Affine};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 
 /// A job packed for the shader.
 pub struct Pack {
     pub shape: Shape,
+    /// The RK4 kernel's coefficient patterns, one per distinct set of
+    /// signals that do not move on a stretch ([`Stretch`]), one after the other.
     pub pattern: Vec<u32>,
-    /// `coef[e * n_variants + v]`.
-    pub coef: Vec<f32>,
+    /// The distinct RK4 stretch patterns.
+    pub stretches: Vec<Stretch>,
+    /// Per segment of the job's grid, its pattern in `stretches` (none
+    /// where the affine kernel runs it on step maps).
+    pub of_segment: Vec<Option<usize>>,
     /// Every variant's state words.
     pub state: Vec<u32>,
     /// Each variant's reference temperature (K): `u = T - t_ref`.
     pub t_ref: Vec<f64>,
     /// The oil law's words, word-major; empty where the oil is constant.
     pub oil: Vec<f32>,
+}
+
+/// The RK4 kernel's slots on stretches where the same signals hold still:
+/// the structure moved to the rise `u = T - t_ref` (each slot with a
+/// temperature's coefficient adds `A t_ref` to its row's constant term),
+/// with the signals that do not move folded into the coefficients. First
+/// `folded` words `(group, row, column)` whose coefficient is
+/// `sum_s c_s sig_s` over the still signals, then one word `(group, row,
+/// column, signal)` per slot of a moving signal, its coefficient `c_s`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Stretch {
+    /// Its first word in [`Pack::pattern`].
+    pub base: usize,
+    /// Its folded words (the first ones).
+    pub folded: usize,
+    /// All its words.
+    pub words: usize,
+    /// Per signal, whether it holds still (is folded in).
+    still: Vec<bool>,
+    /// Per entry of the structure, its slot and, where it has a column,
+    /// the slot of its row's constant term.
+    targets: Vec<(usize, Option<usize>)>,
+}
+
+impl Stretch {
+    /// The slots of `st` where the signals marked `still` hold still; its
+    /// pattern words are appended to `pattern`.
+    fn new(st: &Structure, still: Vec<bool>, pattern: &mut Vec<u32>) -> Stretch {
+        let n = st.n;
+        // (moves, group, row, column, signal): the folded slots sort first.
+        let key = |e: &crate::model::network::Entry, col: usize| {
+            let moves = !still[e.signal as usize];
+            (moves, e.group as usize, e.row as usize, col, if moves { e.signal as usize } else { 0 })
+        };
+        let mut slots: BTreeMap<(bool, usize, usize, usize, usize), usize> = BTreeMap::new();
+        for e in &st.entries {
+            slots.insert(key(e, e.col as usize), 0);
+            slots.insert(key(e, n), 0);
+        }
+        for (i, v) in slots.values_mut().enumerate() {
+            *v = i;
+        }
+        let targets = st
+            .entries
+            .iter()
+            .map(|e| {
+                let col = e.col as usize;
+                (slots[&key(e, col)], (col != n).then(|| slots[&key(e, n)]))
+            })
+            .collect();
+        let base = pattern.len();
+        pattern.extend(slots.keys().map(|&(_, g, row, col, s)| pattern_word(s, row, col, g)));
+        let folded = slots.keys().filter(|k| !k.0).count();
+        Stretch { base, folded, words: slots.len(), still, targets }
+    }
+
+    /// Every variant's coefficients on grid segment `seg` (the still
+    /// signals at its start), summed in f64, then cast; word-major
+    /// (`coef[w * n_variants + v]`).
+    pub fn coef(&self, systems: &[Affine], t_ref: &[f64], schedule: &Schedule, seg: &Segment) -> Vec<f32> {
+        let nv = systems.len();
+        let mut sig = vec![0.0; schedule.nsig()];
+        schedule.signals_into(seg.sched_seg, seg.t0, &mut sig);
+        let scale: Vec<f64> = sig.iter().zip(&self.still).map(|(&x, &still)| if still { x } else { 1.0 }).collect();
+        let entries = &systems[0].structure.entries;
+        let per_variant: Vec<Vec<f64>> = systems
+            .par_iter()
+            .zip(t_ref)
+            .map(|(a, &t)| {
+                let mut w = vec![0.0; self.words];
+                for ((e, c), &(own, shift)) in entries.iter().zip(&a.coef).zip(&self.targets) {
+                    let c = c * scale[e.signal as usize];
+                    w[own] += c;
+                    if let Some(sh) = shift {
+                        w[sh] += c * t;
+                    }
+                }
+                w
+            })
+            .collect();
+        let mut out = vec![0f32; self.words * nv];
+        out.par_chunks_mut(nv.max(1)).enumerate().for_each(|(k, dst)| {
+            for (x, w) in dst.iter_mut().zip(&per_variant) {
+                *x = w[k] as f32;
+            }
+        });
+        out
+    }
 }
 
 /// A pattern word: signal, row, column and group.
@@ -39,62 +133,36 @@ impl Pack {
         }
         let shape = Shape::of(&st);
         let nv = job.systems.len();
-        let n = st.n;
         let t_ref: Vec<f64> = (0..nv).map(|v| job.initial(v)[0]).collect();
-        // The shifted system's slots: every slot of the structure, and a
-        // constant term for each (group, row, signal) with a temperature's
-        // coefficient (it takes A t_ref).
-        let mut slots: BTreeMap<(u16, u16, u16, u16), usize> = BTreeMap::new();
-        for e in &st.entries {
-            slots.insert((e.group, e.row, e.col, e.signal), 0);
-            slots.insert((e.group, e.row, n as u16, e.signal), 0);
-        }
-        for (i, v) in slots.values_mut().enumerate() {
-            *v = i;
-        }
-        let pattern: Vec<u32> = slots
-            .keys()
-            .map(|&(g, row, col, s)| pattern_word(s as usize, row as usize, col as usize, g as usize))
-            .collect();
-        // Where each entry adds: (its slot, its shift slot where a column).
-        let targets: Vec<(usize, Option<usize>)> = st
-            .entries
+        // One pattern per set of still signals among the RK4 stretches.
+        let (mut pattern, mut stretches) = (Vec::new(), Vec::<Stretch>::new());
+        let of_segment = job
+            .grid
+            .segments
             .iter()
-            .map(|e| {
-                let own = slots[&(e.group, e.row, e.col, e.signal)];
-                let shift = (e.col as usize != n).then(|| slots[&(e.group, e.row, n as u16, e.signal)]);
-                (own, shift)
-            })
-            .collect();
-        let ns = slots.len();
-        let per_variant: Vec<Vec<f64>> = job
-            .systems
-            .par_iter()
-            .zip(&t_ref)
-            .map(|(a, &t)| {
-                let mut w = vec![0.0; ns];
-                for (i, &(own, shift)) in targets.iter().enumerate() {
-                    w[own] += a.coef[i];
-                    if let Some(sh) = shift {
-                        w[sh] += a.coef[i] * t;
-                    }
+            .map(|seg| {
+                if step_map_on(&st, job.schedule, seg.sched_seg) {
+                    return None;
                 }
-                w
+                let still = job.schedule.signal_constant_on(seg.sched_seg);
+                Some(stretches.iter().position(|x| x.still == still).unwrap_or_else(|| {
+                    stretches.push(Stretch::new(&st, still, &mut pattern));
+                    stretches.len() - 1
+                }))
             })
             .collect();
-        let mut coef = vec![0f32; ns * nv];
-        coef.par_chunks_mut(nv.max(1)).enumerate().for_each(|(e, out)| {
-            for (x, w) in out.iter_mut().zip(&per_variant) {
-                *x = w[e] as f32;
-            }
-        });
         let oil = if shape.oil() { law_words(job.systems, &t_ref, &shape) } else { Vec::new() };
         let state = initial_state(job, &t_ref, &shape.state());
-        Ok(Pack { shape, pattern, coef, state, t_ref, oil })
+        Ok(Pack { shape, pattern, stretches, of_segment, state, t_ref, oil })
     }
 
     pub fn has_oil(&self) -> bool {
         !self.oil.is_empty()
+    }
+
+    /// The most coefficient words of any RK4 stretch.
+    pub fn max_words(&self) -> usize {
+        self.stretches.iter().map(|x| x.words).max().unwrap_or(0)
     }
 }
 
