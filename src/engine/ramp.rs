@@ -597,9 +597,14 @@ impl RunawayLanes {
                     rate[l] += q * f[*g][l];
                 }
             }
-            for l in 0..LANES {
-                if out[l].is_none() && rate[l] <= 0.0 && at_one[l] > 0.0 {
-                    out[l] = Some(fi);
+            // The comparisons in vector registers; a lane's first flow is
+            // looked for only where some lane has run away (rare).
+            let hit: [bool; LANES] = std::array::from_fn(|l| rate[l] <= 0.0 && at_one[l] > 0.0);
+            if hit.iter().fold(false, |a, &h| a | h) {
+                for (o, h) in out.iter_mut().zip(hit) {
+                    if o.is_none() && h {
+                        *o = Some(fi);
+                    }
                 }
             }
         }
