@@ -656,17 +656,17 @@ fn spectral_radius_clears_8(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
 /// `f64::max`, which would drop it).
 #[inline(always)]
 fn min_norm<const CAP: usize>(m: usize, entry: impl Fn(usize, usize) -> f64) -> f64 {
-    let (mut rows, mut cols) = (0.0f64, [0.0f64; CAP]);
-    for k in 0..m {
+    let (mut sums, mut cols) = ([0.0f64; CAP], [0.0f64; CAP]);
+    for (k, row) in sums[..m].iter_mut().enumerate() {
         let mut sum = 0.0;
         for (j, c) in cols[..m].iter_mut().enumerate() {
             let v = entry(k, j).abs();
             sum += v;
             *c += v;
         }
-        rows = nan_max(rows, sum);
+        *row = sum;
     }
-    let cols = cols[..m].iter().fold(0.0, |x, &y| nan_max(x, y));
+    let (rows, cols) = (max_of(&sums[..m]), max_of(&cols[..m]));
     if rows < cols {
         rows
     } else {
@@ -683,6 +683,22 @@ fn nan_max(x: f64, y: f64) -> f64 {
     } else {
         x
     }
+}
+
+/// The largest of `v` and 0 by [`nan_max`] (NaN where any is), in four
+/// chains and then a tree: the maximum of a set does not depend on the
+/// order, and a NaN anywhere gives NaN, so this is the sequential fold's
+/// answer with a quarter of its dependency chain (the fold's chain of
+/// compares was an eighth of the plan's time).
+#[inline(always)]
+fn max_of(v: &[f64]) -> f64 {
+    let mut m = [0.0f64; 4];
+    for c in v.chunks(4) {
+        for (mi, &x) in m.iter_mut().zip(c) {
+            *mi = nan_max(*mi, x);
+        }
+    }
+    nan_max(nan_max(m[0], m[1]), nan_max(m[2], m[3]))
 }
 
 /// [`spectral_radius_clears_cap`] for up to 8 nodes with the eight rows of
@@ -740,6 +756,11 @@ unsafe fn power_bound_avx512(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
             // SAFETY: 8 doubles on a 64-byte line.
             unsafe { _mm512_store_pd(out.as_mut_ptr(), *row) };
         }
+        // Read back from memory: the compiler otherwise broadcasts each
+        // entry from its register by shuffles, 64 on the port the
+        // multiply-adds also need (a quarter of the plan's time); from
+        // memory each broadcast is a load.
+        let buf = std::hint::black_box(&buf);
         let sq: [__m512d; 8] = std::array::from_fn(|i| {
             let mut acc = _mm512_mul_pd(_mm512_set1_pd(buf.0[i][0]), r[0]);
             for t in 1..8 {
@@ -758,16 +779,19 @@ unsafe fn power_bound_avx512(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
 #[target_feature(enable = "avx512f")]
 fn rows_norm_avx512(r: &[std::arch::x86_64::__m512d; 8]) -> f64 {
     use std::arch::x86_64::*;
-    let mut cols = _mm512_abs_pd(r[0]);
-    let mut rows = _mm512_reduce_add_pd(cols);
-    for row in &r[1..] {
-        let ab = _mm512_abs_pd(*row);
-        cols = _mm512_add_pd(cols, ab);
-        rows = nan_max(rows, _mm512_reduce_add_pd(ab));
-    }
+    let ab: [__m512d; 8] = std::array::from_fn(|i| _mm512_abs_pd(r[i]));
+    let cols = _mm512_add_pd(
+        _mm512_add_pd(_mm512_add_pd(ab[0], ab[1]), _mm512_add_pd(ab[2], ab[3])),
+        _mm512_add_pd(_mm512_add_pd(ab[4], ab[5]), _mm512_add_pd(ab[6], ab[7])),
+    );
+    // A NaN entry makes its column's sum NaN: caught here, so the rows'
+    // maximum below needs no NaN rule (and is a tree, not a chain).
     if _mm512_cmp_pd_mask::<_CMP_UNORD_Q>(cols, cols) != 0 {
         return f64::NAN;
     }
+    let sums: [f64; 8] = std::array::from_fn(|i| _mm512_reduce_add_pd(ab[i]));
+    let m = |a: usize| sums[a].max(sums[a + 1]);
+    let rows = m(0).max(m(2)).max(m(4).max(m(6)));
     rows.min(_mm512_reduce_max_pd(cols))
 }
 
@@ -970,10 +994,18 @@ impl SignalSums {
     /// A bound of `min(||A(s)||_1, ||A(s)||_inf)` at signals `s` (NaN where
     /// a coefficient is not a number).
     fn norm_bound(&self, s: &[f64]) -> f64 {
-        if self.n > 64 {
-            return f64::INFINITY;
+        // Zeroing 128 sums for every probe point cost more than the sums.
+        match self.n {
+            0..=8 => self.norm_bound_cap::<16>(s),
+            9..=64 => self.norm_bound_cap::<128>(s),
+            _ => f64::INFINITY,
         }
-        let mut acc = [0.0f64; 128];
+    }
+
+    /// [`SignalSums::norm_bound`] with `2 n <= CAP` sums on the stack.
+    #[inline(always)]
+    fn norm_bound_cap<const CAP: usize>(&self, s: &[f64]) -> f64 {
+        let mut acc = [0.0f64; CAP];
         let acc = &mut acc[..2 * self.n];
         for (sig, sums) in &self.signals {
             let w = s[*sig].abs();
@@ -982,8 +1014,7 @@ impl SignalSums {
             }
         }
         let (rows, cols) = acc.split_at(self.n);
-        let max = |v: &[f64]| v.iter().fold(0.0, |x, &y| nan_max(x, y));
-        let (r, c) = (max(rows), max(cols));
+        let (r, c) = (max_of(rows), max_of(cols));
         if r < c {
             r
         } else {
