@@ -8,7 +8,7 @@ use crate::input::sweep::SweepSpec;
 use crate::input::InputError;
 use crate::integrate::{auto_step, TimeGrid};
 use crate::model::params::{to_kelvin, Params};
-use crate::model::{Affine, Model};
+use crate::model::{Affine, Checker, Model};
 use crate::sampling::{Design, Method};
 use rayon::prelude::*;
 use std::ops::Range;
@@ -86,29 +86,21 @@ impl Plan {
         let design =
             Design::new(spec.method, spec.uncertain.len(), spec.samples as usize, spec.seed, spec.rank_corr.as_deref());
         debug_assert_eq!(design.runs(), total);
-        // Every draw in range, in parallel; the first bad one by index.
+        // Every draw, in parallel, checked and (for the automatic step)
+        // tested at the step's threshold in one pass; the first bad one by index.
         let checker = case.model.checker(&case.schedule);
-        let bad = (0..total).into_par_iter().find_first(|&i| {
-            let p = variant_params(&case, &spec, &design, i);
-            checker.validate(&p).is_err()
-        });
-        if let Some(i) = bad {
-            let p = variant_params(&case, &spec, &design, i);
-            let v = checker.validate(&p).unwrap_err();
-            let sampled = spec.uncertain.iter().any(|u| u.key == v.key);
-            let key = if sampled { format!("uncertain.{}", v.key) } else { "uncertain".to_string() };
-            return Err(InputError::new(
-                &file,
-                key,
-                format!(
-                    "draw {i} gives {}; truncate the distribution (truncnormal, or uniform bounds) so that every draw is allowed",
-                    v
-                ),
-            ));
-        }
         let stable_dt = match case.simulation.dt_s {
-            Some(dt) => dt,
-            None => auto_step_over(&case, &spec, &design, total, case.step_cap()),
+            Some(dt) => {
+                let bad = (0..total).into_par_iter().find_first(|&i| {
+                    let p = variant_params(&case, &spec, &design, i);
+                    checker.validate(&p).is_err()
+                });
+                match bad {
+                    Some(i) => return Err(bad_draw(&case, &spec, &design, &checker, i)),
+                    None => dt,
+                }
+            }
+            None => auto_step_over(&case, &spec, &design, &checker, total, case.step_cap())?,
         };
         // The step is accurate on the first run and the stiffest draws, not
         // only stable (or the user's step is checked and reported).
@@ -189,23 +181,63 @@ impl Plan {
 /// Gershgorin's bound clears `2 d`). A run that fails has its own step
 /// computed and lowers `d`; the runs already passed stay stable at the
 /// smaller step. The result is the same step as from every `s_i`.
-fn auto_step_over(case: &Case, spec: &SweepSpec, design: &Design, total: usize, cap: f64) -> f64 {
+///
+/// The same pass checks each draw's parameters (`checker`) before its
+/// stability, so that a draw's parameters are made once: the first draw
+/// that breaks a rule is the error, as from a pass of the checks alone
+/// (every draw before it has been checked).
+fn auto_step_over(
+    case: &Case,
+    spec: &SweepSpec,
+    design: &Design,
+    checker: &Checker,
+    total: usize,
+    cap: f64,
+) -> Result<f64, InputError> {
     let params = |i: usize| variant_params(case, spec, design, i);
     let first = 0;
-    let mut stable = case.stable_step(&params(first));
+    let p0 = params(first);
+    if checker.validate(&p0).is_err() {
+        return Err(bad_draw(case, spec, design, checker, first));
+    }
+    let mut stable = case.stable_step(&p0);
     let mut dt = auto_step(stable, cap);
     let mut from = 0;
     loop {
         let threshold = 2.0 * dt / (1.0 + 1e-12);
-        match (from..total).into_par_iter().find_first(|&i| !case.is_stable(&params(i), threshold)) {
-            None => return dt,
+        let hit = (from..total).into_par_iter().find_first(|&i| {
+            let p = params(i);
+            checker.validate(&p).is_err() || !case.is_stable(&p, threshold)
+        });
+        match hit {
+            None => return Ok(dt),
             Some(i) => {
-                stable = stable.min(case.stable_step(&params(i)));
+                let p = params(i);
+                if checker.validate(&p).is_err() {
+                    return Err(bad_draw(case, spec, design, checker, i));
+                }
+                stable = stable.min(case.stable_step(&p));
                 dt = auto_step(stable, cap);
                 from = i;
             }
         }
     }
+}
+
+/// The error of draw `i`, which breaks a rule of the model.
+fn bad_draw(case: &Case, spec: &SweepSpec, design: &Design, checker: &Checker, i: usize) -> InputError {
+    let p = variant_params(case, spec, design, i);
+    let v = checker.validate(&p).expect_err("the draw breaks a rule");
+    let sampled = spec.uncertain.iter().any(|u| u.key == v.key);
+    let key = if sampled { format!("uncertain.{}", v.key) } else { "uncertain".to_string() };
+    InputError::new(
+        &case.file,
+        key,
+        format!(
+            "draw {i} gives {}; truncate the distribution (truncnormal, or uniform bounds) so that every draw is allowed",
+            v
+        ),
+    )
 }
 
 /// Bytes one variant's row of a network of `nodes` nodes takes in memory

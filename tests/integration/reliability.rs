@@ -96,7 +96,7 @@ fn a_run_stopped_while_writing_its_statistics_resumes_there() {
 fn a_base_case_edited_before_the_resume_is_refused() {
     let dir = scratch();
     // The resume fixture, on a base case in the scratch folder.
-    let hot_day = root().join("sweeps/certification-hot-day.toml");
+    let hot_day = root().join("sweeps/mission-profile.toml");
     let base = dir.path().join("base.toml");
     let base_text = |t0: f64| format!("base = {:?}\n\n[parameters]\nT_0 = {t0:?}\n", hot_day.display().to_string());
     std::fs::write(&base, base_text(40.0)).unwrap();
@@ -191,6 +191,37 @@ fn verify_and_bench_never_measure_the_fallback() {
     let v = verify(&plan, &once, &CpuBackend::default()).unwrap();
     assert_eq!(v.mismatched, 0);
     assert!(v.columns.iter().all(|c| c.max_abs == 0.0), "the flaky backend computes on the CPU");
+}
+
+#[test]
+fn the_first_draw_that_breaks_a_rule_is_named_with_or_without_the_automatic_step() {
+    // The plan checks each draw's parameters in the same pass as its
+    // stability at the automatic step's threshold: the error must still
+    // name the first bad draw by index, as a pass of the checks alone does.
+    use eha_sweep::engine::plan::variant_params;
+    use eha_sweep::sampling::Design;
+    let dir = scratch();
+    let base = root().join("sweeps/mission-profile.toml").display().to_string();
+    let text = format!(
+        "base = {base:?}\n[sweep]\nsamples = 400\n[uncertain]\neta_v = {{ dist = \"normal\", mean = 0.93, std = 0.04 }}\n"
+    );
+    let file = dir.path().join("bad-draws.toml");
+    std::fs::write(&file, text).unwrap();
+    for dt in [None, Some(0.2)] {
+        let (case, spec) = load_sweep(&file, &Overrides { dt_s: dt, ..Default::default() }).unwrap();
+        assert_eq!(case.simulation.dt_s, dt);
+        let design =
+            Design::new(spec.method, spec.uncertain.len(), spec.samples as usize, spec.seed, spec.rank_corr.as_deref());
+        let first = (0..design.runs())
+            .find(|&i| case.model.validate(&variant_params(&case, &spec, &design, i), &case.schedule).is_err())
+            .expect("some draw has eta_v above 1");
+        assert!(first > 0, "the first bad draw is not the first draw, so that the pass runs before it");
+        let err = match Plan::new(case, spec, Shard::WHOLE) {
+            Ok(_) => panic!("a plan of draws that break a rule"),
+            Err(e) => e.to_string(),
+        };
+        assert!(err.contains(&format!("draw {first} gives")) && err.contains("uncertain.eta_v"), "{dt:?}: {err}");
+    }
 }
 
 fn toml_value() -> impl Strategy<Value = String> {
@@ -338,7 +369,7 @@ fn a_file_where_the_results_folder_should_be_is_refused() {
 #[test]
 fn two_runs_at_once_on_one_folder() {
     let dir = scratch();
-    let big = crate::common::root().join("sweeps/certification-hot-day.toml");
+    let big = crate::common::root().join("sweeps/mission-profile.toml");
     let small = fixture("small-sweep.toml");
     for (first, second) in [(big.to_str().unwrap(), small.as_str()), (small.as_str(), big.to_str().unwrap())] {
         let out = dir.path().join("shared-out");
