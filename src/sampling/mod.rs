@@ -15,6 +15,7 @@
 //! correlation of a bivariate normal whose Spearman correlation is
 //! `rho_s`), then mapped back with `Phi` and the marginal inverse CDFs.
 
+use rayon::prelude::*;
 use statrs::distribution::{ContinuousCDF, Normal};
 
 /// A marginal distribution of one uncertain parameter (in file units).
@@ -215,8 +216,14 @@ impl Design {
             }
             p
         };
-        let mut lhs_perm: Vec<Vec<u32>> =
-            if method == Method::Lhs { (0..dims).map(|j| shuffle(1000 + j as u64)).collect() } else { Vec::new() };
+        // Each dimension's permutation (and below, each column's order) on
+        // its own thread: each comes from its own stream, so the design is
+        // the same on any number of threads.
+        let mut lhs_perm: Vec<Vec<u32>> = if method == Method::Lhs {
+            (0..dims).into_par_iter().map(|j| shuffle(1000 + j as u64)).collect()
+        } else {
+            Vec::new()
+        };
         let mut copula = Copula::of_ranks(dims, rank_corr);
         if method == Method::Lhs {
             if let Some(target) = copula.factor() {
@@ -415,10 +422,16 @@ pub fn values_at(uncertain: &[Uncertain], u: &[f64]) -> Vec<f64> {
 /// column's strata are assigned in the ranks of its mixed scores. `None`
 /// when the scores' sample correlation is singular (fewer runs than
 /// inputs), where no reordering can impose a correlation.
-fn iman_conover(n: usize, d: usize, target: &[Vec<f64>], order: &dyn Fn(usize) -> Vec<u32>) -> Option<Vec<Vec<u32>>> {
+fn iman_conover(
+    n: usize,
+    d: usize,
+    target: &[Vec<f64>],
+    order: &(dyn Fn(usize) -> Vec<u32> + Sync),
+) -> Option<Vec<Vec<u32>>> {
     let norm = std_normal();
-    let scores: Vec<f64> = (1..=n).map(|i| norm.inverse_cdf(i as f64 / (n + 1) as f64)).collect();
-    let s: Vec<Vec<f64>> = (0..d).map(|j| order(j).iter().map(|&r| scores[r as usize]).collect()).collect();
+    let scores: Vec<f64> = (1..=n).into_par_iter().map(|i| norm.inverse_cdf(i as f64 / (n + 1) as f64)).collect();
+    let s: Vec<Vec<f64>> =
+        (0..d).into_par_iter().map(|j| order(j).iter().map(|&r| scores[r as usize]).collect()).collect();
     // Their sample correlation (the scores have mean zero and one variance).
     let var: f64 = scores.iter().map(|v| v * v).sum();
     let mut e = vec![vec![0.0; d]; d];
@@ -448,6 +461,7 @@ fn iman_conover(n: usize, d: usize, target: &[Vec<f64>], order: &dyn Fn(usize) -
         }
     }
     (0..d)
+        .into_par_iter()
         .map(|j| {
             let t: Vec<f64> = (0..n).map(|i| (0..d).map(|c| m[j][c] * s[c][i]).sum()).collect();
             let mut idx: Vec<u32> = (0..n as u32).collect();
@@ -491,6 +505,26 @@ pub fn cholesky(a: &[Vec<f64>]) -> Option<Vec<Vec<f64>>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_design_is_the_same_on_one_thread_and_on_many() {
+        // The permutations and the Iman-Conover reordering run a dimension
+        // per thread; each from its own stream, so the points must not
+        // depend on the pool.
+        let corr = vec![vec![1.0, 0.5, 0.0], vec![0.5, 1.0, -0.3], vec![0.0, -0.3, 1.0]];
+        let make = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let d = Design::new(Method::Lhs, 3, 5000, 7, Some(&corr));
+                (0..d.runs()).step_by(7).map(|i| d.point(i)).collect::<Vec<_>>()
+            })
+        };
+        let one = make(1);
+        assert_eq!(one, make(4));
+        // And the correlation is there: the first two columns' ranks agree more often than not.
+        let concordant = one.windows(2).filter(|w| (w[1][0] - w[0][0]) * (w[1][1] - w[0][1]) > 0.0).count();
+        assert!(concordant * 2 > one.len(), "{concordant} of {}", one.len());
+    }
 
     #[test]
     fn a_distribution_reads_in_the_report_notation() {
