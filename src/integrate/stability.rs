@@ -110,8 +110,11 @@ fn probe_matrices(aff: &Affine, probes: &Probes) -> Vec<Matrix> {
         match &aff.oil {
             None => out.push(aff.eval(s)),
             Some(_) => {
+                // The groups' matrices depend on the signals only: once
+                // per point for its temperatures.
+                let groups = aff.group_matrices(s);
                 for t in oil_probe_temperatures(aff, s) {
-                    out.push(aff.jacobian(s, &vec![t; n]));
+                    out.push(aff.jacobian_with(&groups, &vec![t; n]));
                 }
             }
         }

@@ -512,22 +512,44 @@ impl Affine {
     /// matrix plus, for each group, the derivative of its factor times its
     /// part, in its nodes' columns.
     pub fn jacobian(&self, s: &[f64], t: &[f64]) -> Matrix {
-        let Some(oil) = &self.oil else { return self.eval(s) };
+        if self.oil.is_none() {
+            return self.eval(s);
+        }
+        self.jacobian_with(&self.group_matrices(s), t)
+    }
+
+    /// Every group's matrix at signals `s` ([`Affine::eval_group`]): the
+    /// part of [`Affine::jacobian`] that does not depend on the state, for
+    /// the Jacobians at several states at one probe point.
+    pub fn group_matrices(&self, s: &[f64]) -> Vec<Matrix> {
+        (0..self.structure.groups.len()).map(|g| self.eval_group(g, s)).collect()
+    }
+
+    /// [`Affine::jacobian`] at state `t` from the group matrices at its
+    /// signals ([`Affine::group_matrices`]), with the same operations in the
+    /// same order (so the same bits); the oil must follow a law.
+    pub fn jacobian_with(&self, groups: &[Matrix], t: &[f64]) -> Matrix {
+        let oil = self.oil.as_ref().expect("a system whose oil follows a law");
         let st = &*self.structure;
         let n = self.n;
-        let mut m = self.eval(s);
+        let mut m = groups[0].clone();
         let f = oil.factors(st, t);
+        // d ln r / dT at each ratio's node, once for all the groups (and
+        // once for nodes at the same temperature).
+        let mut last = None;
+        let dln: Vec<f64> =
+            st.rnodes.iter().map(|&node| oil::memo(&mut last, t[node], |x| oil.law.dln_ratio(x))).collect();
+        let mut dg = vec![0.0; n];
         for (g, &fg) in f.iter().enumerate().skip(1) {
-            let mg = self.eval_group(g, s);
-            let dg = apply(&mg, t);
-            for k in 0..n {
-                for j in 0..=n {
-                    m[k][j] += fg * mg[k][j];
-                }
+            let mg = &groups[g];
+            apply_into(mg, t, &mut dg);
+            // Entry by entry, rows in order: `m[k][j] += fg mg[k][j]`.
+            for (x, &y) in m.data.iter_mut().zip(&mg.data) {
+                *x += fg * y;
             }
             for (&(slot, _), &e) in st.groups[g].iter().zip(&oil.exponents[g]) {
                 let node = st.rnodes[slot];
-                let dfactor = fg * e * oil.law.dln_ratio(t[node]);
+                let dfactor = fg * e * dln[slot];
                 for k in 0..n {
                     m[k][node] += dfactor * dg[k];
                 }

@@ -94,6 +94,21 @@ impl Viscosity {
     }
 }
 
+/// `f(x)`, or the value kept in `last` where `x` is the same number, to
+/// the bit, as the one it was computed for: a pure function's repeated
+/// evaluations skipped, with the same result.
+#[inline]
+pub fn memo(last: &mut Option<(u64, f64)>, x: f64, f: impl FnOnce(f64) -> f64) -> f64 {
+    match *last {
+        Some((bits, v)) if bits == x.to_bits() => v,
+        _ => {
+            let v = f(x);
+            *last = Some((x.to_bits(), v));
+            v
+        }
+    }
+}
+
 /// `sum_k c_k x^k` for 14 coefficients by Estrin's scheme.
 #[inline(always)]
 fn estrin7(x: f64, c: &[f64; 14]) -> f64 {
@@ -220,9 +235,12 @@ pub struct OilTerms {
 }
 
 impl OilTerms {
-    /// The ratio `r` at every node of `st.rnodes`, at state `t` (K).
+    /// The ratio `r` at every node of `st.rnodes`, at state `t` (K): one
+    /// evaluation of the law per run of equal temperatures (a probe's
+    /// uniform state has one).
     pub fn ratios(&self, st: &Structure, t: &[f64]) -> Vec<f64> {
-        st.rnodes.iter().map(|&k| self.law.ratio(t[k])).collect()
+        let mut last: Option<(u64, f64)> = None;
+        st.rnodes.iter().map(|&k| memo(&mut last, t[k], |x| self.law.ratio(x))).collect()
     }
 
     /// Each group's factor for the ratios `r` (group 0 is 1): the product

@@ -516,3 +516,40 @@ fn the_power_bound_clears_the_hot_days_stiff_probes() {
     }
     assert!(stiff > 1000 && cleared == stiff, "{cleared} of {stiff} stiff probe matrices cleared");
 }
+
+#[test]
+fn the_oil_laws_jacobian_is_the_derivative_of_the_right_hand_side() {
+    // Central differences of dT/dt against Affine::jacobian (and its form
+    // from group matrices shared over states, which the plan's probes use)
+    // at a state where every node has its own temperature, the film
+    // factors on (n_film != 0), at every probe point of the mission.
+    let path = crate::common::root().join("sweeps/fluid-comparison.toml");
+    let (mut case, _) =
+        eha_sweep::jobs::sweep::load_sweep(&path, &eha_sweep::jobs::sweep::Overrides::default()).unwrap();
+    *case.params.get_mut("n_film").unwrap() = 0.4;
+    let aff = case.system(&case.params);
+    assert!(!aff.is_affine());
+    let n = aff.n;
+    let t: Vec<f64> = (0..n).map(|k| to_kelvin(45.0 + 4.0 * k as f64)).collect();
+    for s in &case.probes.signals {
+        let j = aff.jacobian(s, &t);
+        assert_eq!(aff.jacobian_with(&aff.group_matrices(s), &t), j, "the shared group matrices give the same bits");
+        for col in 0..n {
+            let h = 1e-3;
+            let (mut up, mut down) = (t.clone(), t.clone());
+            up[col] += h;
+            down[col] -= h;
+            let (fu, fd) = (aff.rhs(s, &up), aff.rhs(s, &down));
+            for k in 0..n {
+                let fdiff = (fu[k] - fd[k]) / (2.0 * h);
+                let scale = (0..n).map(|c| j[k][c].abs()).fold(1e-12, f64::max);
+                assert!(
+                    (fdiff - j[k][col]).abs() <= 1e-5 * scale,
+                    "d(dT_{k}/dt)/dT_{col}: {} analytic, {fdiff} by differences",
+                    j[k][col]
+                );
+            }
+        }
+        assert!((0..n).all(|k| j[k][n] == 0.0), "the constant column is zero");
+    }
+}
