@@ -414,8 +414,8 @@ impl Backend for CpuBackend {
 }
 
 /// One RK4 step of the block on a ramp and its tracking: the portable form,
-/// compiled again below for AVX-512 and AVX2 (separate multiplies and adds,
-/// so every instruction set gives the same bits).
+/// compiled for AVX-512 and AVX2 too by [`dispatch_ramp_step`] (separate
+/// multiplies and adds, so every instruction set gives the same bits).
 #[inline(always)]
 fn ramp_step<const N: usize>(b: &mut Block<N>, rhs: &mut impl LaneRhs<N>, s: &RampStep) {
     rhs.step(s.i, s.h, &mut b.y);
@@ -430,34 +430,39 @@ struct RampStep {
     any_limit: bool,
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn ramp_step_avx512<const N: usize>(b: &mut Block<N>, rhs: &mut impl LaneRhs<N>, s: &RampStep) {
-    ramp_step(b, rhs, s)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn ramp_step_avx2<const N: usize>(b: &mut Block<N>, rhs: &mut impl LaneRhs<N>, s: &RampStep) {
-    ramp_step(b, rhs, s)
+/// Call the `#[inline(always)]` portable function `$f` with `$args` (of
+/// types `$ty`, generics `$g`), compiled for the widest vectors `$isa` has:
+/// AVX-512F, AVX2 with FMA, or the x86-64 baseline. Every form does the same
+/// operations (separate multiplies and adds where they are written so),
+/// so every instruction set gives the same bits. Returns from the caller.
+macro_rules! on_widest_isa {
+    ($isa:expr, [$($g:tt)*], $f:ident($($a:ident: $ty:ty),*) -> $ret:ty) => {{
+        #[cfg(target_arch = "x86_64")]
+        {
+            #[target_feature(enable = "avx512f")]
+            unsafe fn avx512<$($g)*>($($a: $ty),*) -> $ret {
+                $f($($a),*)
+            }
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn avx2<$($g)*>($($a: $ty),*) -> $ret {
+                $f($($a),*)
+            }
+            if $isa.avx512() {
+                // SAFETY: the CPU supports AVX-512F (checked by `avx512`).
+                return unsafe { avx512($($a),*) };
+            }
+            if $isa.avx2() {
+                // SAFETY: the CPU supports AVX2 and FMA (checked by `avx2`).
+                return unsafe { avx2($($a),*) };
+            }
+        }
+        let _ = $isa;
+        $f($($a),*)
+    }};
 }
 
 fn dispatch_ramp_step<const N: usize>(isa: Isa, b: &mut Block<N>, rhs: &mut impl LaneRhs<N>, s: &RampStep) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if isa.avx512() {
-            // SAFETY: the CPU supports AVX-512F (checked by `avx512`).
-            unsafe { ramp_step_avx512(b, rhs, s) };
-            return;
-        }
-        if isa.avx2() {
-            // SAFETY: the CPU supports AVX2 (checked by `avx2`).
-            unsafe { ramp_step_avx2(b, rhs, s) };
-            return;
-        }
-    }
-    let _ = isa;
-    ramp_step(b, rhs, s)
+    on_widest_isa!(isa, [const N: usize], ramp_step(b: &mut Block<N>, rhs: &mut impl LaneRhs<N>, s: &RampStep) -> ())
 }
 
 /// The runaway check after a step with the oil law: the group factors at
@@ -483,37 +488,11 @@ fn runaway_hits<const N: usize>(
         let f = rhs.factors_kept(y);
         run.check(s, f)
     }
-    #[cfg(target_arch = "x86_64")]
-    {
-        #[target_feature(enable = "avx512f")]
-        unsafe fn avx512<const N: usize>(
-            rhs: &mut OilLanes,
-            run: &RunawayLanes,
-            y: &[Lanes; N],
-            s: &[f64],
-        ) -> [Option<usize>; LANES] {
-            hits(rhs, run, y, s)
-        }
-        #[target_feature(enable = "avx2,fma")]
-        unsafe fn avx2<const N: usize>(
-            rhs: &mut OilLanes,
-            run: &RunawayLanes,
-            y: &[Lanes; N],
-            s: &[f64],
-        ) -> [Option<usize>; LANES] {
-            hits(rhs, run, y, s)
-        }
-        if isa.avx512() {
-            // SAFETY: the CPU supports AVX-512F (checked by `avx512`).
-            return unsafe { avx512(rhs, run, y, s) };
-        }
-        if isa.avx2() {
-            // SAFETY: the CPU supports AVX2 and FMA (checked by `avx2`).
-            return unsafe { avx2(rhs, run, y, s) };
-        }
-    }
-    let _ = isa;
-    hits(rhs, run, y, s)
+    on_widest_isa!(
+        isa,
+        [const N: usize],
+        hits(rhs: &mut OilLanes, run: &RunawayLanes, y: &[Lanes; N], s: &[f64]) -> [Option<usize>; LANES]
+    )
 }
 
 /// The stage signals of every stretch of a job's grid that the general
