@@ -90,7 +90,6 @@ impl Stretch {
     /// signals at its start), summed in f64, then cast; word-major
     /// (`coef[w * n_variants + v]`).
     pub fn coef(&self, systems: &[Affine], t_ref: &[f64], schedule: &Schedule, seg: &Segment) -> Vec<f32> {
-        let nv = systems.len();
         let mut sig = vec![0.0; schedule.nsig()];
         schedule.signals_into(seg.sched_seg, seg.t0, &mut sig);
         let scale: Vec<f64> = sig.iter().zip(&self.still).map(|(&x, &still)| if still { x } else { 1.0 }).collect();
@@ -110,14 +109,21 @@ impl Stretch {
                 w
             })
             .collect();
-        let mut out = vec![0f32; self.words * nv];
-        out.par_chunks_mut(nv.max(1)).enumerate().for_each(|(k, dst)| {
-            for (x, w) in dst.iter_mut().zip(&per_variant) {
-                *x = w[k] as f32;
-            }
-        });
-        out
+        word_major(&per_variant, self.words)
     }
+}
+
+/// Per-variant words (`per[v][w]`, `words` each) cast and laid out
+/// word-major, `out[w * n_variants + v]`, as the shader reads them.
+fn word_major(per: &[Vec<f64>], words: usize) -> Vec<f32> {
+    let nv = per.len();
+    let mut out = vec![0f32; words * nv];
+    out.par_chunks_mut(nv.max(1)).enumerate().for_each(|(w, dst)| {
+        for (x, p) in dst.iter_mut().zip(per) {
+            *x = p[w] as f32;
+        }
+    });
+    out
 }
 
 /// A pattern word: signal, row, column and group.
@@ -221,7 +227,6 @@ fn initial_state(job: &ChunkJob, t_ref: &[f64], l: &StateLayout) -> Vec<u32> {
 /// (`c0 + t_ref (M 1 - 1)`) and cast, in the layout of
 /// [`super::abi::MapLayout`], word-major.
 pub fn step_maps(systems: &[Affine], t_ref: &[f64], schedule: &Schedule, seg: &Segment, shape: &Shape) -> Vec<f32> {
-    let nv = systems.len();
     let layout = shape.map();
     let n = shape.n;
     // The maps in parallel (n + 2 RK4 steps per variant: on a fast GPU this,
@@ -242,13 +247,7 @@ pub fn step_maps(systems: &[Affine], t_ref: &[f64], schedule: &Schedule, seg: &S
         w
     };
     let per: Vec<Vec<f64>> = maps.par_iter().zip(t_ref.par_iter()).map(|(m, &t)| words(m, t)).collect();
-    let mut out = vec![0f32; layout.words * nv];
-    out.par_chunks_mut(nv.max(1)).enumerate().for_each(|(w, dst)| {
-        for (x, p) in dst.iter_mut().zip(&per) {
-            *x = p[w] as f32;
-        }
-    });
-    out
+    word_major(&per, layout.words)
 }
 
 /// The stage signals of every step of the grid, with the step in the last
