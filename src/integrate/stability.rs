@@ -577,6 +577,11 @@ pub const RK4_HALF_DISK: f64 = 2.615;
 /// `h A` to the 64th.
 const POWER_SQUARINGS: usize = 6;
 
+/// What a norm bound of `h rho` must not exceed to clear a step:
+/// [`RK4_HALF_DISK`] less a margin far above the round-off of the bound's
+/// products (the power bound, its first norm and the per-signal sums).
+const HALF_DISK_TARGET: f64 = RK4_HALF_DISK * (1.0 - 1e-6);
+
 /// Whether every eigenvalue of `h a` lies within [`RK4_HALF_DISK`] of the
 /// origin, proven by the bound `rho(Z) <= ||Z^k||^(1/k)` for `k = 1, 2, 4,
 /// ..., 64` (the smaller of the infinity and the 1 norm). That puts every
@@ -669,11 +674,19 @@ fn min_norm<const CAP: usize>(m: usize, entry: impl Fn(usize, usize) -> f64) -> 
         }
         *row = sum;
     }
-    let (rows, cols) = (max_of(&sums[..m]), max_of(&cols[..m]));
-    if rows < cols {
-        rows
+    smaller_norm(&sums[..m], &cols[..m])
+}
+
+/// `min(max rows, max cols)` of a matrix's absolute row and column sums:
+/// the smaller of its infinity and 1 norms, NaN where a sum is (a NaN entry
+/// makes both its row's and its column's sum NaN).
+#[inline(always)]
+fn smaller_norm(rows: &[f64], cols: &[f64]) -> f64 {
+    let (r, c) = (max_of(rows), max_of(cols));
+    if r < c {
+        r
     } else {
-        cols
+        c
     }
 }
 
@@ -730,7 +743,7 @@ unsafe fn power_bound_avx512(a: &Matrix, h: f64, d: Option<&[f64]>) -> bool {
     if !first.is_finite() {
         return false;
     }
-    if first <= RK4_HALF_DISK * (1.0 - 1e-6) {
+    if first <= HALF_DISK_TARGET {
         return true;
     }
     let mask = ((1u32 << n) - 1) as __mmask8;
@@ -865,7 +878,7 @@ struct PowerTest {
 
 impl PowerTest {
     fn new() -> PowerTest {
-        PowerTest { e: 0, target: RK4_HALF_DISK * (1.0 - 1e-6), squarings: 0 }
+        PowerTest { e: 0, target: HALF_DISK_TARGET, squarings: 0 }
     }
 
     fn pow2(e: i64) -> f64 {
@@ -1017,12 +1030,7 @@ impl SignalSums {
             }
         }
         let (rows, cols) = acc.split_at(self.n);
-        let (r, c) = (max_of(rows), max_of(cols));
-        if r < c {
-            r
-        } else {
-            c
-        }
+        smaller_norm(rows, cols)
     }
 }
 
@@ -1040,7 +1048,7 @@ pub fn is_stable_step_at(aff: &Affine, probes: &Probes, dt: f64) -> bool {
         let mut a = Matrix::zeros(aff.n);
         let sums = SignalSums::of(aff);
         for (u, (&p, scale)) in sc.unique.iter().zip(&sc.scale).enumerate() {
-            if dt * sums.norm_bound(&probes.signals[p]) <= RK4_HALF_DISK * (1.0 - 1e-6) {
+            if dt * sums.norm_bound(&probes.signals[p]) <= HALF_DISK_TARGET {
                 // The power bound's first norm, by the triangle inequality,
                 // without the matrix.
                 continue;
