@@ -21,7 +21,7 @@
 use super::ramp::{AffineLanes, DenseLanes, LaneRhs, OilLanes, RunawayLanes, Simd, StageSignals};
 pub use super::ramp::{Lanes, LANES};
 use super::{Backend, BackendError, ChunkJob, StepClock, VariantOutput, NEVER};
-use crate::integrate::{exact_map, rk4_step_map, StepMap};
+use crate::integrate::{exact_map, rk4_step_map_at, MapSignals, StepMap};
 use crate::model::Affine;
 use rayon::prelude::*;
 
@@ -603,6 +603,9 @@ fn run_block_n<const N: usize>(
     let mut runaway_at = [(0u64, 0usize); LANES];
     let mut buf = Vec::new();
     let mut step_index: u64 = 0;
+    // The step maps of the block's stretches so far, by their signals.
+    let mut maps_seen: Vec<(MapSignals, Box<Maps<N>>)> = Vec::new();
+    let mut exact_maps: Option<Box<Maps<N>>>;
     for (si, seg) in job.grid.segments.iter().enumerate() {
         let seg_first = step_index;
         let seg_end = step_index + seg.steps as u64;
@@ -625,21 +628,40 @@ fn run_block_n<const N: usize>(
                 }
             });
         } else if seg.exact || systems[0].step_map_on(job.schedule, seg.sched_seg) {
-            let mut sm = Maps::<N>::zeroed();
-            for (l, &v) in lane_var.iter().enumerate() {
-                let map: StepMap = if seg.exact {
-                    exact_map(&job.systems[v], job.schedule, seg)
-                } else {
-                    rk4_step_map(&job.systems[v], job.schedule, seg)
-                };
-                for k in 0..n {
-                    sm.c0[k][l] = map.c0[k];
-                    sm.c1[k][l] = map.c1[k];
-                    for j in 0..n {
-                        sm.m[k][j][l] = map.at(k, j);
+            // The stretch's signals once for the block; a stretch whose
+            // signals and step are an earlier one's, to the bit, has its
+            // maps (the mission comes back to the same operating point).
+            let at = (!seg.exact).then(|| MapSignals::new(job.schedule, seg));
+            let known = at.as_ref().and_then(|a| maps_seen.iter().position(|(b, _)| a.same_as(b)));
+            let sm: &Maps<N> = match (known, at) {
+                (Some(i), _) => &maps_seen[i].1,
+                (None, at) => {
+                    let mut sm = Maps::<N>::zeroed();
+                    for (l, &v) in lane_var.iter().enumerate() {
+                        let map: StepMap = match &at {
+                            Some(at) => rk4_step_map_at(&job.systems[v], at),
+                            None => exact_map(&job.systems[v], job.schedule, seg),
+                        };
+                        for k in 0..n {
+                            sm.c0[k][l] = map.c0[k];
+                            sm.c1[k][l] = map.c1[k];
+                            for j in 0..n {
+                                sm.m[k][j][l] = map.at(k, j);
+                            }
+                        }
+                    }
+                    match at {
+                        Some(at) => {
+                            maps_seen.push((at, sm));
+                            &maps_seen.last().expect("just pushed").1
+                        }
+                        None => {
+                            exact_maps = Some(sm);
+                            exact_maps.as_deref().expect("just set")
+                        }
                     }
                 }
-            }
+            };
             // Run to each band sample inside the segment, then record it.
             while step_index < seg_end {
                 let stop = match job.band_steps.get(next_band) {
@@ -652,7 +674,7 @@ fn run_block_n<const N: usize>(
                     steps: stop - step_index,
                     limit_nodes: &limit_nodes,
                 };
-                dispatch_affine_steps(isa, &mut b, &sm, &span, n);
+                dispatch_affine_steps(isa, &mut b, sm, &span, n);
                 step_index = stop;
                 if next_band < bt && job.band_steps[next_band] as u64 + 1 == step_index {
                     record(&b, &mut next_band, &mut bad_at, step_index);

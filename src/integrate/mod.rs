@@ -12,8 +12,8 @@ pub mod steady;
 
 pub use grid::{Segment, TimeGrid};
 pub use rk4::{
-    exact_map, integrate, matrix_at, rk4_step, rk4_step_map, rk4_step_matrices, rk4_step_rhs, Extremes, Halt, Rk4Work,
-    StepMap,
+    exact_map, integrate, matrix_at, rk4_step, rk4_step_map, rk4_step_map_at, rk4_step_matrices, rk4_step_rhs,
+    Extremes, Halt, MapSignals, Rk4Work, StepMap,
 };
 pub use stability::{
     auto_step, balancing, check_state_step, check_step, check_step_at, eigenvalues, gershgorin_step, is_stable_step,

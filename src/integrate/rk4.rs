@@ -141,6 +141,45 @@ pub fn matrix_at(aff: &Affine, schedule: &Schedule, seg: usize, t: f64) -> Matri
     aff.eval(&schedule.signals_on(seg, t))
 }
 
+/// The schedule's signals at the five times a stretch's [`StepMap`] needs:
+/// the step from `t0` (`t0`, `t0 + h/2`, `t0 + h`) and the step from
+/// `t1 = t0 + h` (`t1 + h/2`, `t1 + h`), computed as [`rk4_step`] computes
+/// them. The same for every variant of a job, so a block of variants
+/// computes them once, and two stretches whose signals are these to the
+/// bit (and whose step is the same) have the same maps.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MapSignals {
+    pub h: f64,
+    /// `at[i * nsig + s]`: signal `s` at the `i`-th of the five times.
+    pub at: Vec<f64>,
+}
+
+impl MapSignals {
+    pub fn new(schedule: &Schedule, seg: &Segment) -> MapSignals {
+        let (t0, h) = (seg.t0, seg.h);
+        let nsig = schedule.nsig();
+        let t1 = t0 + h;
+        let mut at = vec![0.0; 5 * nsig];
+        for (i, t) in [t0, t0 + 0.5 * h, t0 + h, t1 + 0.5 * h, t1 + h].into_iter().enumerate() {
+            schedule.signals_into(seg.sched_seg, t, &mut at[i * nsig..(i + 1) * nsig]);
+        }
+        MapSignals { h, at }
+    }
+
+    /// Whether `other` gives every system the same map: the same step and
+    /// the same signals, to the bit.
+    pub fn same_as(&self, other: &MapSignals) -> bool {
+        self.h.to_bits() == other.h.to_bits()
+            && self.at.len() == other.at.len()
+            && self.at.iter().zip(&other.at).all(|(a, b)| a.to_bits() == b.to_bits())
+    }
+
+    fn time(&self, i: usize) -> &[f64] {
+        let nsig = self.at.len() / 5;
+        &self.at[i * nsig..(i + 1) * nsig]
+    }
+}
+
 /// The RK4 step of a constant-Jacobian stretch as a [`StepMap`], found by
 /// applying the RK4 step of the effective matrices to zero and to the
 /// unit vectors (so it is RK4, not a second copy of it). The steps from
@@ -148,12 +187,18 @@ pub fn matrix_at(aff: &Affine, schedule: &Schedule, seg: usize, t: f64) -> Matri
 /// its constant column moves, so the rest is evaluated once. Only for a
 /// stretch with [`Affine::step_map_on`].
 pub fn rk4_step_map(aff: &Affine, schedule: &Schedule, seg: &Segment) -> StepMap {
+    rk4_step_map_at(aff, &MapSignals::new(schedule, seg))
+}
+
+/// [`rk4_step_map`] from the stretch's signals, computed once for many
+/// systems.
+pub fn rk4_step_map_at(aff: &Affine, sig: &MapSignals) -> StepMap {
     match aff.n {
-        0..=4 => step_map_fixed::<4>(aff, schedule, seg),
-        5..=8 => step_map_fixed::<8>(aff, schedule, seg),
-        9..=16 => step_map_fixed::<16>(aff, schedule, seg),
-        17..=32 => step_map_fixed::<32>(aff, schedule, seg),
-        _ => step_map_fixed::<64>(aff, schedule, seg),
+        0..=4 => step_map_fixed::<4>(aff, sig),
+        5..=8 => step_map_fixed::<8>(aff, sig),
+        9..=16 => step_map_fixed::<16>(aff, sig),
+        17..=32 => step_map_fixed::<32>(aff, sig),
+        _ => step_map_fixed::<64>(aff, sig),
     }
 }
 
@@ -163,12 +208,10 @@ pub fn rk4_step_map(aff: &Affine, schedule: &Schedule, seg: &Segment) -> StepMap
 /// Each state's stage is `A x + c` summed as [`apply_into`] sums it (the
 /// constant first, then the columns in order), and the stage updates are
 /// [`rk4_step_rhs`]'s, so the map is that step's to the bit.
-fn step_map_fixed<const N: usize>(aff: &Affine, schedule: &Schedule, seg: &Segment) -> StepMap {
-    let (t0, h, n) = (seg.t0, seg.h, aff.n);
+fn step_map_fixed<const N: usize>(aff: &Affine, sig: &MapSignals) -> StepMap {
+    let (h, n) = (sig.h, aff.n);
     assert!(n <= N);
-    let mut sig = vec![0.0; aff.nsig()];
-    schedule.signals_into(seg.sched_seg, t0, &mut sig);
-    let mut a = aff.eval(&sig);
+    let mut a = aff.eval(sig.time(0));
     let mut at = vec![[0.0; N]; N];
     for k in 0..n {
         let row = &a[k];
@@ -184,16 +227,13 @@ fn step_map_fixed<const N: usize>(aff: &Affine, schedule: &Schedule, seg: &Segme
         c
     };
     let c0 = column(&a);
-    let mut at_time = |t: f64| -> [f64; N] {
-        schedule.signals_into(seg.sched_seg, t, &mut sig);
-        aff.eval_constant_column(&sig, &mut a);
+    let mut at_time = |i: usize| -> [f64; N] {
+        aff.eval_constant_column(sig.time(i), &mut a);
         column(&a)
     };
-    let (cm, c1) = (at_time(t0 + 0.5 * h), at_time(t0 + h));
-    // The step from t0 + h: its times are (t0 + h) + h/2 and (t0 + h) + h,
-    // computed as rk4_step computes them.
-    let t1 = t0 + h;
-    let (dm, d1) = (at_time(t1 + 0.5 * h), at_time(t1 + h));
+    // The step from t0 (its middle and end), then the step from t0 + h.
+    let (cm, c1) = (at_time(1), at_time(2));
+    let (dm, d1) = (at_time(3), at_time(4));
     let f = |c: &[f64; N], x: &[f64; N]| -> [f64; N] {
         let mut o = *c;
         for j in 0..N {
