@@ -162,7 +162,10 @@ fn reread<const N: usize>(maps: &Maps<N>) -> &Maps<N> {
 /// The AVX-512 kernel for up to 8 nodes, written with intrinsics so that
 /// the state, the peaks and their steps stay in the 32 vector registers:
 /// per step `N^2 + N` fused multiply-adds, `N` compares and `2 N` blends
-/// for 8 variants. The arithmetic is the portable kernel's (the same fused
+/// for 8 variants, and one masked compare per limit node while some lane
+/// has not crossed it (the crossing state is a mask in a general register:
+/// it had cost two loads, two compares, a blend and a store per limit node
+/// and step). The arithmetic is the portable kernel's (the same fused
 /// operations in the same order), so the bits are the same.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
@@ -172,17 +175,24 @@ unsafe fn affine_steps_avx512<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, 
     for &k in span.limit_nodes {
         has_limit[k] = true;
     }
-    let any_limit = !span.limit_nodes.is_empty();
     // SAFETY: every pointer below is to an array of 8 f64 (one register).
     unsafe {
         let ld = |p: &Lanes| _mm512_loadu_pd(p.as_ptr());
         let mut y = [_mm512_setzero_pd(); N];
         let mut peak = [_mm512_setzero_pd(); N];
         let mut pstep = [_mm512_setzero_pd(); N];
+        // Per node, the lanes that have a limit there and have not crossed
+        // it yet (a mask, none where the node has no limit): only those
+        // are compared, and the crossing is stored where one is found, so
+        // the step keeps no crossing state in vector registers.
+        let mut pending = [0u8; N];
         for k in 0..N {
             y[k] = ld(&b.y[k]);
             peak[k] = ld(&b.peak[k]);
             pstep[k] = ld(&b.peak_step[k]);
+            if has_limit[k] {
+                pending[k] = _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(ld(&b.cross[k]), _mm512_set1_pd(NEVER_F));
+            }
         }
         for s in 0..span.steps {
             let maps = reread(maps);
@@ -203,14 +213,13 @@ unsafe fn affine_steps_avx512<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, 
                 peak[k] = _mm512_mask_blend_pd(up, peak[k], y[k]);
                 pstep[k] = _mm512_mask_blend_pd(up, pstep[k], idx);
             }
-            if any_limit {
-                for k in 0..N {
-                    if has_limit[k] {
-                        // A constant k keeps y[k] in its register.
-                        let cv = ld(&b.cross[k]);
-                        let hit = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(y[k], ld(&b.limit[k]))
-                            & _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(cv, _mm512_set1_pd(NEVER_F));
-                        _mm512_storeu_pd(b.cross[k].as_mut_ptr(), _mm512_mask_blend_pd(hit, cv, idx));
+            for k in 0..N {
+                // A constant k keeps y[k] in its register.
+                if pending[k] != 0 {
+                    let hit = _mm512_mask_cmp_pd_mask::<_CMP_GT_OQ>(pending[k], y[k], ld(&b.limit[k]));
+                    if hit != 0 {
+                        _mm512_mask_storeu_pd(b.cross[k].as_mut_ptr(), hit, idx);
+                        pending[k] &= !hit;
                     }
                 }
             }
