@@ -26,6 +26,18 @@ pub enum BandsError {
     Io(#[from] std::io::Error),
 }
 
+/// A hint that `x`'s cache line is read soon (no effect on any result).
+#[inline(always)]
+fn prefetch(x: &f32) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch reads nothing into the program and cannot fault.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>((x as *const f32).cast());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = x;
+}
+
 /// Histograms of `samples x nodes`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Bands {
@@ -70,17 +82,26 @@ impl Bands {
     pub fn add_all(&mut self, variants: &[&[f32]]) {
         let slots = self.samples * self.nodes;
         debug_assert!(variants.iter().all(|v| v.len() == slots));
+        // Counted in a local: through `self` it was a store every sample.
+        let mut clipped = 0u64;
         for i0 in (0..slots).step_by(Self::GROUP) {
             let i1 = (i0 + Self::GROUP).min(slots);
             let hs = &mut self.counts[i0 * BINS..i1 * BINS];
-            for v in variants {
+            for (vi, v) in variants.iter().enumerate() {
+                // Each variant's samples lie kilobytes from the last's (a
+                // new line, beyond the hardware prefetcher's reach): ask
+                // for the line a few variants ahead.
+                if let Some(ahead) = variants.get(vi + Self::AHEAD) {
+                    prefetch(&ahead[i0]);
+                }
                 for (h, &x) in hs.chunks_exact_mut(BINS).zip(&v[i0..i1]) {
-                    let (b, clipped) = Bands::bin(x as f64 - crate::model::params::KELVIN_OFFSET);
+                    let (b, was_clipped) = Bands::bin(x as f64 - crate::model::params::KELVIN_OFFSET);
                     h[b] += 1;
-                    self.clipped += clipped as u64;
+                    clipped += was_clipped as u64;
                 }
             }
         }
+        self.clipped += clipped;
     }
 
     /// Histograms filled together by [`Bands::add_all`]: 8 samples are half
@@ -89,6 +110,9 @@ impl Bands {
     /// share of the whole command): 8.2 % one at a time, 4.0 % by 4, 2.9 %
     /// by 8, 3.8 % by 16, 4.8 % by 32.
     const GROUP: usize = 8;
+
+    /// How many variants ahead [`Bands::add_all`] prefetches.
+    const AHEAD: usize = 8;
 
     /// Add another set of histograms (a shard).
     pub fn merge(&mut self, other: &Bands) -> Result<(), BandsError> {
