@@ -59,6 +59,23 @@ struct Maps<const N: usize> {
 }
 
 impl<const N: usize> Maps<N> {
+    /// `k` zeroed maps in one allocation.
+    fn zeroed_many(k: usize) -> Box<[Maps<N>]> {
+        if k == 0 {
+            return Box::new([]);
+        }
+        let layout = std::alloc::Layout::array::<Maps<N>>(k).expect("a few maps fit the address space");
+        // SAFETY: as in `zeroed`: a non-zero-sized layout of `k` maps, all
+        // of whose bits may be zero, owned by the box with the same layout.
+        unsafe {
+            let p = std::alloc::alloc_zeroed(layout) as *mut Maps<N>;
+            if p.is_null() {
+                std::alloc::handle_alloc_error(layout);
+            }
+            Box::from_raw(std::ptr::slice_from_raw_parts_mut(p, k))
+        }
+    }
+
     /// Zeroed maps on the heap (64 nodes: 270 KB, too large for a stack).
     fn zeroed() -> Box<Maps<N>> {
         let layout = std::alloc::Layout::new::<Maps<N>>();
@@ -504,27 +521,40 @@ fn runaway_hits<const N: usize>(
     )
 }
 
-/// The stage signals of every stretch of a job's grid that the general
-/// kernel steps, computed once for all its blocks.
-pub struct Ramps<'a>(Vec<Option<StageSignals<'a>>>);
+/// What every block of a job shares about its grid's stretches, computed
+/// once: the stage signals of each stretch the general kernel steps, and
+/// for each stretch with RK4 step maps the signals its maps need
+/// ([`MapSignals`]), one entry per distinct set: a stretch whose signals
+/// and step are an earlier one's to the bit (the mission back at the same
+/// operating point) has the same maps for every variant.
+pub struct Ramps<'a> {
+    general: Vec<Option<StageSignals<'a>>>,
+    /// Per stretch, its entry in `map_signals` (RK4 step-map stretches).
+    map_slot: Vec<Option<usize>>,
+    map_signals: Vec<MapSignals>,
+}
 
 impl<'a> Ramps<'a> {
     pub fn new(job: &ChunkJob<'a>) -> Ramps<'a> {
         let first = job.systems.first();
-        Ramps(
-            job.grid
-                .segments
-                .iter()
-                .map(|seg| {
-                    let general = first.is_some_and(|a| !seg.exact && !a.step_map_on(job.schedule, seg.sched_seg));
-                    general.then(|| StageSignals::new(job.schedule, seg))
+        let (mut general, mut map_slot, mut map_signals) = (Vec::new(), Vec::new(), Vec::<MapSignals>::new());
+        for seg in &job.grid.segments {
+            let maps = first.is_some_and(|a| a.is_affine() && a.step_map_on(job.schedule, seg.sched_seg));
+            let is_general = first.is_some_and(|a| !seg.exact && !a.step_map_on(job.schedule, seg.sched_seg));
+            general.push(is_general.then(|| StageSignals::new(job.schedule, seg)));
+            map_slot.push((maps && !seg.exact).then(|| {
+                let at = MapSignals::new(job.schedule, seg);
+                map_signals.iter().position(|b| at.same_as(b)).unwrap_or_else(|| {
+                    map_signals.push(at);
+                    map_signals.len() - 1
                 })
-                .collect(),
-        )
+            }));
+        }
+        Ramps { general, map_slot, map_signals }
     }
 
     fn of(&self, segment: usize) -> Option<&StageSignals<'a>> {
-        self.0.get(segment).and_then(|s| s.as_ref())
+        self.general.get(segment).and_then(|s| s.as_ref())
     }
 }
 
@@ -557,6 +587,13 @@ fn run_block_n<const N: usize>(
 ) -> Vec<VariantOutput> {
     let nv = vars.len();
     debug_assert!((1..=LANES).contains(&nv));
+    // The block's step maps, one per distinct stretch, in one allocation
+    // made first and freed last: the same size every block, so the
+    // allocator hands the same memory back (five boxes a block, freed
+    // between the outputs' small allocations, had raised the resident
+    // memory of 1e6 variants from 0.76 to 1.14 GB).
+    let mut maps = Maps::<N>::zeroed_many(ramps.map_signals.len());
+    let mut built = vec![false; ramps.map_signals.len()];
     // Pad the block with its last variant; the padding is discarded.
     let lane_var: [usize; LANES] = std::array::from_fn(|l| vars[l.min(nv - 1)]);
     let n = job.nodes();
@@ -613,7 +650,6 @@ fn run_block_n<const N: usize>(
     let mut buf = Vec::new();
     let mut step_index: u64 = 0;
     // The step maps of the block's stretches so far, by their signals.
-    let mut maps_seen: Vec<(MapSignals, Box<Maps<N>>)> = Vec::new();
     let mut exact_maps: Option<Box<Maps<N>>>;
     for (si, seg) in job.grid.segments.iter().enumerate() {
         let seg_first = step_index;
@@ -637,38 +673,23 @@ fn run_block_n<const N: usize>(
                 }
             });
         } else if seg.exact || systems[0].step_map_on(job.schedule, seg.sched_seg) {
-            // The stretch's signals once for the block; a stretch whose
-            // signals and step are an earlier one's, to the bit, has its
-            // maps (the mission comes back to the same operating point).
-            let at = (!seg.exact).then(|| MapSignals::new(job.schedule, seg));
-            let known = at.as_ref().and_then(|a| maps_seen.iter().position(|(b, _)| a.same_as(b)));
-            let sm: &Maps<N> = match (known, at) {
-                (Some(i), _) => &maps_seen[i].1,
-                (None, at) => {
+            let sm: &Maps<N> = match ramps.map_slot.get(si).copied().flatten() {
+                Some(slot) => {
+                    if !built[slot] {
+                        for (l, sys) in systems.iter().enumerate() {
+                            put_lane(&mut maps[slot], l, &rk4_step_map_at(sys, &ramps.map_signals[slot]), n);
+                        }
+                        built[slot] = true;
+                    }
+                    &maps[slot]
+                }
+                None => {
                     let mut sm = Maps::<N>::zeroed();
-                    for (l, &v) in lane_var.iter().enumerate() {
-                        let map: StepMap = match &at {
-                            Some(at) => rk4_step_map_at(&job.systems[v], at),
-                            None => exact_map(&job.systems[v], job.schedule, seg),
-                        };
-                        for k in 0..n {
-                            sm.c0[k][l] = map.c0[k];
-                            sm.c1[k][l] = map.c1[k];
-                            for j in 0..n {
-                                sm.m[k][j][l] = map.at(k, j);
-                            }
-                        }
+                    for (l, sys) in systems.iter().enumerate() {
+                        put_lane(&mut sm, l, &exact_map(sys, job.schedule, seg), n);
                     }
-                    match at {
-                        Some(at) => {
-                            maps_seen.push((at, sm));
-                            &maps_seen.last().expect("just pushed").1
-                        }
-                        None => {
-                            exact_maps = Some(sm);
-                            exact_maps.as_deref().expect("just set")
-                        }
-                    }
+                    exact_maps = Some(sm);
+                    exact_maps.as_deref().expect("just set")
                 }
             };
             // Run to each band sample inside the segment, then record it.
@@ -729,6 +750,18 @@ fn run_block_n<const N: usize>(
         out.push(VariantOutput { peak, t_peak, last, cross, bands: band.to_vec(), failure: None });
     }
     out
+}
+
+/// Lane `l` of a block's maps from one variant's map.
+#[inline(always)]
+fn put_lane<const N: usize>(sm: &mut Maps<N>, l: usize, map: &StepMap, n: usize) {
+    for k in 0..n {
+        sm.c0[k][l] = map.c0[k];
+        sm.c1[k][l] = map.c1[k];
+        for j in 0..n {
+            sm.m[k][j][l] = map.at(k, j);
+        }
+    }
 }
 
 /// Step the block over stretch `seg` through the general kernel with
