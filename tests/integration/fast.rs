@@ -131,3 +131,45 @@ fn every_instruction_set_gives_the_same_bits_on_a_mission() {
     // The constant stretches and the ramps (both kernels).
     same_bits_on_every_instruction_set("sweeps/certification-hot-day.toml", 9);
 }
+
+/// First crossings on the mission's constant stretches (the step-map
+/// kernel keeps which lanes have yet to cross as a mask) and on its ramps,
+/// with limits that every variant crosses at some step and one that they
+/// are above from the start: the same step as the reference's, on every
+/// instruction set. The mission returns to the same operating point, so
+/// its repeated stretches' step maps are reused too.
+#[test]
+fn first_crossings_are_the_references_on_every_instruction_set() {
+    let p = plan("sweeps/certification-hot-day.toml", 11);
+    let n = p.total_runs();
+    let params: Vec<_> = (0..n).map(|i| p.params(i)).collect();
+    let systems: Vec<_> = params.iter().map(|q| p.system(q)).collect();
+    let y0: Vec<f64> = params.iter().flat_map(|q| p.case.initial_state(q)).collect();
+    // Kelvin: the pump outlet, cylinder and shells cross these at various
+    // times; the pump inlet starts above 300 K (T_0 = 40 C).
+    let limits = [(0usize, 300.0), (1, 330.0), (3, 322.0), (6, 333.0), (7, 326.0)];
+    let mut job = p.job(&systems, &y0);
+    job.limits = &limits;
+    let reference = ReferenceBackend.run(&job).unwrap();
+    for (name, backend) in
+        [("native", CpuBackend::default()), ("avx2", CpuBackend::avx2()), ("portable", CpuBackend::portable())]
+    {
+        let out = backend.run(&job).unwrap();
+        for (v, (x, y)) in out.iter().zip(&reference).enumerate() {
+            assert_eq!(x.cross, y.cross, "{name}: variant {v}");
+        }
+    }
+    // Not a test that cannot fail: crossings at the start, on constant
+    // stretches and never, all occur.
+    let cross: Vec<f64> = reference.iter().flat_map(|o| o.cross.iter().flatten().copied()).collect();
+    assert!(cross.contains(&0.0), "a limit crossed from the start");
+    assert!(cross.iter().filter(|&&t| t > 0.0).count() >= 2 * n, "limits crossed later: {cross:?}");
+    let on_step_maps = |t: f64| {
+        p.grid.segments.iter().any(|seg| {
+            t > seg.t0
+                && t <= seg.t0 + seg.h * seg.steps as f64
+                && systems[0].step_map_on(&p.case.schedule, seg.sched_seg)
+        })
+    };
+    assert!(cross.iter().filter(|&&t| on_step_maps(t)).count() >= n, "crossings on constant stretches: {cross:?}");
+}
