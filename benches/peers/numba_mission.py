@@ -23,9 +23,12 @@ import csv
 import json
 import time
 
-import numba
-import numpy as np
-from numba import njit, prange
+try:
+    import numba
+    import numpy as np
+    from numba import njit, prange
+except ImportError as e:
+    raise SystemExit(f"this peer needs numpy and numba ({e}): pip install numba")
 
 ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
 ap.add_argument("dir", help="a folder written by `cargo run --example export_systems`")
