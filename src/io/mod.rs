@@ -6,6 +6,7 @@ pub mod compare;
 pub mod figures;
 pub mod folder;
 pub mod manifest;
+pub mod peers;
 pub mod plot;
 pub mod rare;
 pub mod report;

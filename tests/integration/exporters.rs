@@ -330,3 +330,60 @@ fn simulation_csvs_match_their_golden_files() {
     golden("timeseries.csv", eha_sweep::io::timeseries::timeseries_csv(&sim.primary).as_bytes());
     golden("steady_state.csv", eha_sweep::io::timeseries::steady_state_csv(&sim).as_bytes());
 }
+
+/// The peer export (`io::peers`, read by `benches/peers/numba_mission.py`)
+/// holds the systems and the grid the kernels integrate: a plain RK4 on
+/// the exported arrays alone, as a peer would write it, gives the
+/// reference backend's peaks and finals within rounding.
+#[test]
+fn the_peer_export_integrates_to_the_reference() {
+    use eha_sweep::engine::reference::ReferenceBackend;
+    let p = crate::common::plan("sweeps/certification-hot-day.toml", 5);
+    let ex = eha_sweep::io::peers::export(&p).unwrap();
+    let file = |name: &str| &ex.files.iter().find(|(n, _)| *n == name).unwrap().1;
+    let f64s = |name: &str| -> Vec<f64> {
+        file(name).chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().unwrap())).collect()
+    };
+    let (coef, y0, sig, hs) = (f64s("coef.bin"), f64s("y0.bin"), f64s("sig.bin"), f64s("h.bin"));
+    let terms: Vec<usize> =
+        file("terms.bin").chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]]) as usize).collect();
+    let meta = String::from_utf8(file("meta.json").clone()).unwrap();
+    let (n, e) = (p.case.model.node_count(), terms.len() / 3);
+    assert!(meta.contains(&format!("\"nodes\": {n}")) && meta.contains(&format!("\"terms\": {e}")), "{meta}");
+    let ns = sig.len() / (3 * hs.len());
+    let reference = crate::common::outputs(&p, &ReferenceBackend);
+    for (v, want) in reference.iter().enumerate() {
+        let c = &coef[v * e..(v + 1) * e];
+        let rhs = |s: &[f64], x: &[f64]| -> Vec<f64> {
+            let mut dy = vec![0.0; n];
+            for (t, &cv) in terms.chunks_exact(3).zip(c) {
+                let xv = if t[1] == n { 1.0 } else { x[t[1]] };
+                dy[t[0]] += cv * s[t[2]] * xv;
+            }
+            dy
+        };
+        let mut y = y0[v * n..(v + 1) * n].to_vec();
+        let mut peak = y.clone();
+        for (i, &h) in hs.iter().enumerate() {
+            let st = |k: usize| &sig[(i * 3 + k) * ns..(i * 3 + k + 1) * ns];
+            let add = |a: &[f64], b: &[f64], f: f64| -> Vec<f64> { a.iter().zip(b).map(|(p, q)| p + f * q).collect() };
+            let k1 = rhs(st(0), &y);
+            let k2 = rhs(st(1), &add(&y, &k1, 0.5 * h));
+            let k3 = rhs(st(1), &add(&y, &k2, 0.5 * h));
+            let k4 = rhs(st(2), &add(&y, &k3, h));
+            for k in 0..n {
+                y[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k]);
+                peak[k] = peak[k].max(y[k]);
+            }
+        }
+        for k in 0..n {
+            assert!(
+                (peak[k] - want.peak[k]).abs() < 1e-8,
+                "variant {v} node {k}: peak {} vs {}",
+                peak[k],
+                want.peak[k]
+            );
+            assert!((y[k] - want.last[k]).abs() < 1e-8, "variant {v} node {k}: final {} vs {}", y[k], want.last[k]);
+        }
+    }
+}
