@@ -1,7 +1,8 @@
 //! Each part of a sweep's plan timed on its own, per draw: the design, the
 //! whole `Plan::new` (all threads), then on one thread the draws'
 //! parameters, their rule checks, their systems, the stability check at the
-//! automatic step's threshold `2 dt` and the driver's re-check at `dt`.
+//! automatic step's threshold `2 dt`, and the check at `dt` (which the
+//! driver makes for every draw only where the case fixes `dt_s`).
 //!
 //! `cargo run --release --example plan_parts -- [DRAWS] [SWEEP]`, from the
 //! repository root (defaults: 20000 draws of `certification-hot-day`; a

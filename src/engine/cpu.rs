@@ -529,7 +529,8 @@ fn runaway_hits<const N: usize>(
 /// operating point) has the same maps for every variant.
 pub struct Ramps<'a> {
     general: Vec<Option<StageSignals<'a>>>,
-    /// Per stretch, its entry in `map_signals` (RK4 step-map stretches).
+    /// Per stretch, its entry in `map_signals`: `Some` exactly for the
+    /// stretches a block steps by RK4 step maps.
     map_slot: Vec<Option<usize>>,
     map_signals: Vec<MapSignals>,
 }
@@ -539,10 +540,10 @@ impl<'a> Ramps<'a> {
         let first = job.systems.first();
         let (mut general, mut map_slot, mut map_signals) = (Vec::new(), Vec::new(), Vec::<MapSignals>::new());
         for seg in &job.grid.segments {
-            let maps = first.is_some_and(|a| a.is_affine() && a.step_map_on(job.schedule, seg.sched_seg));
-            let is_general = first.is_some_and(|a| !seg.exact && !a.step_map_on(job.schedule, seg.sched_seg));
-            general.push(is_general.then(|| StageSignals::new(job.schedule, seg)));
-            map_slot.push((maps && !seg.exact).then(|| {
+            let on = first.is_some_and(|a| a.step_map_on(job.schedule, seg.sched_seg));
+            let affine = first.is_some_and(|a| a.is_affine());
+            general.push((first.is_some() && !seg.exact && !on).then(|| StageSignals::new(job.schedule, seg)));
+            map_slot.push((affine && on && !seg.exact).then(|| {
                 let at = MapSignals::new(job.schedule, seg);
                 map_signals.iter().position(|b| at.same_as(b)).unwrap_or_else(|| {
                     map_signals.push(at);
@@ -649,8 +650,6 @@ fn run_block_n<const N: usize>(
     let mut runaway_at = [(0u64, 0usize); LANES];
     let mut buf = Vec::new();
     let mut step_index: u64 = 0;
-    // The step maps of the block's stretches so far, by their signals.
-    let mut exact_maps: Option<Box<Maps<N>>>;
     for (si, seg) in job.grid.segments.iter().enumerate() {
         let seg_first = step_index;
         let seg_end = step_index + seg.steps as u64;
@@ -672,8 +671,11 @@ fn run_block_n<const N: usize>(
                     record(b, &mut next_band, &mut bad_at, step);
                 }
             });
-        } else if seg.exact || systems[0].step_map_on(job.schedule, seg.sched_seg) {
-            let sm: &Maps<N> = match ramps.map_slot.get(si).copied().flatten() {
+        } else if seg.exact || ramps.map_slot[si].is_some() {
+            // An exact stretch's maps are its own; the RK4 maps are the
+            // block's, one per distinct stretch.
+            let exact: Box<Maps<N>>;
+            let sm: &Maps<N> = match ramps.map_slot[si] {
                 Some(slot) => {
                     if !built[slot] {
                         for (l, sys) in systems.iter().enumerate() {
@@ -688,8 +690,8 @@ fn run_block_n<const N: usize>(
                     for (l, sys) in systems.iter().enumerate() {
                         put_lane(&mut sm, l, &exact_map(sys, job.schedule, seg), n);
                     }
-                    exact_maps = Some(sm);
-                    exact_maps.as_deref().expect("just set")
+                    exact = sm;
+                    &exact
                 }
             };
             // Run to each band sample inside the segment, then record it.

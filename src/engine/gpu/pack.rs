@@ -6,7 +6,7 @@
 
 use super::abi::{Shape, StateLayout, PATTERN_BITS, STATUS_NON_FINITE, STATUS_RUNAWAY, STATUS_RUNNING};
 use crate::engine::{ChunkJob, Failure, StepClock, VariantOutput, NEVER};
-use crate::integrate::{rk4_step_map, Segment, StepMap};
+use crate::integrate::{rk4_step_map_at, MapSignals, Segment, StepMap};
 use crate::model::network::Structure;
 use crate::model::schedule::Schedule;
 use crate::model::{step_map_on, Affine};
@@ -223,7 +223,8 @@ fn initial_state(job: &ChunkJob, t_ref: &[f64], l: &StateLayout) -> Vec<u32> {
 }
 
 /// The affine kernel's coefficients of one stretch: every variant's RK4
-/// step map ([`rk4_step_map`], f64), moved to the rise above its reference
+/// step map ([`crate::integrate::rk4_step_map`], f64, the stretch's signals
+/// computed once), moved to the rise above its reference
 /// (`c0 + t_ref (M 1 - 1)`) and cast, in the layout of
 /// [`super::abi::MapLayout`], word-major.
 pub fn step_maps(systems: &[Affine], t_ref: &[f64], schedule: &Schedule, seg: &Segment, shape: &Shape) -> Vec<f32> {
@@ -231,7 +232,8 @@ pub fn step_maps(systems: &[Affine], t_ref: &[f64], schedule: &Schedule, seg: &S
     let n = shape.n;
     // The maps in parallel (n + 2 RK4 steps per variant: on a fast GPU this,
     // not the shader, would otherwise bound the rate), then transposed.
-    let maps: Vec<StepMap> = systems.par_iter().map(|a| rk4_step_map(a, schedule, seg)).collect();
+    let at = MapSignals::new(schedule, seg);
+    let maps: Vec<StepMap> = systems.par_iter().map(|a| rk4_step_map_at(a, &at)).collect();
     let words = |map: &StepMap, t: f64| -> Vec<f64> {
         let mut w = vec![0.0; layout.words];
         for k in 0..n {
