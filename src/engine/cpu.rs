@@ -18,6 +18,8 @@
 //! Other stretches (ramps, the oil law) go through the vectorised RK4 of
 //! [`crate::engine::ramp`].
 
+#[cfg(target_arch = "x86_64")]
+use super::ramp::reread;
 use super::ramp::{AffineLanes, DenseLanes, LaneRhs, OilLanes, RunawayLanes, Simd, StageSignals};
 pub use super::ramp::{Lanes, LANES};
 use super::{Backend, BackendError, ChunkJob, StepClock, VariantOutput, NEVER};
@@ -154,25 +156,6 @@ fn affine_steps<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, span: &Span) {
         }
         b.y = acc;
         track_lanes(b, idx, any_limit);
-    }
-}
-
-/// `maps`, through a barrier the compiler cannot see through, so that a
-/// kernel reads the maps from `maps` itself at every step: without it the
-/// compiler hoists the loads out of the step loop and, short of registers,
-/// spills them to a stack frame that is only 16-byte aligned, where most
-/// loads straddle two cache lines.
-#[cfg(target_arch = "x86_64")]
-#[inline(always)]
-#[allow(clippy::pointers_in_nomem_asm_block)]
-fn reread<const N: usize>(maps: &Maps<N>) -> &Maps<N> {
-    let mut p = maps as *const Maps<N>;
-    // SAFETY: an empty asm block that only passes the pointer through (it
-    // reads no memory: `nomem` is true, hence the allow), so `p` is still
-    // `maps`, valid for the borrow's lifetime.
-    unsafe {
-        std::arch::asm!("/* {0} */", inout(reg) p, options(nomem, nostack, preserves_flags));
-        &*p
     }
 }
 
@@ -362,10 +345,156 @@ unsafe fn affine_steps_wide512<const N: usize>(b: &mut Block<N>, maps: &Maps<N>,
     }
 }
 
+/// `v`, through a barrier the compiler cannot see through: a blend of a
+/// loaded line stored back to the same line is otherwise turned into a
+/// masked store (`vmaskmovpd`), which on AMD's Zen cores costs a dozen
+/// cycles or more where a blend and a store cost one or two (the masked
+/// stores of the peaks were 40 % of the AVX2 kernel on a Zen 1 core).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+fn opaque(v: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m256d {
+    let mut v = v;
+    // SAFETY: an empty asm block that passes the register through; it
+    // reads and writes no memory.
+    unsafe {
+        std::arch::asm!("/* {0} */", inout(ymm_reg) v, options(pure, nomem, nostack, preserves_flags));
+    }
+    v
+}
+
+/// The AVX2 kernel for up to 8 nodes, with intrinsics: a block is two
+/// halves of four lanes (one 256-bit register), stepped one after the
+/// other through the whole span. Sixteen registers do not hold a half's
+/// state, new state and peaks, so the state and the peaks live in the
+/// block (an aligned line each, loaded and stored once a step) and only
+/// the new state is accumulated in registers, the map entries as memory
+/// operands. The portable form compiled for AVX2 had kept all 640 map
+/// entries of the step loop in a spilled, misaligned stack frame (69 % of
+/// the main job on a Zen 1 core). The crossing state is a 4-bit mask per
+/// limit node, as in the AVX-512 kernel. The same fused operations in the
+/// same order as the portable kernel, so the same bits.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn affine_steps_avx2<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, span: &Span) {
-    affine_steps(b, maps, span)
+    use std::arch::x86_64::*;
+    const H: usize = 4;
+    let mut has_limit = [false; N];
+    for &k in span.limit_nodes {
+        has_limit[k] = true;
+    }
+    for h in (0..LANES).step_by(H) {
+        // SAFETY: `h + 4 <= 8`, so every pointer below is to 4 f64 inside
+        // an array of 8.
+        unsafe {
+            let ld = |p: &Lanes| _mm256_loadu_pd(p.as_ptr().add(h));
+            let st = |p: &mut Lanes, v: __m256d| _mm256_storeu_pd(p.as_mut_ptr().add(h), v);
+            let mut pending = [0i32; N];
+            for k in 0..N {
+                if has_limit[k] {
+                    let never = _mm256_cmp_pd::<_CMP_EQ_OQ>(ld(&b.cross[k]), _mm256_set1_pd(NEVER_F));
+                    pending[k] = _mm256_movemask_pd(never);
+                }
+            }
+            for s in 0..span.steps {
+                let maps = reread(maps);
+                let nl = _mm256_set1_pd(span.n_local0 + s as f64);
+                let at = (span.first + s + 1) as f64;
+                let idx = _mm256_set1_pd(at);
+                let mut acc = [_mm256_setzero_pd(); N];
+                for k in 0..N {
+                    acc[k] = _mm256_fmadd_pd(nl, ld(&maps.c1[k]), ld(&maps.c0[k]));
+                }
+                for j in 0..N {
+                    let yj = ld(&b.y[j]);
+                    for k in 0..N {
+                        acc[k] = _mm256_fmadd_pd(ld(&maps.m[k][j]), yj, acc[k]);
+                    }
+                }
+                for k in 0..N {
+                    st(&mut b.y[k], acc[k]);
+                    let peak = ld(&b.peak[k]);
+                    let up = _mm256_cmp_pd::<_CMP_GT_OQ>(acc[k], peak);
+                    st(&mut b.peak[k], opaque(_mm256_blendv_pd(peak, acc[k], up)));
+                    let ps = ld(&b.peak_step[k]);
+                    st(&mut b.peak_step[k], opaque(_mm256_blendv_pd(ps, idx, up)));
+                }
+                for k in 0..N {
+                    if pending[k] != 0 {
+                        let over = _mm256_cmp_pd::<_CMP_GT_OQ>(acc[k], ld(&b.limit[k]));
+                        let hit = _mm256_movemask_pd(over) & pending[k];
+                        if hit != 0 {
+                            for l in 0..H {
+                                if hit >> l & 1 != 0 {
+                                    b.cross[k][h + l] = at;
+                                }
+                            }
+                            pending[k] &= !hit;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The AVX2 kernel for 16 to 64 nodes: as [`affine_steps_wide512`], eight
+/// rows at a time, on each half of the block in turn.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn affine_steps_wide_avx2<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, span: &Span, n: usize) {
+    use std::arch::x86_64::*;
+    const R: usize = 8;
+    const H: usize = 4;
+    debug_assert!(N.is_multiple_of(R) && n <= N);
+    let rows = n.div_ceil(R) * R;
+    for h in (0..LANES).step_by(H) {
+        // SAFETY: `h + 4 <= 8`, so every pointer below is to 4 f64 inside
+        // an array of 8.
+        unsafe {
+            let ld = |p: &Lanes| _mm256_loadu_pd(p.as_ptr().add(h));
+            let st = |p: &mut Lanes, v: __m256d| _mm256_storeu_pd(p.as_mut_ptr().add(h), v);
+            let mut next = [[0.0; LANES]; N];
+            for s in 0..span.steps {
+                let maps = reread(maps);
+                let nl = _mm256_set1_pd(span.n_local0 + s as f64);
+                let at = (span.first + s + 1) as f64;
+                let idx = _mm256_set1_pd(at);
+                for k0 in (0..rows).step_by(R) {
+                    let mut acc = [_mm256_setzero_pd(); R];
+                    for r in 0..R {
+                        acc[r] = _mm256_fmadd_pd(nl, ld(&maps.c1[k0 + r]), ld(&maps.c0[k0 + r]));
+                    }
+                    for j in 0..n {
+                        let yj = ld(&b.y[j]);
+                        for r in 0..R {
+                            acc[r] = _mm256_fmadd_pd(ld(&maps.m[k0 + r][j]), yj, acc[r]);
+                        }
+                    }
+                    for r in 0..R {
+                        st(&mut next[k0 + r], acc[r]);
+                    }
+                }
+                for k in 0..n {
+                    let y = ld(&next[k]);
+                    st(&mut b.y[k], y);
+                    let peak = ld(&b.peak[k]);
+                    let up = _mm256_cmp_pd::<_CMP_GT_OQ>(y, peak);
+                    st(&mut b.peak[k], opaque(_mm256_blendv_pd(peak, y, up)));
+                    let ps = ld(&b.peak_step[k]);
+                    st(&mut b.peak_step[k], opaque(_mm256_blendv_pd(ps, idx, up)));
+                }
+                for &k in span.limit_nodes {
+                    let cv = ld(&b.cross[k]);
+                    let hit = _mm256_and_pd(
+                        _mm256_cmp_pd::<_CMP_GT_OQ>(ld(&b.y[k]), ld(&b.limit[k])),
+                        _mm256_cmp_pd::<_CMP_EQ_OQ>(cv, _mm256_set1_pd(NEVER_F)),
+                    );
+                    st(&mut b.cross[k], opaque(_mm256_blendv_pd(cv, idx, hit)));
+                }
+            }
+        }
+    }
 }
 
 fn dispatch_affine_steps<const N: usize>(isa: Isa, b: &mut Block<N>, maps: &Maps<N>, span: &Span, n: usize) {
@@ -384,7 +513,13 @@ fn dispatch_affine_steps<const N: usize>(isa: Isa, b: &mut Block<N>, maps: &Maps
         }
         if isa.avx2() {
             // SAFETY: the CPU supports AVX2 and FMA (checked by `avx2`).
-            unsafe { affine_steps_avx2(b, maps, span) };
+            unsafe {
+                if N <= 8 {
+                    affine_steps_avx2(b, maps, span)
+                } else {
+                    affine_steps_wide_avx2(b, maps, span, n)
+                }
+            };
             return;
         }
     }
@@ -445,6 +580,12 @@ impl Backend for CpuBackend {
 #[inline(always)]
 fn ramp_step<const N: usize>(b: &mut Block<N>, rhs: &mut impl LaneRhs<N>, s: &RampStep) {
     rhs.step(s.i, s.h, &mut b.y);
+    #[cfg(target_arch = "x86_64")]
+    if s.avx2_tracking {
+        // SAFETY: set only where the CPU has AVX2 (`general_steps`).
+        unsafe { track_avx2(b, s.idx, s.any_limit) };
+        return;
+    }
     track_lanes(b, s.idx, s.any_limit);
 }
 
@@ -454,6 +595,44 @@ struct RampStep {
     h: f64,
     idx: f64,
     any_limit: bool,
+    /// Track the peaks with [`track_avx2`] (the AVX2 kernels only).
+    avx2_tracking: bool,
+}
+
+/// [`track_lanes`] with AVX2 intrinsics, the blends stored through
+/// [`opaque`]: compiled for AVX2, the portable form had turned each of
+/// them into a masked store, 32 a step on 8 nodes (see [`opaque`]). The
+/// same comparisons and selections, so the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn track_avx2<const N: usize>(b: &mut Block<N>, idx: f64, any_limit: bool) {
+    use std::arch::x86_64::*;
+    let at = _mm256_set1_pd(idx);
+    let never = _mm256_set1_pd(NEVER_F);
+    for k in 0..N {
+        for h in (0..LANES).step_by(4) {
+            // SAFETY: `h + 4 <= 8`, so every pointer is to 4 f64 inside an
+            // array of 8.
+            unsafe {
+                let ld = |p: &Lanes| _mm256_loadu_pd(p.as_ptr().add(h));
+                let y = ld(&b.y[k]);
+                let peak = ld(&b.peak[k]);
+                let up = _mm256_cmp_pd::<_CMP_GT_OQ>(y, peak);
+                _mm256_storeu_pd(b.peak[k].as_mut_ptr().add(h), opaque(_mm256_blendv_pd(peak, y, up)));
+                let ps = ld(&b.peak_step[k]);
+                _mm256_storeu_pd(b.peak_step[k].as_mut_ptr().add(h), opaque(_mm256_blendv_pd(ps, at, up)));
+                if any_limit {
+                    let cv = ld(&b.cross[k]);
+                    let hit = _mm256_and_pd(
+                        _mm256_cmp_pd::<_CMP_EQ_OQ>(cv, never),
+                        _mm256_cmp_pd::<_CMP_GT_OQ>(y, ld(&b.limit[k])),
+                    );
+                    _mm256_storeu_pd(b.cross[k].as_mut_ptr().add(h), opaque(_mm256_blendv_pd(cv, at, hit)));
+                }
+            }
+        }
+    }
 }
 
 /// Call the `#[inline(always)]` portable function `$f` with `$args` (of
@@ -779,9 +958,13 @@ fn general_steps<const N: usize, R: LaneRhs<N>>(
     step_index: &mut u64,
     mut after: impl FnMut(&Block<N>, &mut R, usize, u64),
 ) {
+    #[cfg(target_arch = "x86_64")]
+    let avx2_tracking = !isa.avx512() && isa.avx2();
+    #[cfg(not(target_arch = "x86_64"))]
+    let avx2_tracking = false;
     for i in 0..seg.steps {
         *step_index += 1;
-        let step = RampStep { i, h: seg.h, idx: *step_index as f64, any_limit };
+        let step = RampStep { i, h: seg.h, idx: *step_index as f64, any_limit, avx2_tracking };
         dispatch_ramp_step(isa, b, rhs, &step);
         after(b, rhs, i, *step_index);
     }

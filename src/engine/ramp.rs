@@ -619,6 +619,26 @@ impl StageSignals<'_> {
     }
 }
 
+/// `r`, through a barrier the compiler cannot see through, so that a
+/// kernel reads `*r` from memory after each call: without it the compiler
+/// hoists the loads of a step map out of the step loop (or keeps a stage
+/// matrix's entries between two stages) and, short of registers, spills
+/// them to a stack frame that is only 16-byte aligned, where most loads
+/// straddle two cache lines.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+#[allow(clippy::pointers_in_nomem_asm_block)]
+pub(super) fn reread<T>(r: &T) -> &T {
+    let mut p = r as *const T;
+    // SAFETY: an empty asm block that only passes the pointer through (it
+    // reads no memory: `nomem` is true, hence the allow), so `p` is still
+    // `r`, valid for the borrow's lifetime.
+    unsafe {
+        std::arch::asm!("/* {0} */", inout(reg) p, options(nomem, nostack, preserves_flags));
+        &*p
+    }
+}
+
 /// The stage matrices of [`DenseLanes`]: per stage, the `N x N` matrix
 /// and the constant column, every entry a lane vector on a line of its
 /// own (entries the network does not have stay 0).
@@ -739,6 +759,13 @@ impl<const N: usize> LaneRhs<N> for DenseLanes<'_, N> {
             LaneRhs::<N>::begin_step(self, i);
             // SAFETY: `avx512` is set only where the CPU has AVX-512F.
             unsafe { dense_rk4_avx512(&self.st, h, y) };
+            return;
+        }
+        #[cfg(target_arch = "x86_64")]
+        if self.simd == Simd::Avx2 {
+            LaneRhs::<N>::begin_step(self, i);
+            // SAFETY: `avx2` is set only where the CPU has AVX2 and FMA.
+            unsafe { dense_rk4_avx2(&self.st, h, y) };
             return;
         }
         rk4_lanes(self, i, h, y)
@@ -887,6 +914,59 @@ unsafe fn dense_rk4_avx512<const N: usize>(st: &DenseStages<N>, h: f64, y: &mut 
     for r in 0..N {
         sum[r] = _mm512_add_pd(sum[r], k4[r]);
         unsafe { _mm512_storeu_pd(y[r].as_mut_ptr(), _mm512_add_pd(y0[r], _mm512_mul_pd(sixth, sum[r]))) };
+    }
+}
+
+/// [`dense_rk4_avx512`] with AVX2 intrinsics, on each half of the block
+/// (four lanes, one register) in turn: sixteen registers hold a stage's
+/// rows and little else, so the state, the stage input and the running
+/// sum go through the stack where the compiler chooses. The same
+/// operations in the same order as the portable form, so the same bits
+/// (the portable form compiled for AVX2 had run at 0.55 of this on a
+/// Zen 1 core).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dense_rk4_avx2<const N: usize>(st: &DenseStages<N>, h: f64, y: &mut [Lanes; N]) {
+    use std::arch::x86_64::*;
+    let (half, full, sixth, two) =
+        (_mm256_set1_pd(0.5 * h), _mm256_set1_pd(h), _mm256_set1_pd(h / 6.0), _mm256_set1_pd(2.0));
+    for o in [0, 4] {
+        // SAFETY (every load and store): `o + 4 <= 8` doubles of a `Lanes`.
+        let ld = |p: &Lanes| unsafe { _mm256_loadu_pd(p.as_ptr().add(o)) };
+        let eval = |k: usize, x: &[__m256d; N]| -> [__m256d; N] {
+            // Stage 1's matrix is read again for `k3` (kept from `k2`, its
+            // entries had been spilled).
+            let st = reread(st);
+            let (m, c) = (&st.m[k], &st.c[k]);
+            let mut acc: [__m256d; N] = std::array::from_fn(|r| ld(&c[r]));
+            for j in 0..N {
+                for r in 0..N {
+                    acc[r] = _mm256_fmadd_pd(ld(&m[r][j]), x[j], acc[r]);
+                }
+            }
+            acc
+        };
+        let y0: [__m256d; N] = std::array::from_fn(|r| ld(&y[r]));
+        let axpy = |a: __m256d, d: &[__m256d; N]| -> [__m256d; N] {
+            std::array::from_fn(|r| _mm256_add_pd(y0[r], _mm256_mul_pd(a, d[r])))
+        };
+        let k1 = eval(0, &y0);
+        let mut sum = k1;
+        let k2 = eval(1, &axpy(half, &k1));
+        for r in 0..N {
+            sum[r] = _mm256_add_pd(sum[r], _mm256_mul_pd(two, k2[r]));
+        }
+        let k3 = eval(1, &axpy(half, &k2));
+        for r in 0..N {
+            sum[r] = _mm256_add_pd(sum[r], _mm256_mul_pd(two, k3[r]));
+        }
+        let k4 = eval(2, &axpy(full, &k3));
+        for r in 0..N {
+            sum[r] = _mm256_add_pd(sum[r], k4[r]);
+            let next = _mm256_add_pd(y0[r], _mm256_mul_pd(sixth, sum[r]));
+            // SAFETY: as `ld`.
+            unsafe { _mm256_storeu_pd(y[r].as_mut_ptr().add(o), next) };
+        }
     }
 }
 

@@ -149,6 +149,62 @@ fn random_networks_on_the_gpu_match_the_cpu() {
     }
 }
 
+/// Every kernel size (4 and 8 nodes, and the wide kernels of 16 to 64) on
+/// every instruction set: random networks of 3 to 40 nodes, nine variants
+/// each (a full block and a padded one) from different initial states,
+/// with limits that some variants cross, on a constant operating point (the
+/// step-map kernels where the oil is constant, the law's otherwise) and on
+/// the network's own schedule (the ramp kernels). The native, AVX2 and
+/// portable kernels give the same bits, and they agree with the reference
+/// backend.
+#[test]
+fn every_kernel_size_gives_the_same_bits_on_every_instruction_set() {
+    use eha_sweep::engine::reference::ReferenceBackend;
+    use eha_sweep::model::schedule::Schedule;
+    let dir = scratch();
+    let mut step_maps = 0;
+    for (seed, n) in [(31u64, 3usize), (32, 7), (33, 13), (34, 13), (35, 24), (36, 24), (37, 40), (38, 40)] {
+        let (case, _, _) = random_case(dir.path(), seed, n);
+        let dt = case.step(&case.params).unwrap().min(0.05);
+        let constant = Schedule::constant(case.schedule.basis.clone());
+        for sched in [&constant, &case.schedule] {
+            let grid = TimeGrid::new(sched, 120.0, dt);
+            let bands = grid.sample_steps(10.0);
+            let systems = vec![case.system(&case.params); 9];
+            let y0: Vec<f64> = (0..9)
+                .flat_map(|v| case.initial_state(&case.params).into_iter().map(move |t| t + 3.0 * v as f64 - 12.0))
+                .collect();
+            let mut job =
+                ChunkJob { systems: &systems, y0: &y0, schedule: sched, grid: &grid, band_steps: &bands, limits: &[] };
+            // Limits half way from variant 4's start to its peak, on the
+            // first and the last node.
+            let free = ReferenceBackend.run(&job).unwrap();
+            let limits: Vec<(usize, f64)> =
+                [0, n - 1].iter().map(|&k| (k, 0.5 * (y0[4 * n + k] + free[4].peak[k]))).collect();
+            job.limits = &limits;
+            let reference = ReferenceBackend.run(&job).unwrap();
+            let portable = CpuBackend::portable().run(&job).unwrap();
+            let what = format!("seed {seed}, {n} nodes, law {}, constant {}", case.model.law, sched.is_constant());
+            assert_eq!(CpuBackend::default().run(&job).unwrap(), portable, "{what}: native");
+            assert_eq!(CpuBackend::avx2().run(&job).unwrap(), portable, "{what}: AVX2");
+            for (v, (x, y)) in portable.iter().zip(&reference).enumerate() {
+                assert_eq!(x.failure, y.failure, "{what}: variant {v}");
+                assert_eq!(x.cross, y.cross, "{what}: variant {v} crossings");
+                for k in 0..n {
+                    assert!((x.peak[k] - y.peak[k]).abs() < 1e-7, "{what}: variant {v} node {k} peak");
+                    assert!((x.last[k] - y.last[k]).abs() < 1e-7, "{what}: variant {v} node {k} final");
+                }
+            }
+            if sched.is_constant() && !case.model.law {
+                step_maps += 1;
+            }
+        }
+    }
+    // Not a test that cannot fail: the step-map kernels ran on the wide
+    // sizes too (the seeds give constant oil at 13, 24 and 40 nodes).
+    assert!(step_maps >= 4, "{step_maps} networks on step maps");
+}
+
 /// A small valid network to break: two oil volumes pumped in a loop, a
 /// shell, a boundary.
 const SMALL: &str = r#"name = "small"
