@@ -363,6 +363,55 @@ fn opaque(v: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m256d {
     v
 }
 
+/// Row `k`'s peak and its step index in lanes `h .. h + 4` after a step
+/// to `y` with index `at` (AVX2: the blends stored through [`opaque`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+fn peak_half<const N: usize>(
+    b: &mut Block<N>,
+    k: usize,
+    h: usize,
+    y: std::arch::x86_64::__m256d,
+    at: std::arch::x86_64::__m256d,
+) {
+    use std::arch::x86_64::*;
+    let (peak, step) = (&mut b.peak[k][h..h + 4], &mut b.peak_step[k][h..h + 4]);
+    // SAFETY: each pointer is to the 4 f64 of a slice of 4.
+    unsafe {
+        let p = _mm256_loadu_pd(peak.as_ptr());
+        let up = _mm256_cmp_pd::<_CMP_GT_OQ>(y, p);
+        _mm256_storeu_pd(peak.as_mut_ptr(), opaque(_mm256_blendv_pd(p, y, up)));
+        let ps = _mm256_loadu_pd(step.as_ptr());
+        _mm256_storeu_pd(step.as_mut_ptr(), opaque(_mm256_blendv_pd(ps, at, up)));
+    }
+}
+
+/// Row `k`'s first crossing in lanes `h .. h + 4` after a step to `y` with
+/// index `at`: set where none was and `y` is above the limit.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+fn cross_half<const N: usize>(
+    b: &mut Block<N>,
+    k: usize,
+    h: usize,
+    y: std::arch::x86_64::__m256d,
+    at: std::arch::x86_64::__m256d,
+) {
+    use std::arch::x86_64::*;
+    let (limit, cross) = (&b.limit[k][h..h + 4], &mut b.cross[k][h..h + 4]);
+    // SAFETY: each pointer is to the 4 f64 of a slice of 4.
+    unsafe {
+        let cv = _mm256_loadu_pd(cross.as_ptr());
+        let hit = _mm256_and_pd(
+            _mm256_cmp_pd::<_CMP_EQ_OQ>(cv, _mm256_set1_pd(NEVER_F)),
+            _mm256_cmp_pd::<_CMP_GT_OQ>(y, _mm256_loadu_pd(limit.as_ptr())),
+        );
+        _mm256_storeu_pd(cross.as_mut_ptr(), opaque(_mm256_blendv_pd(cv, at, hit)));
+    }
+}
+
 /// The AVX2 kernel for up to 8 nodes, with intrinsics: a block is two
 /// halves of four lanes (one 256-bit register), stepped one after the
 /// other through the whole span. Sixteen registers do not hold a half's
@@ -413,11 +462,7 @@ unsafe fn affine_steps_avx2<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, sp
                 }
                 for k in 0..N {
                     st(&mut b.y[k], acc[k]);
-                    let peak = ld(&b.peak[k]);
-                    let up = _mm256_cmp_pd::<_CMP_GT_OQ>(acc[k], peak);
-                    st(&mut b.peak[k], opaque(_mm256_blendv_pd(peak, acc[k], up)));
-                    let ps = ld(&b.peak_step[k]);
-                    st(&mut b.peak_step[k], opaque(_mm256_blendv_pd(ps, idx, up)));
+                    peak_half(b, k, h, acc[k], idx);
                 }
                 for k in 0..N {
                     if pending[k] != 0 {
@@ -478,19 +523,10 @@ unsafe fn affine_steps_wide_avx2<const N: usize>(b: &mut Block<N>, maps: &Maps<N
                 for k in 0..n {
                     let y = ld(&next[k]);
                     st(&mut b.y[k], y);
-                    let peak = ld(&b.peak[k]);
-                    let up = _mm256_cmp_pd::<_CMP_GT_OQ>(y, peak);
-                    st(&mut b.peak[k], opaque(_mm256_blendv_pd(peak, y, up)));
-                    let ps = ld(&b.peak_step[k]);
-                    st(&mut b.peak_step[k], opaque(_mm256_blendv_pd(ps, idx, up)));
+                    peak_half(b, k, h, y, idx);
                 }
                 for &k in span.limit_nodes {
-                    let cv = ld(&b.cross[k]);
-                    let hit = _mm256_and_pd(
-                        _mm256_cmp_pd::<_CMP_GT_OQ>(ld(&b.y[k]), ld(&b.limit[k])),
-                        _mm256_cmp_pd::<_CMP_EQ_OQ>(cv, _mm256_set1_pd(NEVER_F)),
-                    );
-                    st(&mut b.cross[k], opaque(_mm256_blendv_pd(cv, idx, hit)));
+                    cross_half(b, k, h, ld(&b.y[k]), idx);
                 }
             }
         }
@@ -609,27 +645,13 @@ struct RampStep {
 fn track_avx2<const N: usize>(b: &mut Block<N>, idx: f64, any_limit: bool) {
     use std::arch::x86_64::*;
     let at = _mm256_set1_pd(idx);
-    let never = _mm256_set1_pd(NEVER_F);
     for k in 0..N {
         for h in (0..LANES).step_by(4) {
-            // SAFETY: `h + 4 <= 8`, so every pointer is to 4 f64 inside an
-            // array of 8.
-            unsafe {
-                let ld = |p: &Lanes| _mm256_loadu_pd(p.as_ptr().add(h));
-                let y = ld(&b.y[k]);
-                let peak = ld(&b.peak[k]);
-                let up = _mm256_cmp_pd::<_CMP_GT_OQ>(y, peak);
-                _mm256_storeu_pd(b.peak[k].as_mut_ptr().add(h), opaque(_mm256_blendv_pd(peak, y, up)));
-                let ps = ld(&b.peak_step[k]);
-                _mm256_storeu_pd(b.peak_step[k].as_mut_ptr().add(h), opaque(_mm256_blendv_pd(ps, at, up)));
-                if any_limit {
-                    let cv = ld(&b.cross[k]);
-                    let hit = _mm256_and_pd(
-                        _mm256_cmp_pd::<_CMP_EQ_OQ>(cv, never),
-                        _mm256_cmp_pd::<_CMP_GT_OQ>(y, ld(&b.limit[k])),
-                    );
-                    _mm256_storeu_pd(b.cross[k].as_mut_ptr().add(h), opaque(_mm256_blendv_pd(cv, at, hit)));
-                }
+            // SAFETY: `h + 4 <= 8`: 4 f64 inside an array of 8.
+            let y = unsafe { _mm256_loadu_pd(b.y[k].as_ptr().add(h)) };
+            peak_half(b, k, h, y, at);
+            if any_limit {
+                cross_half(b, k, h, y, at);
             }
         }
     }
