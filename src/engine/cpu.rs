@@ -381,9 +381,13 @@ fn peak_half<const N: usize>(
     unsafe {
         let p = _mm256_loadu_pd(peak.as_ptr());
         let up = _mm256_cmp_pd::<_CMP_GT_OQ>(y, p);
-        _mm256_storeu_pd(peak.as_mut_ptr(), opaque(_mm256_blendv_pd(p, y, up)));
-        let ps = _mm256_loadu_pd(step.as_ptr());
-        _mm256_storeu_pd(step.as_mut_ptr(), opaque(_mm256_blendv_pd(ps, at, up)));
+        // Where no lane rose the blends would store the lines unchanged:
+        // skipped, the kernel is bound by its loads and stores.
+        if _mm256_movemask_pd(up) != 0 {
+            _mm256_storeu_pd(peak.as_mut_ptr(), opaque(_mm256_blendv_pd(p, y, up)));
+            let ps = _mm256_loadu_pd(step.as_ptr());
+            _mm256_storeu_pd(step.as_mut_ptr(), opaque(_mm256_blendv_pd(ps, at, up)));
+        }
     }
 }
 
