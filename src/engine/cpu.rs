@@ -78,6 +78,15 @@ impl<const N: usize> Maps<N> {
         }
     }
 
+    /// Whether `c0` alone is every step's constant term: `c1` zero in
+    /// every lane (a stretch whose signals hold still) and no `c0` a
+    /// negative zero, so that `fma(n, c1, c0)` is `c0` for every step
+    /// index `n`.
+    fn constant_in_time(&self) -> bool {
+        self.c1.iter().flatten().all(|&x| x == 0.0)
+            && self.c0.iter().flatten().all(|&x| x.to_bits() != (-0.0f64).to_bits())
+    }
+
     /// Zeroed maps on the heap (64 nodes: 270 KB, too large for a stack).
     fn zeroed() -> Box<Maps<N>> {
         let layout = std::alloc::Layout::new::<Maps<N>>();
@@ -166,10 +175,13 @@ fn affine_steps<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, span: &Span) {
 /// has not crossed it (the crossing state is a mask in a general register:
 /// it had cost two loads, two compares, a blend and a store per limit node
 /// and step). The arithmetic is the portable kernel's (the same fused
-/// operations in the same order), so the bits are the same.
+/// operations in the same order), so the bits are the same. Without `C1`
+/// the maps are [`Maps::constant_in_time`] and the constant term is `c0`,
+/// which `fma(n, c1, c0)` gives exactly (8 of the 80 map loads of a step
+/// fewer).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
-unsafe fn affine_steps_avx512<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, span: &Span) {
+unsafe fn affine_steps_avx512<const N: usize, const C1: bool>(b: &mut Block<N>, maps: &Maps<N>, span: &Span) {
     use std::arch::x86_64::*;
     let mut has_limit = [false; N];
     for &k in span.limit_nodes {
@@ -200,7 +212,7 @@ unsafe fn affine_steps_avx512<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, 
             let idx = _mm512_set1_pd((span.first + s + 1) as f64);
             let mut acc = [_mm512_setzero_pd(); N];
             for k in 0..N {
-                acc[k] = _mm512_fmadd_pd(nl, ld(&maps.c1[k]), ld(&maps.c0[k]));
+                acc[k] = if C1 { _mm512_fmadd_pd(nl, ld(&maps.c1[k]), ld(&maps.c0[k])) } else { ld(&maps.c0[k]) };
             }
             for j in 0..N {
                 for k in 0..N {
@@ -426,10 +438,13 @@ fn cross_half<const N: usize>(
 /// entries of the step loop in a spilled, misaligned stack frame (69 % of
 /// the main job on a Zen 1 core). The crossing state is a 4-bit mask per
 /// limit node, as in the AVX-512 kernel. The same fused operations in the
-/// same order as the portable kernel, so the same bits.
+/// same order as the portable kernel, so the same bits; without `C1` the
+/// maps are [`Maps::constant_in_time`], and their constant term is `c0`,
+/// which `fma(n, c1, c0)` gives exactly (8 of the 80 map loads of a
+/// half-step fewer).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn affine_steps_avx2<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, span: &Span) {
+unsafe fn affine_steps_avx2<const N: usize, const C1: bool>(b: &mut Block<N>, maps: &Maps<N>, span: &Span) {
     use std::arch::x86_64::*;
     const H: usize = 4;
     let mut has_limit = [false; N];
@@ -456,7 +471,7 @@ unsafe fn affine_steps_avx2<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, sp
                 let idx = _mm256_set1_pd(at);
                 let mut acc = [_mm256_setzero_pd(); N];
                 for k in 0..N {
-                    acc[k] = _mm256_fmadd_pd(nl, ld(&maps.c1[k]), ld(&maps.c0[k]));
+                    acc[k] = if C1 { _mm256_fmadd_pd(nl, ld(&maps.c1[k]), ld(&maps.c0[k])) } else { ld(&maps.c0[k]) };
                 }
                 for j in 0..N {
                     let yj = ld(&b.y[j]);
@@ -543,8 +558,10 @@ fn dispatch_affine_steps<const N: usize>(isa: Isa, b: &mut Block<N>, maps: &Maps
         if isa.avx512() {
             // SAFETY: the CPU supports AVX-512F and FMA (checked by `avx512`).
             unsafe {
-                if N <= 8 {
-                    affine_steps_avx512(b, maps, span)
+                if N <= 8 && maps.constant_in_time() {
+                    affine_steps_avx512::<N, false>(b, maps, span)
+                } else if N <= 8 {
+                    affine_steps_avx512::<N, true>(b, maps, span)
                 } else {
                     affine_steps_wide512(b, maps, span, n)
                 }
@@ -554,8 +571,10 @@ fn dispatch_affine_steps<const N: usize>(isa: Isa, b: &mut Block<N>, maps: &Maps
         if isa.avx2() {
             // SAFETY: the CPU supports AVX2 and FMA (checked by `avx2`).
             unsafe {
-                if N <= 8 {
-                    affine_steps_avx2(b, maps, span)
+                if N <= 8 && maps.constant_in_time() {
+                    affine_steps_avx2::<N, false>(b, maps, span)
+                } else if N <= 8 {
+                    affine_steps_avx2::<N, true>(b, maps, span)
                 } else {
                     affine_steps_wide_avx2(b, maps, span, n)
                 }
