@@ -53,6 +53,14 @@ struct Block<const N: usize> {
 
 /// A block's step maps on one stretch, structure of arrays, each lane
 /// array on a cache line of its own.
+///
+/// The entries of `m` are row-major up to 32 nodes. At 64 nodes a row of
+/// lane arrays is 4 KB, a page, and the wide kernels, which read the 16
+/// rows of a chunk at one column and then the next column, would touch
+/// 16 pages per column, a pattern the hardware prefetchers do not follow
+/// (they work within a page): there the entries are in chunks of
+/// [`MAP_CHUNK`] rows, each chunk column by column ([`Maps::slot`]), so
+/// that a step reads its maps as one sequential stream.
 #[repr(C, align(64))]
 struct Maps<const N: usize> {
     m: [[Lanes; N]; N],
@@ -60,7 +68,37 @@ struct Maps<const N: usize> {
     c1: [Lanes; N],
 }
 
+/// The rows of one chunk of a chunked [`Maps`]: the rows the wide AVX-512
+/// kernel accumulates in registers together (the AVX2 kernel takes half
+/// a chunk at a time).
+const MAP_CHUNK: usize = 16;
+
 impl<const N: usize> Maps<N> {
+    /// Whether `m` is stored in chunks of rows (see [`Maps`]): where a row
+    /// of it fills a 4 KB page.
+    const CHUNKED: bool = N * std::mem::size_of::<Lanes>() >= 4096;
+
+    /// The index of entry `(k, j)` of the step matrix in `m` seen as one
+    /// array of `N * N` lane arrays (see [`Maps`]).
+    #[inline(always)]
+    fn slot(k: usize, j: usize) -> usize {
+        if !Self::CHUNKED {
+            k * N + j
+        } else {
+            ((k / MAP_CHUNK) * N + j) * MAP_CHUNK + k % MAP_CHUNK
+        }
+    }
+
+    /// Entry `(k, j)` of the step matrix.
+    #[inline(always)]
+    fn at(&self, k: usize, j: usize) -> &Lanes {
+        if !Self::CHUNKED {
+            &self.m[k][j]
+        } else {
+            &self.m.as_flattened()[Self::slot(k, j)]
+        }
+    }
+
     /// `k` zeroed maps in one allocation.
     fn zeroed_many(k: usize) -> Box<[Maps<N>]> {
         if k == 0 {
@@ -159,7 +197,7 @@ fn affine_steps<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, span: &Span) {
         for j in 0..N {
             for k in 0..N {
                 for l in 0..LANES {
-                    acc[k][l] = maps.m[k][j][l].mul_add(b.y[j][l], acc[k][l]);
+                    acc[k][l] = maps.at(k, j)[l].mul_add(b.y[j][l], acc[k][l]);
                 }
             }
         }
@@ -216,7 +254,7 @@ unsafe fn affine_steps_avx512<const N: usize, const C1: bool>(b: &mut Block<N>, 
             }
             for j in 0..N {
                 for k in 0..N {
-                    acc[k] = _mm512_fmadd_pd(ld(&maps.m[k][j]), y[j], acc[k]);
+                    acc[k] = _mm512_fmadd_pd(ld(maps.at(k, j)), y[j], acc[k]);
                 }
             }
             y = acc;
@@ -308,7 +346,7 @@ impl Isa {
 #[target_feature(enable = "avx512f,fma")]
 unsafe fn affine_steps_wide512<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, span: &Span, n: usize) {
     use std::arch::x86_64::*;
-    const R: usize = 16;
+    const R: usize = MAP_CHUNK;
     debug_assert!(N.is_multiple_of(R) && n <= N);
     let any_limit = !span.limit_nodes.is_empty();
     let rows = n.div_ceil(R) * R;
@@ -325,10 +363,21 @@ unsafe fn affine_steps_wide512<const N: usize>(b: &mut Block<N>, maps: &Maps<N>,
                 for r in 0..R {
                     acc[r] = _mm512_fmadd_pd(nl, ld(&maps.c1[k0 + r]), ld(&maps.c0[k0 + r]));
                 }
-                for j in 0..n {
-                    let yj = ld(&b.y[j]);
-                    for r in 0..R {
-                        acc[r] = _mm512_fmadd_pd(ld(&maps.m[k0 + r][j]), yj, acc[r]);
+                if Maps::<N>::CHUNKED {
+                    // This chunk's entries, column by column: one stream.
+                    let (cols, _) = maps.m.as_flattened()[k0 * N..][..n * R].as_chunks::<R>();
+                    for (col, y) in cols.iter().zip(&b.y) {
+                        let yj = ld(y);
+                        for r in 0..R {
+                            acc[r] = _mm512_fmadd_pd(ld(&col[r]), yj, acc[r]);
+                        }
+                    }
+                } else {
+                    for j in 0..n {
+                        let yj = ld(&b.y[j]);
+                        for r in 0..R {
+                            acc[r] = _mm512_fmadd_pd(ld(&maps.m[k0 + r][j]), yj, acc[r]);
+                        }
                     }
                 }
                 for r in 0..R {
@@ -476,7 +525,7 @@ unsafe fn affine_steps_avx2<const N: usize, const C1: bool>(b: &mut Block<N>, ma
                 for j in 0..N {
                     let yj = ld(&b.y[j]);
                     for k in 0..N {
-                        acc[k] = _mm256_fmadd_pd(ld(&maps.m[k][j]), yj, acc[k]);
+                        acc[k] = _mm256_fmadd_pd(ld(maps.at(k, j)), yj, acc[k]);
                     }
                 }
                 for k in 0..N {
@@ -532,7 +581,7 @@ unsafe fn affine_steps_wide_avx2<const N: usize>(b: &mut Block<N>, maps: &Maps<N
                     for j in 0..n {
                         let yj = ld(&b.y[j]);
                         for r in 0..R {
-                            acc[r] = _mm256_fmadd_pd(ld(&maps.m[k0 + r][j]), yj, acc[r]);
+                            acc[r] = _mm256_fmadd_pd(ld(maps.at(k0 + r, j)), yj, acc[r]);
                         }
                     }
                     for r in 0..R {
@@ -985,7 +1034,7 @@ fn put_lane<const N: usize>(sm: &mut Maps<N>, l: usize, map: &StepMap, n: usize)
         sm.c0[k][l] = map.c0[k];
         sm.c1[k][l] = map.c1[k];
         for j in 0..n {
-            sm.m[k][j][l] = map.at(k, j);
+            sm.m.as_flattened_mut()[Maps::<N>::slot(k, j)][l] = map.at(k, j);
         }
     }
 }
