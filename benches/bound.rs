@@ -1,6 +1,9 @@
 //! What the hardware allows the constant-point kernel: the clock, the
 //! 512-bit FMA rate from registers and with one L1 load each, and the
-//! variant-steps per second they bound (`cargo bench --bench bound`).
+//! variant-steps per second they bound (`cargo bench --bench bound`); and
+//! the network kernels: the FMA rate with each multiplicand streamed from
+//! a buffer the size of an `n`-node block's step maps (level 2 from 32
+//! nodes up), which bounds their throughput per node squared.
 //!
 //! The kernel's step for a block of 8 variants is 72 fused multiply-adds
 //! and 80 loads of 64 bytes (the 64 entries of `M`, then `c0` and `c1`;
@@ -93,6 +96,37 @@ mod x86 {
         }
         12.0 * n as f64 / start.elapsed().as_secs_f64()
     }
+
+    /// 512-bit FMAs per second with each multiplicand loaded from a buffer
+    /// of `bytes`, read front to back again and again: the access of a
+    /// network kernel to its step maps (16 accumulators, one line each).
+    /// A buffer beyond the 48 KB level-1 cache streams from level 2.
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn fma_stream_rate(bytes: usize) -> f64 {
+        use std::arch::x86_64::*;
+        #[repr(align(64))]
+        #[derive(Clone, Copy)]
+        struct Line([f64; 8]);
+        let lines = vec![Line([1e-9; 8]); bytes / 64];
+        let passes = (4usize << 30) / bytes;
+        let m = _mm512_set1_pd(0.5);
+        let mut acc = [_mm512_setzero_pd(); 16];
+        let start = Instant::now();
+        for _ in 0..passes {
+            for chunk in lines.as_chunks::<16>().0 {
+                for r in 0..16 {
+                    // SAFETY: each line is 8 f64 on a 64-byte boundary.
+                    acc[r] = _mm512_fmadd_pd(unsafe { _mm512_load_pd(chunk[r].0.as_ptr()) }, m, acc[r]);
+                }
+            }
+        }
+        let s = start.elapsed().as_secs_f64();
+        std::hint::black_box(acc);
+        (passes * (bytes / 64)) as f64 / s
+    }
 }
 
 fn main() {
@@ -116,6 +150,23 @@ fn main() {
             regs / FMAS * LANES,
             loads / LOADS * LANES
         );
+        // A network of n nodes: n^2 map lines a step for 8 variants, 64 n^2
+        // bytes of maps a block (networks' kernel, `cargo bench --bench
+        // networks`).
+        for n in [8usize, 16, 32, 64] {
+            let bytes = 64 * n * n;
+            // SAFETY: AVX-512F checked above.
+            let rate = unsafe { x86::fma_stream_rate(bytes) };
+            println!(
+                "{n}-node maps ({} KB): FMA streaming its lines {rate:.3e}/s ({:.2} a cycle, {:.0} bytes a cycle); \
+                 bound {:.2e} variant-steps/s, {:.2} of the 8-node L1 bound per n^2",
+                bytes / 1024,
+                rate / hz,
+                64.0 * rate / hz,
+                rate / (n * n) as f64 * LANES,
+                rate / loads
+            );
+        }
     }
     #[cfg(not(target_arch = "x86_64"))]
     println!("bound: measured on x86-64 only");
