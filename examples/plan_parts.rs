@@ -30,8 +30,10 @@ fn main() {
     let t = Instant::now();
     let ps: Vec<_> = (0..plan.total_runs()).map(|i| plan.params(i)).collect();
     let params = per_draw(t);
+    // One checker for every draw, as `Plan::new` makes it.
+    let checker = plan.case.model.checker(&plan.case.schedule);
     let t = Instant::now();
-    let ok = ps.iter().filter(|p| plan.case.model.validate(p, &plan.case.schedule).is_ok()).count();
+    let ok = ps.iter().filter(|p| checker.validate(p).is_ok()).count();
     let checks = per_draw(t);
     let t = Instant::now();
     let systems: Vec<_> = ps.iter().map(|p| plan.case.system(p)).collect();
