@@ -54,7 +54,12 @@ struct Block<const N: usize> {
 /// A block's step maps on one stretch, structure of arrays, each lane
 /// array on a cache line of its own.
 ///
-/// The entries of `m` are row-major up to 32 nodes. At 64 nodes a row of
+/// The entries of `m` are row-major up to 16 nodes. At 32 nodes the
+/// interleaved lanes of `m` (64 KB) do not fit level 1, half of them
+/// (32 KB) does: there `m` holds two half-blocks, lanes 0-3 and then 4-7,
+/// each row-major ([`Maps::SPLIT`], [`Maps::halves`]), and the kernels
+/// take one half of the block through a whole span, then the other, from
+/// level 1. At 64 nodes a row of
 /// lane arrays is 4 KB, a page, and the wide kernels, which read the 16
 /// rows of a chunk at one column and then the next column, would touch
 /// 16 pages per column, a pattern the hardware prefetchers do not follow
@@ -73,6 +78,11 @@ struct Maps<const N: usize> {
 /// a chunk at a time).
 const MAP_CHUNK: usize = 16;
 
+/// Bytes of a block's interleaved step matrix above which it is stored in
+/// halves ([`Maps::SPLIT`]): level 1 holds 32 KB or more on the CPUs the
+/// wide kernels run on.
+const SPLIT_ABOVE: usize = 32 << 10;
+
 impl<const N: usize> Maps<N> {
     /// Whether `m` is stored in chunks of rows (see [`Maps`]): where a row
     /// of it fills a 4 KB page.
@@ -89,9 +99,55 @@ impl<const N: usize> Maps<N> {
         }
     }
 
-    /// Entry `(k, j)` of the step matrix.
+    /// Whether `m` is stored as two half-blocks (lanes 0-3, then 4-7),
+    /// each row-major (see [`Maps`]): where the interleaved maps would not
+    /// fit level 1 but half of them does (32 nodes), so that the wide
+    /// kernels, taking one half of the block through a whole span and then
+    /// the other, read maps that stay in level 1 from step to step.
+    const SPLIT: bool = !Self::CHUNKED && N * N * std::mem::size_of::<Lanes>() > SPLIT_ABOVE;
+
+    /// The two halves of split maps (see [`Maps::SPLIT`]): `[half][k][j]`,
+    /// the four lanes `4 half .. 4 half + 4` of entry `(k, j)`.
+    #[inline(always)]
+    fn halves(&self) -> &[[[[f64; 4]; N]; N]; 2] {
+        const { assert!(std::mem::size_of::<[[[[f64; 4]; N]; N]; 2]>() == std::mem::size_of::<[[Lanes; N]; N]>()) };
+        // SAFETY: both types are arrays of the same number of f64 (checked
+        // above), with no padding, and the target's alignment (8) is below
+        // the source's; the borrow is of `self.m`.
+        unsafe { &*(&self.m as *const [[Lanes; N]; N]).cast::<[[[[f64; 4]; N]; N]; 2]>() }
+    }
+
+    /// [`Maps::halves`], to write.
+    #[inline(always)]
+    fn halves_mut(&mut self) -> &mut [[[[f64; 4]; N]; N]; 2] {
+        // SAFETY: as in `halves`, from a unique borrow of `self.m`.
+        unsafe { &mut *(&mut self.m as *mut [[Lanes; N]; N]).cast::<[[[[f64; 4]; N]; N]; 2]>() }
+    }
+
+    /// Entry `(k, j)` of the step matrix in lane `l`, in any layout.
+    #[inline(always)]
+    fn lane(&self, k: usize, j: usize, l: usize) -> f64 {
+        if Self::SPLIT {
+            self.halves()[l / 4][k][j][l % 4]
+        } else {
+            self.at(k, j)[l]
+        }
+    }
+
+    /// [`Maps::lane`], to write.
+    #[inline(always)]
+    fn lane_mut(&mut self, k: usize, j: usize, l: usize) -> &mut f64 {
+        if Self::SPLIT {
+            &mut self.halves_mut()[l / 4][k][j][l % 4]
+        } else {
+            &mut self.m.as_flattened_mut()[Self::slot(k, j)][l]
+        }
+    }
+
+    /// Entry `(k, j)` of the step matrix (not of split maps).
     #[inline(always)]
     fn at(&self, k: usize, j: usize) -> &Lanes {
+        debug_assert!(!Self::SPLIT);
         if !Self::CHUNKED {
             &self.m[k][j]
         } else {
@@ -197,7 +253,7 @@ fn affine_steps<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, span: &Span) {
         for j in 0..N {
             for k in 0..N {
                 for l in 0..LANES {
-                    acc[k][l] = maps.at(k, j)[l].mul_add(b.y[j][l], acc[k][l]);
+                    acc[k][l] = maps.lane(k, j, l).mul_add(b.y[j][l], acc[k][l]);
                 }
             }
         }
@@ -347,7 +403,7 @@ impl Isa {
 unsafe fn affine_steps_wide512<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, span: &Span, n: usize) {
     use std::arch::x86_64::*;
     const R: usize = MAP_CHUNK;
-    debug_assert!(N.is_multiple_of(R) && n <= N);
+    debug_assert!(N.is_multiple_of(R) && n <= N && !Maps::<N>::SPLIT);
     let any_limit = !span.limit_nodes.is_empty();
     let rows = n.div_ceil(R) * R;
     // SAFETY: every pointer below is to an array of 8 f64 (one register).
@@ -551,55 +607,82 @@ unsafe fn affine_steps_avx2<const N: usize, const C1: bool>(b: &mut Block<N>, ma
     }
 }
 
-/// The AVX2 kernel for 16 to 64 nodes: as [`affine_steps_wide512`], eight
-/// rows at a time, on each half of the block in turn.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn affine_steps_wide_avx2<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, span: &Span, n: usize) {
-    use std::arch::x86_64::*;
-    const R: usize = 8;
-    const H: usize = 4;
-    debug_assert!(N.is_multiple_of(R) && n <= N);
-    let rows = n.div_ceil(R) * R;
-    for h in (0..LANES).step_by(H) {
-        // SAFETY: `h + 4 <= 8`, so every pointer below is to 4 f64 inside
-        // an array of 8.
-        unsafe {
-            let ld = |p: &Lanes| _mm256_loadu_pd(p.as_ptr().add(h));
-            let st = |p: &mut Lanes, v: __m256d| _mm256_storeu_pd(p.as_mut_ptr().add(h), v);
-            let mut next = [[0.0; LANES]; N];
-            for s in 0..span.steps {
-                let maps = reread(maps);
-                let nl = _mm256_set1_pd(span.n_local0 + s as f64);
-                let at = (span.first + s + 1) as f64;
-                let idx = _mm256_set1_pd(at);
-                for k0 in (0..rows).step_by(R) {
-                    let mut acc = [_mm256_setzero_pd(); R];
-                    for r in 0..R {
-                        acc[r] = _mm256_fmadd_pd(nl, ld(&maps.c1[k0 + r]), ld(&maps.c0[k0 + r]));
-                    }
-                    for j in 0..n {
-                        let yj = ld(&b.y[j]);
-                        for r in 0..R {
-                            acc[r] = _mm256_fmadd_pd(ld(maps.at(k0 + r, j)), yj, acc[r]);
+/// The kernels for 16 to 64 nodes on each half of the block in turn
+/// (four lanes, one 256-bit register), `R` rows at a time: as
+/// [`affine_steps_wide512`], each half through the whole span, so that
+/// split maps ([`Maps::SPLIT`]) stay in level 1. The same fused operations
+/// in the same order as the portable kernel, so the same bits.
+/// `affine_steps_wide_avx2` takes eight rows (sixteen registers);
+/// `affine_steps_wide_vl`, with AVX-512VL's thirty-two, sixteen.
+macro_rules! wide_halves {
+    ($(#[$attr:meta])* $name:ident, $rows:expr) => {
+        $(#[$attr])*
+        #[cfg(target_arch = "x86_64")]
+        unsafe fn $name<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, span: &Span, n: usize) {
+            use std::arch::x86_64::*;
+            const R: usize = $rows;
+            const H: usize = 4;
+            debug_assert!(N.is_multiple_of(R) && n <= N);
+            let rows = n.div_ceil(R) * R;
+            for h in (0..LANES).step_by(H) {
+                // SAFETY: `h + 4 <= 8`, so every pointer below is to 4 f64
+                // inside an array of 8 (or to the 4 of a half entry).
+                unsafe {
+                    let ld = |p: &Lanes| _mm256_loadu_pd(p.as_ptr().add(h));
+                    let st = |p: &mut Lanes, v: __m256d| _mm256_storeu_pd(p.as_mut_ptr().add(h), v);
+                    let mut next = [[0.0; LANES]; N];
+                    for s in 0..span.steps {
+                        let maps = reread(maps);
+                        let nl = _mm256_set1_pd(span.n_local0 + s as f64);
+                        let at = (span.first + s + 1) as f64;
+                        let idx = _mm256_set1_pd(at);
+                        for k0 in (0..rows).step_by(R) {
+                            let mut acc = [_mm256_setzero_pd(); R];
+                            for r in 0..R {
+                                acc[r] = _mm256_fmadd_pd(nl, ld(&maps.c1[k0 + r]), ld(&maps.c0[k0 + r]));
+                            }
+                            for j in 0..n {
+                                let yj = ld(&b.y[j]);
+                                if Maps::<N>::SPLIT {
+                                    let half = &maps.halves()[h / H];
+                                    for r in 0..R {
+                                        acc[r] = _mm256_fmadd_pd(_mm256_loadu_pd(half[k0 + r][j].as_ptr()), yj, acc[r]);
+                                    }
+                                } else {
+                                    for r in 0..R {
+                                        acc[r] = _mm256_fmadd_pd(ld(maps.at(k0 + r, j)), yj, acc[r]);
+                                    }
+                                }
+                            }
+                            for r in 0..R {
+                                st(&mut next[k0 + r], acc[r]);
+                            }
+                        }
+                        for k in 0..n {
+                            let y = ld(&next[k]);
+                            st(&mut b.y[k], y);
+                            peak_half(b, k, h, y, idx);
+                        }
+                        for &k in span.limit_nodes {
+                            cross_half(b, k, h, ld(&b.y[k]), idx);
                         }
                     }
-                    for r in 0..R {
-                        st(&mut next[k0 + r], acc[r]);
-                    }
-                }
-                for k in 0..n {
-                    let y = ld(&next[k]);
-                    st(&mut b.y[k], y);
-                    peak_half(b, k, h, y, idx);
-                }
-                for &k in span.limit_nodes {
-                    cross_half(b, k, h, ld(&b.y[k]), idx);
                 }
             }
         }
-    }
+    };
 }
+
+wide_halves!(
+    #[target_feature(enable = "avx2,fma")]
+    affine_steps_wide_avx2,
+    8
+);
+wide_halves!(
+    #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
+    affine_steps_wide_vl,
+    16
+);
 
 fn dispatch_affine_steps<const N: usize>(isa: Isa, b: &mut Block<N>, maps: &Maps<N>, span: &Span, n: usize) {
     #[cfg(target_arch = "x86_64")]
@@ -611,6 +694,10 @@ fn dispatch_affine_steps<const N: usize>(isa: Isa, b: &mut Block<N>, maps: &Maps
                     affine_steps_avx512::<N, false>(b, maps, span)
                 } else if N <= 8 {
                     affine_steps_avx512::<N, true>(b, maps, span)
+                } else if Maps::<N>::SPLIT && std::is_x86_feature_detected!("avx512vl") {
+                    affine_steps_wide_vl(b, maps, span, n)
+                } else if Maps::<N>::SPLIT {
+                    affine_steps_wide_avx2(b, maps, span, n)
                 } else {
                     affine_steps_wide512(b, maps, span, n)
                 }
@@ -1034,7 +1121,7 @@ fn put_lane<const N: usize>(sm: &mut Maps<N>, l: usize, map: &StepMap, n: usize)
         sm.c0[k][l] = map.c0[k];
         sm.c1[k][l] = map.c1[k];
         for j in 0..n {
-            sm.m.as_flattened_mut()[Maps::<N>::slot(k, j)][l] = map.at(k, j);
+            *sm.lane_mut(k, j, l) = map.at(k, j);
         }
     }
 }
@@ -1071,5 +1158,50 @@ fn check_finite<const N: usize>(b: &Block<N>, n: usize, step: u64, bad_at: &mut 
         if *bad == 0 && (0..n).any(|k| !(b.y[k][l].is_finite() && b.peak[k][l].is_finite())) {
             *bad = step.max(1);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every entry written lane by lane is read back from the layout the
+    /// kernels read: [`Maps::halves`] where the maps are split, the
+    /// interleaved entries ([`Maps::at`]) where not; only 32 nodes split.
+    fn lanes_round_trip<const N: usize>() {
+        let mut maps = Maps::<N>::zeroed();
+        let value = |k: usize, j: usize, l: usize| (k * N * LANES + j * LANES + l) as f64 + 1.0;
+        for k in 0..N {
+            for j in 0..N {
+                for l in 0..LANES {
+                    *maps.lane_mut(k, j, l) = value(k, j, l);
+                }
+            }
+        }
+        for k in 0..N {
+            for j in 0..N {
+                for l in 0..LANES {
+                    assert_eq!(maps.lane(k, j, l), value(k, j, l));
+                    let read = if Maps::<N>::SPLIT { maps.halves()[l / 4][k][j][l % 4] } else { maps.at(k, j)[l] };
+                    assert_eq!(read, value(k, j, l), "entry ({k}, {j}), lane {l}, {N} nodes");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn split_maps_hold_each_lane_where_the_kernels_read_it() {
+        lanes_round_trip::<8>();
+        lanes_round_trip::<16>();
+        lanes_round_trip::<32>();
+        lanes_round_trip::<64>();
+        assert_eq!(
+            [Maps::<8>::SPLIT, Maps::<16>::SPLIT, Maps::<32>::SPLIT, Maps::<64>::SPLIT],
+            [false, false, true, false]
+        );
+        // The split halves are contiguous row-major arrays of four lanes.
+        let mut maps = Maps::<32>::zeroed();
+        *maps.lane_mut(0, 1, 5) = 7.0;
+        assert_eq!(maps.m.as_flattened().as_flattened()[32 * 32 * 4 + 4 + 1], 7.0);
     }
 }
