@@ -37,9 +37,12 @@ fn interrupted_run(dir: &Path, sweep: &str) -> std::path::PathBuf {
         assert!(t.elapsed().as_secs() < 60, "no checkpoint appeared");
         std::thread::sleep(std::time::Duration::from_millis(5));
     }
-    // Let a few more chunks finish, then interrupt.
+    // Let a few more chunks finish, then interrupt. SIGTERM, not SIGINT: a
+    // shell starts a background job with SIGINT ignored, and the run
+    // inherits that, so from a suite run in the background SIGINT did not
+    // stop it (the run handles neither signal: either ends it alike).
     std::thread::sleep(std::time::Duration::from_millis(150));
-    let st = std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    let st = std::process::Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
     assert!(st.success());
     let status = child.wait().unwrap();
     assert!(!status.success(), "the run finished before it was interrupted; make the fixture longer");
