@@ -718,6 +718,8 @@ impl<'a, const N: usize> DenseLanes<'a, N> {
                 }
             }
         }
+        // What the stage values' unchecked reads rely on (`Slots`).
+        assert!(msig.iter().all(|&s| s < signals.nsig()) && msig.len() == mcoef.len());
         DenseLanes { signals, mslots, msig, mcoef, st: stages, buf: Vec::new(), last: None, simd }
     }
 }
@@ -733,7 +735,7 @@ impl<const N: usize> LaneRhs<N> for DenseLanes<'_, N> {
         let carry = i > 0 && self.last == Some(i - 1) && self.signals.carried[i];
         self.last = Some(i);
         let sig = self.signals.stages(i, &mut self.buf);
-        let slots = (&self.mslots[..], &self.msig[..], &self.mcoef[..]);
+        let slots = (&self.mslots[..], &self.msig[..], &self.mcoef[..], self.signals.nsig());
         match (self.simd, carry) {
             // SAFETY: `simd` names only what the CPU has.
             #[cfg(target_arch = "x86_64")]
@@ -787,8 +789,27 @@ impl<const N: usize> LaneRhs<N> for DenseLanes<'_, N> {
 }
 
 /// [`DenseLanes`]' moving slots: each (row, column, end of its terms), the
-/// terms' signals and their coefficients.
-type Slots<'s> = (&'s [(usize, usize, usize)], &'s [usize], &'s [L64]);
+/// terms' signals and their coefficients (as many), and the signal count,
+/// which every term's signal is below ([`DenseLanes::new`] asserts both).
+type Slots<'s> = (&'s [(usize, usize, usize)], &'s [usize], &'s [L64], usize);
+
+/// The terms `start..end` of [`Slots`] as (signal, coefficients), without
+/// bounds checks (the stage values' loads had spent a compare and a branch
+/// on each of five indices a term): `end` is checked against the terms
+/// here, each signal against the signal count by [`DenseLanes::new`], and
+/// the caller reads the stage signals only after checking that each
+/// holds that many values.
+#[inline(always)]
+fn slot_terms<'s>(
+    msig: &'s [usize],
+    mcoef: &'s [L64],
+    start: usize,
+    end: usize,
+) -> impl Iterator<Item = (usize, &'s L64)> + 's {
+    assert!(end <= msig.len() && msig.len() == mcoef.len());
+    // SAFETY: `start <= t < end <= len` for both slices (checked above).
+    (start..end).map(move |t| unsafe { (*msig.get_unchecked(t), mcoef.get_unchecked(t)) })
+}
 
 /// Where a moving slot's three stage values go: row `row`'s column `col`
 /// of each stage matrix, or its constant term where `col` is `N`.
@@ -811,7 +832,7 @@ fn slot_places<const N: usize>(st: &mut DenseStages<N>, row: usize, col: usize) 
 /// two stages are summed.
 #[inline(always)]
 fn stage_values<const N: usize, const CARRY: bool>(slots: Slots, [s0, s1, s2]: StageSig, st: &mut DenseStages<N>) {
-    let (mslots, msig, mcoef) = slots;
+    let (mslots, msig, mcoef, _) = slots;
     let mut start = 0;
     for &(row, col, end) in mslots {
         let (mut a0, mut a1, mut a2) = ([0.0; LANES], [0.0; LANES], [0.0; LANES]);
@@ -844,18 +865,23 @@ unsafe fn stage_values_avx512<const N: usize, const CARRY: bool>(
     st: &mut DenseStages<N>,
 ) {
     use std::arch::x86_64::*;
-    let (mslots, msig, mcoef) = slots;
+    let (mslots, msig, mcoef, nsig) = slots;
+    assert!(s0.len() >= nsig && s1.len() >= nsig && s2.len() >= nsig);
     let mut start = 0;
     for &(row, col, end) in mslots {
         let (mut a0, mut a1, mut a2) = (_mm512_setzero_pd(), _mm512_setzero_pd(), _mm512_setzero_pd());
-        for (&s, L64(c)) in msig[start..end].iter().zip(&mcoef[start..end]) {
-            // SAFETY: `c` is 8 doubles on a 64-byte line.
-            let c = unsafe { _mm512_load_pd(c.as_ptr()) };
-            if !CARRY {
-                a0 = _mm512_fmadd_pd(_mm512_set1_pd(s0[s]), c, a0);
+        for (s, L64(c)) in slot_terms(msig, mcoef, start, end) {
+            // SAFETY: `c` is 8 doubles on a 64-byte line; `s` is below the
+            // signal count, which each stage's signals hold (see
+            // `slot_terms`, and the assert above).
+            unsafe {
+                let c = _mm512_load_pd(c.as_ptr());
+                if !CARRY {
+                    a0 = _mm512_fmadd_pd(_mm512_set1_pd(*s0.get_unchecked(s)), c, a0);
+                }
+                a1 = _mm512_fmadd_pd(_mm512_set1_pd(*s1.get_unchecked(s)), c, a1);
+                a2 = _mm512_fmadd_pd(_mm512_set1_pd(*s2.get_unchecked(s)), c, a2);
             }
-            a1 = _mm512_fmadd_pd(_mm512_set1_pd(s1[s]), c, a1);
-            a2 = _mm512_fmadd_pd(_mm512_set1_pd(s2[s]), c, a2);
         }
         let dst = slot_places(st, row, col);
         // SAFETY: each destination is 8 doubles on a 64-byte line (the
@@ -980,15 +1006,23 @@ unsafe fn stage_values_avx2<const N: usize, const CARRY: bool>(
     st: &mut DenseStages<N>,
 ) {
     use std::arch::x86_64::*;
-    let (mslots, msig, mcoef) = slots;
+    let (mslots, msig, mcoef, nsig) = slots;
+    assert!(s0.len() >= nsig && s1.len() >= nsig && s2.len() >= nsig);
     let mut start = 0;
     for &(row, col, end) in mslots {
         let z = _mm256_setzero_pd();
         let mut a = [[z; 2]; 3];
-        for (&s, L64(c)) in msig[start..end].iter().zip(&mcoef[start..end]) {
-            // SAFETY: `c` is 8 doubles on a 64-byte line.
-            let c = unsafe { [_mm256_load_pd(c.as_ptr()), _mm256_load_pd(c.as_ptr().add(4))] };
-            for (k, (acc, sv)) in a.iter_mut().zip([s0[s], s1[s], s2[s]]).enumerate() {
+        for (s, L64(c)) in slot_terms(msig, mcoef, start, end) {
+            // SAFETY: `c` is 8 doubles on a 64-byte line; `s` is below the
+            // signal count, which each stage's signals hold (see
+            // `slot_terms`, and the assert above).
+            let (c, sv) = unsafe {
+                (
+                    [_mm256_load_pd(c.as_ptr()), _mm256_load_pd(c.as_ptr().add(4))],
+                    [*s0.get_unchecked(s), *s1.get_unchecked(s), *s2.get_unchecked(s)],
+                )
+            };
+            for (k, (acc, sv)) in a.iter_mut().zip(sv).enumerate() {
                 if CARRY && k == 0 {
                     continue;
                 }
