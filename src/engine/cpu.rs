@@ -684,13 +684,24 @@ wide_halves!(
     16
 );
 
-fn dispatch_affine_steps<const N: usize>(isa: Isa, b: &mut Block<N>, maps: &Maps<N>, span: &Span, n: usize) {
+/// The kernel for `maps` on this CPU over `span`; `still` is
+/// [`Maps::constant_in_time`] of `maps` (found once per stretch by the
+/// caller, not once per span between band samples).
+fn dispatch_affine_steps<const N: usize>(
+    isa: Isa,
+    b: &mut Block<N>,
+    maps: &Maps<N>,
+    still: bool,
+    span: &Span,
+    n: usize,
+) {
+    debug_assert_eq!(still, maps.constant_in_time());
     #[cfg(target_arch = "x86_64")]
     {
         if isa.avx512() {
             // SAFETY: the CPU supports AVX-512F and FMA (checked by `avx512`).
             unsafe {
-                if N <= 8 && maps.constant_in_time() {
+                if N <= 8 && still {
                     affine_steps_avx512::<N, false>(b, maps, span)
                 } else if N <= 8 {
                     affine_steps_avx512::<N, true>(b, maps, span)
@@ -707,7 +718,7 @@ fn dispatch_affine_steps<const N: usize>(isa: Isa, b: &mut Block<N>, maps: &Maps
         if isa.avx2() {
             // SAFETY: the CPU supports AVX2 and FMA (checked by `avx2`).
             unsafe {
-                if N <= 8 && maps.constant_in_time() {
+                if N <= 8 && still {
                     affine_steps_avx2::<N, false>(b, maps, span)
                 } else if N <= 8 {
                     affine_steps_avx2::<N, true>(b, maps, span)
@@ -1054,6 +1065,7 @@ fn run_block_n<const N: usize>(
                     &exact
                 }
             };
+            let still = sm.constant_in_time();
             // Run to each band sample inside the segment, then record it.
             while step_index < seg_end {
                 let stop = match job.band_steps.get(next_band) {
@@ -1066,7 +1078,7 @@ fn run_block_n<const N: usize>(
                     steps: stop - step_index,
                     limit_nodes: &limit_nodes,
                 };
-                dispatch_affine_steps(isa, &mut b, sm, &span, n);
+                dispatch_affine_steps(isa, &mut b, sm, still, &span, n);
                 step_index = stop;
                 if next_band < bt && job.band_steps[next_band] as u64 + 1 == step_index {
                     record(&b, &mut next_band, &mut bad_at, step_index);

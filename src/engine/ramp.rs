@@ -718,8 +718,9 @@ impl<'a, const N: usize> DenseLanes<'a, N> {
                 }
             }
         }
-        // What the stage values' unchecked reads rely on (`Slots`).
-        assert!(msig.iter().all(|&s| s < signals.nsig()) && msig.len() == mcoef.len());
+        // What the stage values' unchecked reads rely on (`Slots`; the
+        // terms' count is checked where they are read, `slot_terms`).
+        assert!(msig.iter().all(|&s| s < signals.nsig()));
         DenseLanes { signals, mslots, msig, mcoef, st: stages, buf: Vec::new(), last: None, simd }
     }
 }
@@ -789,8 +790,9 @@ impl<const N: usize> LaneRhs<N> for DenseLanes<'_, N> {
 }
 
 /// [`DenseLanes`]' moving slots: each (row, column, end of its terms), the
-/// terms' signals and their coefficients (as many), and the signal count,
-/// which every term's signal is below ([`DenseLanes::new`] asserts both).
+/// terms' signals and their coefficients (as many, which [`slot_terms`]
+/// checks), and the signal count, which every term's signal is below
+/// ([`DenseLanes::new`] asserts it).
 type Slots<'s> = (&'s [(usize, usize, usize)], &'s [usize], &'s [L64], usize);
 
 /// The terms `start..end` of [`Slots`] as (signal, coefficients), without
