@@ -648,6 +648,35 @@ struct DenseStages<const N: usize> {
     c: [[Lanes; N]; 3],
 }
 
+impl<const N: usize> DenseStages<N> {
+    /// Entries in all, each a [`Lanes`] (`m`, then `c`, with no padding
+    /// between: `repr(C)`, and a `Lanes` is 8-byte aligned).
+    const ENTRIES: usize = 3 * N * N + 3 * N;
+
+    /// Where slot (`row`, `col`) sits in the entries as one array (`col`
+    /// `N` for the constant term): its entry at `t`, and the distance to the
+    /// same entry of the next stage.
+    const fn place_of(row: usize, col: usize) -> (usize, usize) {
+        if col == N {
+            (3 * N * N + row, N)
+        } else {
+            (row * N + col, N * N)
+        }
+    }
+
+    /// The entries of `place` ([`Self::place_of`]) at the three stages.
+    ///
+    /// # Safety
+    /// `place.0 + 2 * place.1 < ENTRIES` and `place.1 > 0`
+    /// ([`DenseLanes::new`] asserts it of every moving slot).
+    #[inline(always)]
+    unsafe fn places(&mut self, (first, stride): (usize, usize)) -> [*mut f64; 3] {
+        let base = (self as *mut Self).cast::<Lanes>();
+        // SAFETY: inside the entries (the caller's contract).
+        std::array::from_fn(|k| unsafe { base.add(first + k * stride).cast::<f64>() })
+    }
+}
+
 /// The right-hand side of a block of constant-oil systems on a ramp, for
 /// networks of up to 8 nodes: the three stage matrices of a step dense
 /// (the zeros are exact no-ops of a fused multiply-add), so that a stage is
@@ -658,8 +687,9 @@ struct DenseStages<const N: usize> {
 /// reference per stage, and the same bits on every instruction set.
 pub struct DenseLanes<'a, const N: usize> {
     signals: &'a StageSignals<'a>,
-    /// The moving slots: (row, column, `N` for the constant term) and the
-    /// end of its terms in `msig`/`mcoef`.
+    /// The moving slots: where each sits in the stage matrices
+    /// ([`DenseStages::place_of`]: its entry at `t`, the distance between
+    /// stages) and the end of its terms in `msig`/`mcoef`.
     mslots: Vec<(usize, usize, usize)>,
     msig: Vec<usize>,
     mcoef: Vec<L64>,
@@ -704,7 +734,8 @@ impl<'a, const N: usize> DenseLanes<'a, N> {
                     msig.push(st.entries[t].signal as usize);
                     mcoef.push(L64(std::array::from_fn(|l| systems[l].coef[t])));
                 }
-                mslots.push((row, col, msig.len()));
+                let (first, stride) = DenseStages::<N>::place_of(row, col);
+                mslots.push((first, stride, msig.len()));
             } else if let Some(first) = first {
                 let mut v = [0.0; LANES];
                 for t in terms {
@@ -721,6 +752,7 @@ impl<'a, const N: usize> DenseLanes<'a, N> {
         // What the stage values' unchecked reads rely on (`Slots`; the
         // terms' count is checked where they are read, `slot_terms`).
         assert!(msig.iter().all(|&s| s < signals.nsig()));
+        assert!(mslots.iter().all(|&(first, stride, _)| stride > 0 && first + 2 * stride < DenseStages::<N>::ENTRIES));
         DenseLanes { signals, mslots, msig, mcoef, st: stages, buf: Vec::new(), last: None, simd }
     }
 }
@@ -836,7 +868,7 @@ fn slot_places<const N: usize>(st: &mut DenseStages<N>, row: usize, col: usize) 
 fn stage_values<const N: usize, const CARRY: bool>(slots: Slots, [s0, s1, s2]: StageSig, st: &mut DenseStages<N>) {
     let (mslots, msig, mcoef, _) = slots;
     let mut start = 0;
-    for &(row, col, end) in mslots {
+    for &(first, stride, end) in mslots {
         let (mut a0, mut a1, mut a2) = ([0.0; LANES], [0.0; LANES], [0.0; LANES]);
         for (&s, L64(c)) in msig[start..end].iter().zip(&mcoef[start..end]) {
             for l in 0..LANES {
@@ -847,7 +879,9 @@ fn stage_values<const N: usize, const CARRY: bool>(slots: Slots, [s0, s1, s2]: S
                 a2[l] = s2[s].mul_add(c[l], a2[l]);
             }
         }
-        let [d0, d1, d2] = slot_places(st, row, col);
+        // SAFETY: every moving slot's place is inside the entries
+        // (`DenseLanes::new`), and its three entries are distinct lines.
+        let [d0, d1, d2] = unsafe { st.places((first, stride)).map(|p| &mut *p.cast::<Lanes>()) };
         if CARRY {
             a0 = *d2;
         }
@@ -870,7 +904,7 @@ unsafe fn stage_values_avx512<const N: usize, const CARRY: bool>(
     let (mslots, msig, mcoef, nsig) = slots;
     assert!(s0.len() >= nsig && s1.len() >= nsig && s2.len() >= nsig);
     let mut start = 0;
-    for &(row, col, end) in mslots {
+    for &(first, stride, end) in mslots {
         let (mut a0, mut a1, mut a2) = (_mm512_setzero_pd(), _mm512_setzero_pd(), _mm512_setzero_pd());
         for (s, L64(c)) in slot_terms(msig, mcoef, start, end) {
             // SAFETY: `c` is 8 doubles on a 64-byte line; `s` is below the
@@ -885,16 +919,17 @@ unsafe fn stage_values_avx512<const N: usize, const CARRY: bool>(
                 a2 = _mm512_fmadd_pd(_mm512_set1_pd(*s2.get_unchecked(s)), c, a2);
             }
         }
-        let dst = slot_places(st, row, col);
-        // SAFETY: each destination is 8 doubles on a 64-byte line (the
+        // SAFETY: every moving slot's place is inside the entries
+        // (`DenseLanes::new`); each is 8 doubles on a 64-byte line (the
         // stages are 64-byte aligned, each entry 64 bytes).
         unsafe {
+            let dst = st.places((first, stride));
             if CARRY {
-                a0 = _mm512_load_pd(dst[2].as_ptr());
+                a0 = _mm512_load_pd(dst[2]);
             }
-            _mm512_store_pd(dst[0].as_mut_ptr(), a0);
-            _mm512_store_pd(dst[1].as_mut_ptr(), a1);
-            _mm512_store_pd(dst[2].as_mut_ptr(), a2);
+            _mm512_store_pd(dst[0], a0);
+            _mm512_store_pd(dst[1], a1);
+            _mm512_store_pd(dst[2], a2);
         }
         start = end;
     }
@@ -1011,7 +1046,7 @@ unsafe fn stage_values_avx2<const N: usize, const CARRY: bool>(
     let (mslots, msig, mcoef, nsig) = slots;
     assert!(s0.len() >= nsig && s1.len() >= nsig && s2.len() >= nsig);
     let mut start = 0;
-    for &(row, col, end) in mslots {
+    for &(first, stride, end) in mslots {
         let z = _mm256_setzero_pd();
         let mut a = [[z; 2]; 3];
         for (s, L64(c)) in slot_terms(msig, mcoef, start, end) {
@@ -1033,18 +1068,51 @@ unsafe fn stage_values_avx2<const N: usize, const CARRY: bool>(
                 acc[1] = _mm256_fmadd_pd(b, c[1], acc[1]);
             }
         }
-        let dst = slot_places(st, row, col);
+        // SAFETY: every moving slot's place is inside the entries
+        // (`DenseLanes::new`).
+        let dst = unsafe { st.places((first, stride)) };
         if CARRY {
             // SAFETY: 8 doubles on a 64-byte line.
-            a[0] = unsafe { [_mm256_load_pd(dst[2].as_ptr()), _mm256_load_pd(dst[2].as_ptr().add(4))] };
+            a[0] = unsafe { [_mm256_load_pd(dst[2]), _mm256_load_pd(dst[2].add(4))] };
         }
         for (d, acc) in dst.into_iter().zip(a) {
             // SAFETY: each destination is 8 doubles on a 64-byte line.
             unsafe {
-                _mm256_store_pd(d.as_mut_ptr(), acc[0]);
-                _mm256_store_pd(d.as_mut_ptr().add(4), acc[1]);
+                _mm256_store_pd(d, acc[0]);
+                _mm256_store_pd(d.add(4), acc[1]);
             }
         }
         start = end;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every slot's place, read through [`DenseStages::places`], is the
+    /// entry [`slot_places`] names: the moving slots' stage values land
+    /// where the step reads the matrices.
+    fn places_match<const N: usize>() {
+        let mut st = Box::new(DenseStages::<N> { m: [[[[0.0; LANES]; N]; N]; 3], c: [[[0.0; LANES]; N]; 3] });
+        assert_eq!(std::mem::size_of::<DenseStages<N>>(), DenseStages::<N>::ENTRIES * std::mem::size_of::<Lanes>());
+        for row in 0..N {
+            for col in 0..=N {
+                let place = DenseStages::<N>::place_of(row, col);
+                assert!(place.1 > 0 && place.0 + 2 * place.1 < DenseStages::<N>::ENTRIES);
+                // SAFETY: inside the entries (asserted above).
+                let ptrs = unsafe { st.places(place) };
+                for (k, (p, e)) in ptrs.into_iter().zip(slot_places(&mut st, row, col)).enumerate() {
+                    assert_eq!(p, e.as_mut_ptr(), "N {N}, row {row}, column {col}, stage {k}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn moving_slots_places_are_their_stage_entries() {
+        places_match::<1>();
+        places_match::<4>();
+        places_match::<8>();
     }
 }
