@@ -54,18 +54,15 @@ struct Block<const N: usize> {
 /// A block's step maps on one stretch, structure of arrays, each lane
 /// array on a cache line of its own.
 ///
-/// The entries of `m` are row-major up to 16 nodes. At 32 nodes the
-/// interleaved lanes of `m` (64 KB) do not fit level 1, half of them
-/// (32 KB) does: there `m` holds two half-blocks, lanes 0-3 and then 4-7,
-/// each row-major ([`Maps::SPLIT`], [`Maps::halves`]), and the kernels
-/// take one half of the block through a whole span, then the other, from
-/// level 1. At 64 nodes a row of
-/// lane arrays is 4 KB, a page, and the wide kernels, which read the 16
-/// rows of a chunk at one column and then the next column, would touch
-/// 16 pages per column, a pattern the hardware prefetchers do not follow
-/// (they work within a page): there the entries are in chunks of
-/// [`MAP_CHUNK`] rows, each chunk column by column ([`Maps::slot`]), so
-/// that a step reads its maps as one sequential stream.
+/// The entries of `m` are row-major up to 16 nodes, each entry's lanes
+/// side by side. From 32 nodes the interleaved lanes of `m` (64 KB at 32
+/// nodes, 256 KB at 64) do not fit level 1, one lane's matrix does (8 and
+/// 32 KB): there `m` holds each lane's matrix column by column
+/// ([`Maps::BY_LANE`], [`Maps::by_lane`]), and the kernel takes one or two
+/// variants at a time through a whole span, their rows across the vector
+/// registers, from level 1 (the interleaved maps had been read from level
+/// 2 every step; the ninth round's halves of four lanes fitted level 1 at
+/// 32 nodes only, and kept four lanes to a register).
 #[repr(C, align(64))]
 struct Maps<const N: usize> {
     m: [[Lanes; N]; N],
@@ -73,62 +70,44 @@ struct Maps<const N: usize> {
     c1: [Lanes; N],
 }
 
-/// The rows of one chunk of a chunked [`Maps`]: the rows the wide AVX-512
-/// kernel accumulates in registers together (the AVX2 kernel takes half
-/// a chunk at a time).
-const MAP_CHUNK: usize = 16;
+/// The rows the wide AVX-512 kernel accumulates in registers together.
+const WIDE_ROWS: usize = 16;
 
-/// Bytes of a block's interleaved step matrix above which it is stored in
-/// halves ([`Maps::SPLIT`]): level 1 holds 32 KB or more on the CPUs the
-/// wide kernels run on.
-const SPLIT_ABOVE: usize = 32 << 10;
+/// Bytes of a block's interleaved step matrix above which each lane's
+/// matrix is stored apart ([`Maps::BY_LANE`]): level 1 holds 32 KB or
+/// more on the CPUs the wide kernels run on (16 nodes, 16 KB interleaved,
+/// ran at 0.7 - 0.9 of the interleaved kernel by lane).
+const BY_LANE_ABOVE: usize = 32 << 10;
 
 impl<const N: usize> Maps<N> {
-    /// Whether `m` is stored in chunks of rows (see [`Maps`]): where a row
-    /// of it fills a 4 KB page.
-    const CHUNKED: bool = N * std::mem::size_of::<Lanes>() >= 4096;
+    /// Whether `m` holds each lane's matrix column by column (see
+    /// [`Maps`]): where the interleaved maps would not fit level 1 (32 and
+    /// 64 nodes).
+    const BY_LANE: bool = N * N * std::mem::size_of::<Lanes>() > BY_LANE_ABOVE;
 
-    /// The index of entry `(k, j)` of the step matrix in `m` seen as one
-    /// array of `N * N` lane arrays (see [`Maps`]).
+    /// The lanes' matrices of by-lane maps (see [`Maps::BY_LANE`]):
+    /// `[l][j][k]`, entry `(k, j)` of lane `l`.
     #[inline(always)]
-    fn slot(k: usize, j: usize) -> usize {
-        if !Self::CHUNKED {
-            k * N + j
-        } else {
-            ((k / MAP_CHUNK) * N + j) * MAP_CHUNK + k % MAP_CHUNK
-        }
-    }
-
-    /// Whether `m` is stored as two half-blocks (lanes 0-3, then 4-7),
-    /// each row-major (see [`Maps`]): where the interleaved maps would not
-    /// fit level 1 but half of them does (32 nodes), so that the wide
-    /// kernels, taking one half of the block through a whole span and then
-    /// the other, read maps that stay in level 1 from step to step.
-    const SPLIT: bool = !Self::CHUNKED && N * N * std::mem::size_of::<Lanes>() > SPLIT_ABOVE;
-
-    /// The two halves of split maps (see [`Maps::SPLIT`]): `[half][k][j]`,
-    /// the four lanes `4 half .. 4 half + 4` of entry `(k, j)`.
-    #[inline(always)]
-    fn halves(&self) -> &[[[[f64; 4]; N]; N]; 2] {
-        const { assert!(std::mem::size_of::<[[[[f64; 4]; N]; N]; 2]>() == std::mem::size_of::<[[Lanes; N]; N]>()) };
+    fn by_lane(&self) -> &[[[f64; N]; N]; LANES] {
+        const { assert!(std::mem::size_of::<[[[f64; N]; N]; LANES]>() == std::mem::size_of::<[[Lanes; N]; N]>()) };
         // SAFETY: both types are arrays of the same number of f64 (checked
         // above), with no padding, and the target's alignment (8) is below
         // the source's; the borrow is of `self.m`.
-        unsafe { &*(&self.m as *const [[Lanes; N]; N]).cast::<[[[[f64; 4]; N]; N]; 2]>() }
+        unsafe { &*(&self.m as *const [[Lanes; N]; N]).cast::<[[[f64; N]; N]; LANES]>() }
     }
 
-    /// [`Maps::halves`], to write.
+    /// [`Maps::by_lane`], to write.
     #[inline(always)]
-    fn halves_mut(&mut self) -> &mut [[[[f64; 4]; N]; N]; 2] {
-        // SAFETY: as in `halves`, from a unique borrow of `self.m`.
-        unsafe { &mut *(&mut self.m as *mut [[Lanes; N]; N]).cast::<[[[[f64; 4]; N]; N]; 2]>() }
+    fn by_lane_mut(&mut self) -> &mut [[[f64; N]; N]; LANES] {
+        // SAFETY: as in `by_lane`, from a unique borrow of `self.m`.
+        unsafe { &mut *(&mut self.m as *mut [[Lanes; N]; N]).cast::<[[[f64; N]; N]; LANES]>() }
     }
 
     /// Entry `(k, j)` of the step matrix in lane `l`, in any layout.
     #[inline(always)]
     fn lane(&self, k: usize, j: usize, l: usize) -> f64 {
-        if Self::SPLIT {
-            self.halves()[l / 4][k][j][l % 4]
+        if Self::BY_LANE {
+            self.by_lane()[l][j][k]
         } else {
             self.at(k, j)[l]
         }
@@ -137,22 +116,18 @@ impl<const N: usize> Maps<N> {
     /// [`Maps::lane`], to write.
     #[inline(always)]
     fn lane_mut(&mut self, k: usize, j: usize, l: usize) -> &mut f64 {
-        if Self::SPLIT {
-            &mut self.halves_mut()[l / 4][k][j][l % 4]
+        if Self::BY_LANE {
+            &mut self.by_lane_mut()[l][j][k]
         } else {
-            &mut self.m.as_flattened_mut()[Self::slot(k, j)][l]
+            &mut self.m[k][j][l]
         }
     }
 
-    /// Entry `(k, j)` of the step matrix (not of split maps).
+    /// Entry `(k, j)` of the step matrix (interleaved maps only).
     #[inline(always)]
     fn at(&self, k: usize, j: usize) -> &Lanes {
-        debug_assert!(!Self::SPLIT);
-        if !Self::CHUNKED {
-            &self.m[k][j]
-        } else {
-            &self.m.as_flattened()[Self::slot(k, j)]
-        }
+        debug_assert!(!Self::BY_LANE);
+        &self.m[k][j]
     }
 
     /// `k` zeroed maps in one allocation.
@@ -402,8 +377,8 @@ impl Isa {
 #[target_feature(enable = "avx512f,fma")]
 unsafe fn affine_steps_wide512<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, span: &Span, n: usize) {
     use std::arch::x86_64::*;
-    const R: usize = MAP_CHUNK;
-    debug_assert!(N.is_multiple_of(R) && n <= N && !Maps::<N>::SPLIT);
+    const R: usize = WIDE_ROWS;
+    debug_assert!(N.is_multiple_of(R) && n <= N && !Maps::<N>::BY_LANE);
     let any_limit = !span.limit_nodes.is_empty();
     let rows = n.div_ceil(R) * R;
     // SAFETY: every pointer below is to an array of 8 f64 (one register).
@@ -419,21 +394,10 @@ unsafe fn affine_steps_wide512<const N: usize>(b: &mut Block<N>, maps: &Maps<N>,
                 for r in 0..R {
                     acc[r] = _mm512_fmadd_pd(nl, ld(&maps.c1[k0 + r]), ld(&maps.c0[k0 + r]));
                 }
-                if Maps::<N>::CHUNKED {
-                    // This chunk's entries, column by column: one stream.
-                    let (cols, _) = maps.m.as_flattened()[k0 * N..][..n * R].as_chunks::<R>();
-                    for (col, y) in cols.iter().zip(&b.y) {
-                        let yj = ld(y);
-                        for r in 0..R {
-                            acc[r] = _mm512_fmadd_pd(ld(&col[r]), yj, acc[r]);
-                        }
-                    }
-                } else {
-                    for j in 0..n {
-                        let yj = ld(&b.y[j]);
-                        for r in 0..R {
-                            acc[r] = _mm512_fmadd_pd(ld(&maps.m[k0 + r][j]), yj, acc[r]);
-                        }
+                for j in 0..n {
+                    let yj = ld(&b.y[j]);
+                    for r in 0..R {
+                        acc[r] = _mm512_fmadd_pd(ld(&maps.m[k0 + r][j]), yj, acc[r]);
                     }
                 }
                 for r in 0..R {
@@ -607,82 +571,159 @@ unsafe fn affine_steps_avx2<const N: usize, const C1: bool>(b: &mut Block<N>, ma
     }
 }
 
-/// The kernels for 16 to 64 nodes on each half of the block in turn
-/// (four lanes, one 256-bit register), `R` rows at a time: as
-/// [`affine_steps_wide512`], each half through the whole span, so that
-/// split maps ([`Maps::SPLIT`]) stay in level 1. The same fused operations
-/// in the same order as the portable kernel, so the same bits.
-/// `affine_steps_wide_avx2` takes eight rows (sixteen registers);
-/// `affine_steps_wide_vl`, with AVX-512VL's thirty-two, sixteen.
-macro_rules! wide_halves {
-    ($(#[$attr:meta])* $name:ident, $rows:expr) => {
-        $(#[$attr])*
-        #[cfg(target_arch = "x86_64")]
-        unsafe fn $name<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, span: &Span, n: usize) {
-            use std::arch::x86_64::*;
-            const R: usize = $rows;
-            const H: usize = 4;
-            debug_assert!(N.is_multiple_of(R) && n <= N);
-            let rows = n.div_ceil(R) * R;
-            for h in (0..LANES).step_by(H) {
-                // SAFETY: `h + 4 <= 8`, so every pointer below is to 4 f64
-                // inside an array of 8 (or to the 4 of a half entry).
-                unsafe {
-                    let ld = |p: &Lanes| _mm256_loadu_pd(p.as_ptr().add(h));
-                    let st = |p: &mut Lanes, v: __m256d| _mm256_storeu_pd(p.as_mut_ptr().add(h), v);
-                    let mut next = [[0.0; LANES]; N];
-                    for s in 0..span.steps {
-                        let maps = reread(maps);
-                        let nl = _mm256_set1_pd(span.n_local0 + s as f64);
-                        let at = (span.first + s + 1) as f64;
-                        let idx = _mm256_set1_pd(at);
-                        for k0 in (0..rows).step_by(R) {
-                            let mut acc = [_mm256_setzero_pd(); R];
-                            for r in 0..R {
-                                acc[r] = _mm256_fmadd_pd(nl, ld(&maps.c1[k0 + r]), ld(&maps.c0[k0 + r]));
-                            }
-                            for j in 0..n {
-                                let yj = ld(&b.y[j]);
-                                if Maps::<N>::SPLIT {
-                                    let half = &maps.halves()[h / H];
-                                    for r in 0..R {
-                                        acc[r] = _mm256_fmadd_pd(_mm256_loadu_pd(half[k0 + r][j].as_ptr()), yj, acc[r]);
-                                    }
-                                } else {
-                                    for r in 0..R {
-                                        acc[r] = _mm256_fmadd_pd(ld(maps.at(k0 + r, j)), yj, acc[r]);
-                                    }
-                                }
-                            }
-                            for r in 0..R {
-                                st(&mut next[k0 + r], acc[r]);
-                            }
+/// The AVX2 kernel for 16 nodes (interleaved maps) on each half of the
+/// block in turn (four lanes, one 256-bit register), eight rows at a time
+/// (sixteen registers): as [`affine_steps_wide512`], each half through
+/// the whole span. The same fused operations in the same order as the
+/// portable kernel, so the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn affine_steps_wide_avx2<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, span: &Span, n: usize) {
+    use std::arch::x86_64::*;
+    const R: usize = 8;
+    const H: usize = 4;
+    debug_assert!(N.is_multiple_of(R) && n <= N && !Maps::<N>::BY_LANE);
+    let rows = n.div_ceil(R) * R;
+    for h in (0..LANES).step_by(H) {
+        // SAFETY: `h + 4 <= 8`, so every pointer below is to 4 f64 inside
+        // an array of 8.
+        unsafe {
+            let ld = |p: &Lanes| _mm256_loadu_pd(p.as_ptr().add(h));
+            let st = |p: &mut Lanes, v: __m256d| _mm256_storeu_pd(p.as_mut_ptr().add(h), v);
+            let mut next = [[0.0; LANES]; N];
+            for s in 0..span.steps {
+                let maps = reread(maps);
+                let nl = _mm256_set1_pd(span.n_local0 + s as f64);
+                let idx = _mm256_set1_pd((span.first + s + 1) as f64);
+                for k0 in (0..rows).step_by(R) {
+                    let mut acc = [_mm256_setzero_pd(); R];
+                    for r in 0..R {
+                        acc[r] = _mm256_fmadd_pd(nl, ld(&maps.c1[k0 + r]), ld(&maps.c0[k0 + r]));
+                    }
+                    for j in 0..n {
+                        let yj = ld(&b.y[j]);
+                        for r in 0..R {
+                            acc[r] = _mm256_fmadd_pd(ld(maps.at(k0 + r, j)), yj, acc[r]);
                         }
-                        for k in 0..n {
-                            let y = ld(&next[k]);
-                            st(&mut b.y[k], y);
-                            peak_half(b, k, h, y, idx);
+                    }
+                    for r in 0..R {
+                        st(&mut next[k0 + r], acc[r]);
+                    }
+                }
+                for k in 0..n {
+                    let y = ld(&next[k]);
+                    st(&mut b.y[k], y);
+                    peak_half(b, k, h, y, idx);
+                }
+                for &k in span.limit_nodes {
+                    cross_half(b, k, h, ld(&b.y[k]), idx);
+                }
+            }
+        }
+    }
+}
+
+/// One value per node, on lines of their own (a lane of a [`Block`]'s
+/// arrays, gathered for [`affine_steps_by_lane`]).
+#[derive(Clone, Copy)]
+#[repr(C, align(64))]
+struct Nodes<const N: usize>([f64; N]);
+
+/// The kernel for by-lane maps ([`Maps::BY_LANE`]): `Q` variants of the
+/// block at a time through the whole span, so that their matrices (32 KB
+/// each at 64 nodes) stay in level 1 from step to step, the rows across
+/// the vector registers, `P` of them at a time (each column's `P` entries
+/// a few loads, its state value one broadcast; `Q` variants' rows side by
+/// side keep as many chains of fused multiply-adds in flight as the
+/// registers hold). Per row the same fused operations in the same order
+/// as the portable kernel (the constant term, then the network's `n`
+/// columns in order; a padding column would add `0 * 0`), so the same
+/// bits; the peaks and crossings are the portable kernel's comparisons,
+/// over the variant's rows (a node without a limit has an infinite one,
+/// which no state crosses).
+#[inline(always)]
+fn affine_steps_by_lane<const N: usize, const P: usize, const Q: usize>(
+    b: &mut Block<N>,
+    maps: &Maps<N>,
+    span: &Span,
+    n: usize,
+) {
+    debug_assert!(Maps::<N>::BY_LANE && N.is_multiple_of(P) && LANES.is_multiple_of(Q) && n <= N);
+    let any_limit = !span.limit_nodes.is_empty();
+    for l0 in (0..LANES).step_by(Q) {
+        let ml: [&[[f64; N]; N]; Q] = std::array::from_fn(|q| &maps.by_lane()[l0 + q]);
+        let gather =
+            |x: &[Lanes; N]| -> [Nodes<N>; Q] { std::array::from_fn(|q| Nodes(std::array::from_fn(|k| x[k][l0 + q]))) };
+        let (c0, c1, limit) = (gather(&maps.c0), gather(&maps.c1), gather(&b.limit));
+        let (mut y, mut peak, mut at, mut cross) =
+            (gather(&b.y), gather(&b.peak), gather(&b.peak_step), gather(&b.cross));
+        let mut next = [Nodes::<N>([0.0; N]); Q];
+        for s in 0..span.steps {
+            let nl = span.n_local0 + s as f64;
+            let idx = (span.first + s + 1) as f64;
+            let ml = reread(&ml);
+            for pi in 0..N / P {
+                let mut acc: [[f64; P]; Q] = std::array::from_fn(|q| {
+                    let (c0, c1) = (&c0[q].0.as_chunks::<P>().0[pi], &c1[q].0.as_chunks::<P>().0[pi]);
+                    std::array::from_fn(|r| nl.mul_add(c1[r], c0[r]))
+                });
+                for j in 0..n {
+                    for q in 0..Q {
+                        let yj = y[q].0[j];
+                        let col = &ml[q][j].as_chunks::<P>().0[pi];
+                        for r in 0..P {
+                            acc[q][r] = col[r].mul_add(yj, acc[q][r]);
                         }
-                        for &k in span.limit_nodes {
-                            cross_half(b, k, h, ld(&b.y[k]), idx);
-                        }
+                    }
+                }
+                for q in 0..Q {
+                    next[q].0.as_chunks_mut::<P>().0[pi] = acc[q];
+                }
+            }
+            y = next;
+            for q in 0..Q {
+                for k in 0..N {
+                    let up = y[q].0[k] > peak[q].0[k];
+                    peak[q].0[k] = if up { y[q].0[k] } else { peak[q].0[k] };
+                    at[q].0[k] = if up { idx } else { at[q].0[k] };
+                }
+                if any_limit {
+                    for k in 0..N {
+                        let hit = (cross[q].0[k] == NEVER_F) & (y[q].0[k] > limit[q].0[k]);
+                        cross[q].0[k] = if hit { idx } else { cross[q].0[k] };
                     }
                 }
             }
         }
-    };
+        for q in 0..Q {
+            for k in 0..N {
+                let l = l0 + q;
+                (b.y[k][l], b.peak[k][l], b.peak_step[k][l], b.cross[k][l]) =
+                    (y[q].0[k], peak[q].0[k], at[q].0[k], cross[q].0[k]);
+            }
+        }
+    }
 }
 
-wide_halves!(
-    #[target_feature(enable = "avx2,fma")]
-    affine_steps_wide_avx2,
-    8
-);
-wide_halves!(
-    #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
-    affine_steps_wide_vl,
-    16
-);
+/// [`affine_steps_by_lane`] with AVX-512: eight registers of rows (32
+/// nodes: two variants at a time, 64: one; sixteen registers, two
+/// variants of 64 nodes, spilled and ran at half the rate).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn affine_steps_by_lane512<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, span: &Span, n: usize) {
+    match N {
+        32 => affine_steps_by_lane::<N, 32, 2>(b, maps, span, n),
+        _ => affine_steps_by_lane::<N, 64, 1>(b, maps, span, n),
+    }
+}
+
+/// [`affine_steps_by_lane`] with AVX2: eight of the sixteen registers of
+/// rows, 32 rows a pass, one variant at a time.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn affine_steps_by_lane_avx2<const N: usize>(b: &mut Block<N>, maps: &Maps<N>, span: &Span, n: usize) {
+    affine_steps_by_lane::<N, 32, 1>(b, maps, span, n)
+}
 
 /// The kernel for `maps` on this CPU over `span`; `still` is
 /// [`Maps::constant_in_time`] of `maps` (found once per stretch by the
@@ -701,14 +742,12 @@ fn dispatch_affine_steps<const N: usize>(
         if isa.avx512() {
             // SAFETY: the CPU supports AVX-512F and FMA (checked by `avx512`).
             unsafe {
-                if N <= 8 && still {
+                if Maps::<N>::BY_LANE {
+                    affine_steps_by_lane512(b, maps, span, n)
+                } else if N <= 8 && still {
                     affine_steps_avx512::<N, false>(b, maps, span)
                 } else if N <= 8 {
                     affine_steps_avx512::<N, true>(b, maps, span)
-                } else if Maps::<N>::SPLIT && std::is_x86_feature_detected!("avx512vl") {
-                    affine_steps_wide_vl(b, maps, span, n)
-                } else if Maps::<N>::SPLIT {
-                    affine_steps_wide_avx2(b, maps, span, n)
                 } else {
                     affine_steps_wide512(b, maps, span, n)
                 }
@@ -718,7 +757,9 @@ fn dispatch_affine_steps<const N: usize>(
         if isa.avx2() {
             // SAFETY: the CPU supports AVX2 and FMA (checked by `avx2`).
             unsafe {
-                if N <= 8 && still {
+                if Maps::<N>::BY_LANE {
+                    affine_steps_by_lane_avx2(b, maps, span, n)
+                } else if N <= 8 && still {
                     affine_steps_avx2::<N, false>(b, maps, span)
                 } else if N <= 8 {
                     affine_steps_avx2::<N, true>(b, maps, span)
@@ -728,6 +769,12 @@ fn dispatch_affine_steps<const N: usize>(
             };
             return;
         }
+    }
+    if Maps::<N>::BY_LANE {
+        // By lane on every CPU: strided across the lanes' matrices, the
+        // portable loop would read a page a lane (a test holds the two to
+        // the same bits).
+        return affine_steps_by_lane::<N, 32, 1>(b, maps, span, n);
     }
     let _ = (isa, n);
     affine_steps(b, maps, span)
@@ -1178,8 +1225,8 @@ mod tests {
     use super::*;
 
     /// Every entry written lane by lane is read back from the layout the
-    /// kernels read: [`Maps::halves`] where the maps are split, the
-    /// interleaved entries ([`Maps::at`]) where not; only 32 nodes split.
+    /// kernels read: [`Maps::by_lane`] where each lane's matrix is apart
+    /// (32 and 64 nodes), the interleaved entries ([`Maps::at`]) elsewhere.
     fn lanes_round_trip<const N: usize>() {
         let mut maps = Maps::<N>::zeroed();
         let value = |k: usize, j: usize, l: usize| (k * N * LANES + j * LANES + l) as f64 + 1.0;
@@ -1194,26 +1241,113 @@ mod tests {
             for j in 0..N {
                 for l in 0..LANES {
                     assert_eq!(maps.lane(k, j, l), value(k, j, l));
-                    let read = if Maps::<N>::SPLIT { maps.halves()[l / 4][k][j][l % 4] } else { maps.at(k, j)[l] };
+                    let read = if Maps::<N>::BY_LANE { maps.by_lane()[l][j][k] } else { maps.at(k, j)[l] };
                     assert_eq!(read, value(k, j, l), "entry ({k}, {j}), lane {l}, {N} nodes");
                 }
             }
         }
     }
 
+    /// A block of `N` nodes (`n` of them the network's) on maps of
+    /// magnitudes like a thermal network's step map, and limits that some
+    /// lanes cross.
+    fn random_block<const N: usize>(n: usize, seed: u64) -> (Block<N>, Box<Maps<N>>) {
+        let mut x = seed;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut maps = Maps::<N>::zeroed();
+        let mut b = Block::<N> {
+            y: [[0.0; LANES]; N],
+            peak: [[0.0; LANES]; N],
+            peak_step: [[0.0; LANES]; N],
+            limit: [[f64::INFINITY; LANES]; N],
+            cross: [[NEVER_F; LANES]; N],
+        };
+        for k in 0..n {
+            for l in 0..LANES {
+                for j in 0..n {
+                    let v = if j == k { 0.9 + 0.09 * next() } else { 0.1 * next() / n as f64 };
+                    *maps.lane_mut(k, j, l) = v;
+                }
+                maps.c0[k][l] = 30.0 * next();
+                maps.c1[k][l] = 1e-3 * (next() - 0.5);
+                b.y[k][l] = 300.0 + 10.0 * next();
+                b.peak[k][l] = b.y[k][l];
+                if k % 3 == 0 {
+                    b.limit[k][l] = 305.0 + 10.0 * next();
+                }
+            }
+        }
+        (b, maps)
+    }
+
+    /// The by-lane kernels, portable and compiled for each instruction set
+    /// the CPU has, give the bits of the portable interleaved-order kernel
+    /// ([`affine_steps`]: per row the constant term, then every column in
+    /// order), states, peaks, their steps and the crossings.
     #[test]
-    fn split_maps_hold_each_lane_where_the_kernels_read_it() {
+    fn by_lane_kernels_give_the_portable_kernels_bits() {
+        fn check<const N: usize>(n: usize, seed: u64) {
+            let limit_nodes: Vec<usize> = (0..n).step_by(3).collect();
+            for c1 in [false, true] {
+                let (b0, mut maps) = random_block::<N>(n, seed);
+                if !c1 {
+                    maps.c1 = [[0.0; LANES]; N];
+                }
+                let span = Span { n_local0: 7.0, first: 40, steps: 300, limit_nodes: &limit_nodes };
+                let mut reference = b0.clone();
+                affine_steps(&mut reference, &maps, &span);
+                let same = |b: &Block<N>, what: &str| {
+                    for (name, x, y) in [
+                        ("state", &b.y, &reference.y),
+                        ("peak", &b.peak, &reference.peak),
+                        ("peak step", &b.peak_step, &reference.peak_step),
+                        ("crossing", &b.cross, &reference.cross),
+                    ] {
+                        let bits = |a: &[Lanes; N]| a.as_flattened().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                        assert_eq!(bits(x), bits(y), "{what}: {name}, {N} nodes ({n}), c1 {c1}");
+                    }
+                };
+                assert!(reference.cross.iter().flatten().any(|&c| c != NEVER_F), "some lane crosses");
+                let mut b = b0.clone();
+                affine_steps_by_lane::<N, 32, 1>(&mut b, &maps, &span, n);
+                same(&b, "portable by lane");
+                let mut b = b0.clone();
+                affine_steps_by_lane::<N, 32, 2>(&mut b, &maps, &span, n);
+                same(&b, "portable by lane, two lanes at a time");
+                for isa in [Isa::Native, Isa::Avx2, Isa::Portable] {
+                    let mut b = b0.clone();
+                    dispatch_affine_steps(isa, &mut b, &maps, maps.constant_in_time(), &span, n);
+                    same(&b, &format!("{isa:?}"));
+                }
+            }
+        }
+        check::<32>(32, 1);
+        check::<32>(23, 2);
+        check::<64>(64, 3);
+        check::<64>(41, 4);
+    }
+
+    #[test]
+    fn maps_hold_each_lane_where_the_kernels_read_it() {
         lanes_round_trip::<8>();
         lanes_round_trip::<16>();
         lanes_round_trip::<32>();
         lanes_round_trip::<64>();
         assert_eq!(
-            [Maps::<8>::SPLIT, Maps::<16>::SPLIT, Maps::<32>::SPLIT, Maps::<64>::SPLIT],
-            [false, false, true, false]
+            [Maps::<8>::BY_LANE, Maps::<16>::BY_LANE, Maps::<32>::BY_LANE, Maps::<64>::BY_LANE],
+            [false, false, true, true]
         );
-        // The split halves are contiguous row-major arrays of four lanes.
+        // A by-lane matrix is one contiguous array, column by column.
+        let mut maps = Maps::<64>::zeroed();
+        *maps.lane_mut(3, 2, 5) = 9.0;
+        assert_eq!(maps.m.as_flattened().as_flattened()[5 * 64 * 64 + 2 * 64 + 3], 9.0);
         let mut maps = Maps::<32>::zeroed();
         *maps.lane_mut(0, 1, 5) = 7.0;
-        assert_eq!(maps.m.as_flattened().as_flattened()[32 * 32 * 4 + 4 + 1], 7.0);
+        assert_eq!(maps.m.as_flattened().as_flattened()[5 * 32 * 32 + 32], 7.0);
     }
 }
