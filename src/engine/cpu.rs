@@ -51,6 +51,19 @@ struct Block<const N: usize> {
     cross: [Lanes; N],
 }
 
+impl<const N: usize> Block<N> {
+    /// A block at 0 K with no peaks, no limits and no crossings yet.
+    fn fresh() -> Block<N> {
+        Block {
+            y: [[0.0; LANES]; N],
+            peak: [[0.0; LANES]; N],
+            peak_step: [[0.0; LANES]; N],
+            limit: [[f64::INFINITY; LANES]; N],
+            cross: [[NEVER_F; LANES]; N],
+        }
+    }
+}
+
 /// A block's step maps on one stretch, structure of arrays, each lane
 /// array on a cache line of its own.
 ///
@@ -1020,13 +1033,7 @@ fn run_block_n<const N: usize>(
     let limit_nodes: Vec<usize> = job.limits.iter().map(|l| l.0).collect();
     debug_assert!(limit_nodes.iter().enumerate().all(|(i, k)| !limit_nodes[..i].contains(k)), "one limit per node");
     let any_limit = !limit_nodes.is_empty();
-    let mut b = Block::<N> {
-        y: [[0.0; LANES]; N],
-        peak: [[0.0; LANES]; N],
-        peak_step: [[0.0; LANES]; N],
-        limit: [[f64::INFINITY; LANES]; N],
-        cross: [[NEVER_F; LANES]; N],
-    };
+    let mut b = Block::<N>::fresh();
     for (l, &v) in lane_var.iter().enumerate() {
         let y0 = job.initial(v);
         for k in 0..n {
@@ -1260,13 +1267,7 @@ mod tests {
             (x >> 11) as f64 / (1u64 << 53) as f64
         };
         let mut maps = Maps::<N>::zeroed();
-        let mut b = Block::<N> {
-            y: [[0.0; LANES]; N],
-            peak: [[0.0; LANES]; N],
-            peak_step: [[0.0; LANES]; N],
-            limit: [[f64::INFINITY; LANES]; N],
-            cross: [[NEVER_F; LANES]; N],
-        };
+        let mut b = Block::<N>::fresh();
         for k in 0..n {
             for l in 0..LANES {
                 for j in 0..n {
