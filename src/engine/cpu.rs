@@ -204,16 +204,32 @@ const NEVER_F: f64 = NEVER as f64;
 #[inline(always)]
 fn track_lanes<const N: usize>(b: &mut Block<N>, idx: f64, any_limit: bool) {
     // Over the flattened rows (unit stride, so the loops vectorise along
-    // the lanes; the padding rows too), and `&` rather than `&&` (a branch
-    // per lane does not).
+    // the lanes; the padding rows too).
     let (y, peak, step) = (b.y.as_flattened(), b.peak.as_flattened_mut(), b.peak_step.as_flattened_mut());
+    track_values(y, peak, step, b.limit.as_flattened(), b.cross.as_flattened_mut(), idx, any_limit);
+}
+
+/// Peaks, their steps and first crossings of the values `y` after the step
+/// with index `idx`, element by element against `peak`, `step`, `limit`
+/// and `cross` (the block's lanes flattened, or one variant's rows): `&`
+/// rather than `&&`, so that the loops vectorise (a branch per element
+/// does not).
+#[inline(always)]
+fn track_values(
+    y: &[f64],
+    peak: &mut [f64],
+    step: &mut [f64],
+    limit: &[f64],
+    cross: &mut [f64],
+    idx: f64,
+    any_limit: bool,
+) {
     for ((yi, pi), si) in y.iter().zip(peak.iter_mut()).zip(step.iter_mut()) {
         let up = *yi > *pi;
         *pi = if up { *yi } else { *pi };
         *si = if up { idx } else { *si };
     }
     if any_limit {
-        let (limit, cross) = (b.limit.as_flattened(), b.cross.as_flattened_mut());
         for ((yi, li), ci) in y.iter().zip(limit).zip(cross.iter_mut()) {
             let hit = (*ci == NEVER_F) & (*yi > *li);
             *ci = if hit { idx } else { *ci };
@@ -695,17 +711,7 @@ fn affine_steps_by_lane<const N: usize, const P: usize, const Q: usize>(
             }
             y = next;
             for q in 0..Q {
-                for k in 0..N {
-                    let up = y[q].0[k] > peak[q].0[k];
-                    peak[q].0[k] = if up { y[q].0[k] } else { peak[q].0[k] };
-                    at[q].0[k] = if up { idx } else { at[q].0[k] };
-                }
-                if any_limit {
-                    for k in 0..N {
-                        let hit = (cross[q].0[k] == NEVER_F) & (y[q].0[k] > limit[q].0[k]);
-                        cross[q].0[k] = if hit { idx } else { cross[q].0[k] };
-                    }
-                }
+                track_values(&y[q].0, &mut peak[q].0, &mut at[q].0, &limit[q].0, &mut cross[q].0, idx, any_limit);
             }
         }
         for q in 0..Q {

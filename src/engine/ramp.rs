@@ -821,7 +821,8 @@ impl<const N: usize> LaneRhs<N> for DenseLanes<'_, N> {
     }
 }
 
-/// [`DenseLanes`]' moving slots: each (row, column, end of its terms), the
+/// [`DenseLanes`]' moving slots: each (its place in the stage matrices,
+/// [`DenseStages::place_of`], and the end of its terms), the
 /// terms' signals and their coefficients (as many, which [`slot_terms`]
 /// checks), and the signal count, which every term's signal is below
 /// ([`DenseLanes::new`] asserts it).
