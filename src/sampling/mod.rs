@@ -463,16 +463,34 @@ fn iman_conover(
     (0..d)
         .into_par_iter()
         .map(|j| {
-            let t: Vec<f64> = (0..n).map(|i| (0..d).map(|c| m[j][c] * s[c][i]).sum()).collect();
-            let mut idx: Vec<u32> = (0..n as u32).collect();
-            idx.sort_by(|&a, &b| t[a as usize].total_cmp(&t[b as usize]).then(a.cmp(&b)));
+            // Each run's mixed score as a key in `f64::total_cmp`'s order,
+            // beside its index: the pairs are distinct, so an unstable sort
+            // of them gives the one order of (score, index) that a stable
+            // sort of the indices by score gives, and sorting the pairs in
+            // place is cheaper than sorting indices by scores read from
+            // elsewhere (that sort was half the design's time at 1e6 runs).
+            let mut keyed: Vec<(u64, u32)> = (0..n)
+                .map(|i| {
+                    let t: f64 = (0..d).map(|c| m[j][c] * s[c][i]).sum();
+                    (total_order_key(t), i as u32)
+                })
+                .collect();
+            keyed.sort_unstable();
             let mut stratum = vec![0u32; n];
-            for (rank, &i) in idx.iter().enumerate() {
+            for (rank, &(_, i)) in keyed.iter().enumerate() {
                 stratum[i as usize] = rank as u32;
             }
             Some(stratum)
         })
         .collect()
+}
+
+/// `x` as an unsigned integer whose order is [`f64::total_cmp`]'s: the
+/// map of the bits that it makes, with the sign bit flipped so that the
+/// order of the signed result is the order of the unsigned one.
+fn total_order_key(x: f64) -> u64 {
+    let b = x.to_bits() as i64;
+    (b ^ (((b >> 63) as u64) >> 1) as i64) as u64 ^ (1 << 63)
 }
 
 /// Pearson correlation of normal scores giving Spearman correlation
@@ -505,6 +523,21 @@ pub fn cholesky(a: &[Vec<f64>]) -> Option<Vec<Vec<f64>>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn total_order_keys_sort_as_total_cmp_does() {
+        // Signed zeros, subnormals, infinities and NaNs of both signs
+        // among ordinary values: the keys' order must be total_cmp's
+        // exactly, or the Iman-Conover ranks (and every correlated design)
+        // would change.
+        let mut xs = vec![0.0, -0.0, 1.0, -1.0, 5e-324, -5e-324, f64::MAX, f64::MIN, 1e-300, -1e-300];
+        xs.extend([f64::INFINITY, f64::NEG_INFINITY, f64::NAN, -f64::NAN, 0.5, -0.25, 3.0, 2.0, -2.0]);
+        for a in &xs {
+            for b in &xs {
+                assert_eq!(total_order_key(*a).cmp(&total_order_key(*b)), a.total_cmp(b), "{a} against {b}");
+            }
+        }
+    }
 
     #[test]
     fn a_design_is_the_same_on_one_thread_and_on_many() {
