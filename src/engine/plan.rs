@@ -6,7 +6,7 @@ use super::row::Row;
 use crate::input::case::Case;
 use crate::input::sweep::SweepSpec;
 use crate::input::InputError;
-use crate::integrate::{auto_step, TimeGrid};
+use crate::integrate::{auto_step, TimeGrid, LANES};
 use crate::model::params::{to_kelvin, Params};
 use crate::model::{Affine, Checker, Model};
 use crate::sampling::{Design, Method};
@@ -205,9 +205,17 @@ fn auto_step_over(
     let mut from = 0;
     loop {
         let threshold = 2.0 * dt / (1.0 + 1e-12);
-        let hit = (from..total).into_par_iter().find_first(|&i| {
-            let p = params(i);
-            checker.validate(&p).is_err() || !case.is_stable(&p, threshold)
+        // The draws in chunks of one per vector lane of the stability test
+        // (`Case::first_unstable`): in each, the first that breaks a rule
+        // or is unstable, the stability tested on the draws before any that
+        // breaks a rule (as one draw at a time would).
+        let chunks = (total - from).div_ceil(LANES);
+        let hit = (0..chunks).into_par_iter().find_map_first(|c| {
+            let lo = from + c * LANES;
+            let ps: Vec<Params> = (lo..total.min(lo + LANES)).map(params).collect();
+            let bad = ps.iter().position(|p| checker.validate(p).is_err());
+            let checked = &ps[..bad.unwrap_or(ps.len())];
+            case.first_unstable(checked, threshold).or(bad).map(|k| lo + k)
         });
         match hit {
             None => return Ok(dt),

@@ -18,7 +18,8 @@
 use crate::input::network;
 use crate::input::{parse_toml, read_input_file, unknown_key, InputError, Section};
 use crate::integrate::{
-    auto_step, is_stable_step, is_stable_step_at, stable_step_below, stable_step_below_at, Probes, TimeGrid,
+    auto_step, is_stable_step, is_stable_step_at, stable_lanes_at, stable_step_below, stable_step_below_at, Probes,
+    TimeGrid, LANES,
 };
 use crate::model::fluids::{self, Fluid, PRESETS};
 use crate::model::network::Network;
@@ -418,6 +419,29 @@ impl Case {
                 || self
                     .conventional_for(p)
                     .is_none_or(|(conv, cp, cs)| is_stable_step(&conv.system(&cp), &cs, t_end, h)))
+    }
+
+    /// The first of `ps` for which `h` is not a stable step
+    /// ([`Case::is_stable`]), if any: the case's systems tested
+    /// [`LANES`] at a time ([`stable_lanes_at`]), which is what a plan's
+    /// pass over its draws costs most.
+    pub fn first_unstable(&self, ps: &[Params], h: f64) -> Option<usize> {
+        let t_end = self.simulation.t_end_s;
+        for (c, chunk) in ps.chunks(LANES).enumerate() {
+            let systems: Vec<Affine> = chunk.iter().map(|p| self.system(p)).collect();
+            let stable = stable_lanes_at(&systems, &self.probes, h);
+            for (l, p) in chunk.iter().enumerate() {
+                let unstable = stable & (1 << l) == 0
+                    || (self.also_conventional()
+                        && self
+                            .conventional_for(p)
+                            .is_some_and(|(conv, cp, cs)| !is_stable_step(&conv.system(&cp), &cs, t_end, h)));
+                if unstable {
+                    return Some(c * LANES + l);
+                }
+            }
+        }
+        None
     }
 
     /// Whether `simulate` runs the conventional pump beside the EHA

@@ -18,8 +18,8 @@ pub use rk4::{
 pub use stability::{
     auto_step, balancing, check_state_step, check_step, check_step_at, eigenvalues, gershgorin_step, is_stable_step,
     is_stable_step_at, oil_probe_temperatures, rk4_amplification_sq, round_step, spectral_radius_clears,
-    spectral_radius_clears_portable, stable_step, stable_step_below, stable_step_below_at, stable_step_for,
-    stable_step_lower_bound, stable_step_matrix, step_at_most, step_text, uniform_runaway_k, Probes, StepError,
-    OIL_PROBE_SPAN_K, RK4_DISK, RK4_HALF_DISK,
+    spectral_radius_clears_portable, stable_lanes_at, stable_step, stable_step_below, stable_step_below_at,
+    stable_step_for, stable_step_lower_bound, stable_step_matrix, step_at_most, step_text, uniform_runaway_k, Probes,
+    StepError, LANES, OIL_PROBE_SPAN_K, RK4_DISK, RK4_HALF_DISK,
 };
 pub use steady::{steady_state, steady_state_of, SteadyError, NEWTON_MAX_ITER};

@@ -14,6 +14,9 @@ use crate::model::{Affine, Matrix};
 use nalgebra::{Complex, DMatrix};
 use std::sync::atomic::Ordering::Relaxed;
 
+mod lanes;
+pub use lanes::{stable_lanes_at, LANES};
+
 /// `|R(z)|^2` of classic RK4, `R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24`.
 pub fn rk4_amplification_sq(z: Complex<f64>) -> f64 {
     let one = Complex::new(1.0, 0.0);
@@ -167,6 +170,9 @@ struct ProbeScales {
     /// never does there is skipped for the eigenvalues (which decide either
     /// way).
     tally: Vec<[[std::sync::atomic::AtomicU32; 2]; 2]>,
+    /// Where the matrix coefficients go in [`stable_lanes_at`]'s lanes
+    /// (`None` above its size).
+    layout: Option<lanes::Layout>,
 }
 
 /// The tests whose record [`ProbeScales`] keeps.
@@ -195,6 +201,34 @@ impl ProbeScales {
         if cleared {
             wins.fetch_add(1, Relaxed);
         }
+    }
+
+    /// Whether `dt` is a stable RK4 step of `a`, the matrix of a system at
+    /// probe `u` that its power bound did not clear: the shared scaling's
+    /// discs, `a`'s own and the contraction of the step map where they are
+    /// worth trying there, the eigenvalues where all fail.
+    fn stable_beyond_power(&self, u: usize, a: &Matrix, dt: f64) -> bool {
+        if self.scale[u].as_ref().is_some_and(|(x, live)| refined_disc_step(a, x, *live, dt) >= dt) {
+            return true;
+        }
+        let (own, contraction) = (self.worth(u, Test::OwnScaling), self.worth(u, Test::Contraction));
+        if own || contraction {
+            let (g, x) = gershgorin(a);
+            if own {
+                self.record(u, Test::OwnScaling, g >= dt);
+            }
+            if g >= dt {
+                return true;
+            }
+            if let Some(x) = x.as_deref().filter(|_| contraction) {
+                let cleared = step_map_contracts(a, dt, x);
+                self.record(u, Test::Contraction, cleared);
+                if cleared {
+                    return true;
+                }
+            }
+        }
+        eigenvalues_stable(a, dt)
     }
 }
 
@@ -227,7 +261,8 @@ impl Probes {
                 .collect();
             let balance = unique.iter().map(|&p| balancing(&aff.eval(&self.signals[p]))).collect();
             let tally = unique.iter().map(|_| Default::default()).collect();
-            ProbeScales { structure: key, unique, scale, balance, tally }
+            let layout = lanes::Layout::of(aff);
+            ProbeScales { structure: key, unique, scale, balance, tally, layout }
         });
         (sc.structure == key).then_some(sc)
     }
@@ -1047,7 +1082,7 @@ pub fn is_stable_step_at(aff: &Affine, probes: &Probes, dt: f64) -> bool {
     if let Some(sc) = probes.scales_for(aff) {
         let mut a = Matrix::zeros(aff.n);
         let sums = SignalSums::of(aff);
-        for (u, (&p, scale)) in sc.unique.iter().zip(&sc.scale).enumerate() {
+        for (u, &p) in sc.unique.iter().enumerate() {
             if dt * sums.norm_bound(&probes.signals[p]) <= HALF_DISK_TARGET {
                 // The power bound's first norm, by the triangle inequality,
                 // without the matrix.
@@ -1057,27 +1092,7 @@ pub fn is_stable_step_at(aff: &Affine, probes: &Probes, dt: f64) -> bool {
             if spectral_radius_clears(&a, dt, Some(&sc.balance[u])) {
                 continue;
             }
-            if scale.as_ref().is_some_and(|(x, live)| refined_disc_step(&a, x, *live, dt) >= dt) {
-                continue;
-            }
-            let (own, contraction) = (sc.worth(u, Test::OwnScaling), sc.worth(u, Test::Contraction));
-            if own || contraction {
-                let (g, x) = gershgorin(&a);
-                if own {
-                    sc.record(u, Test::OwnScaling, g >= dt);
-                }
-                if g >= dt {
-                    continue;
-                }
-                if let Some(x) = x.as_deref().filter(|_| contraction) {
-                    let cleared = step_map_contracts(&a, dt, x);
-                    sc.record(u, Test::Contraction, cleared);
-                    if cleared {
-                        continue;
-                    }
-                }
-            }
-            if !eigenvalues_stable(&a, dt) {
+            if !sc.stable_beyond_power(u, &a, dt) {
                 return false;
             }
         }

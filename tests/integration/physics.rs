@@ -409,6 +409,73 @@ fn the_step_check_with_shared_scalings_decides_as_the_eigenvalues_do() {
     assert!(stable > 1000 && unstable > 1000, "{stable} stable and {unstable} unstable decisions");
 }
 
+/// The plan's check of eight draws at once (`stable_lanes_at`, a draw in
+/// each vector lane): each lane's answer is the eigenvalues' and the one
+/// at a time check's, at steps around the exact bounds of the draws in the
+/// chunk, so that in many chunks some lanes pass and others fail, and
+/// with a last chunk of fewer than eight draws; on the hot day's eight
+/// nodes and on the conventional pump's four (padded lanes).
+#[test]
+fn the_step_check_in_lanes_decides_each_draw_as_the_eigenvalues_do() {
+    for (sweep, draws) in [("sweeps/certification-hot-day.toml", 203), ("sweeps/conventional-pump.toml", 101)] {
+        let p = crate::common::plan(sweep, draws);
+        let t_end = p.case.simulation.t_end_s;
+        let probes = eha_sweep::integrate::Probes::of(&p.case.schedule, t_end);
+        let points = p.case.schedule.probe_points(t_end);
+        let exactly = |a: &eha_sweep::model::Affine, h: f64| {
+            points.iter().all(|sig| {
+                eha_sweep::integrate::eigenvalues(&a.eval(sig))
+                    .iter()
+                    .all(|&l| l.re >= 0.0 || eha_sweep::integrate::rk4_amplification_sq(l * h) <= 1.0 + 1e-12)
+            })
+        };
+        let systems: Vec<_> = (0..p.total_runs()).map(|i| p.system(&p.params(i))).collect();
+        let (mut stable, mut unstable, mut mixed) = (0, 0, 0);
+        for (c, chunk) in systems.chunks(eha_sweep::integrate::LANES).enumerate() {
+            let mut exact: Vec<f64> =
+                chunk.iter().map(|a| eha_sweep::integrate::stable_step_below_at(a, &probes, f64::INFINITY)).collect();
+            exact.sort_by(f64::total_cmp);
+            let median = exact[exact.len() / 2];
+            for frac in [0.5, 0.9, 0.97, 0.99, 0.999, 1.001, 1.01, 1.03, 1.1, 1.5] {
+                let h = frac * median;
+                let lanes = eha_sweep::integrate::stable_lanes_at(chunk, &probes, h);
+                assert_eq!(
+                    u16::from(lanes) >> chunk.len(),
+                    0,
+                    "{sweep}, chunk {c}: a bit beyond its {} draws",
+                    chunk.len()
+                );
+                for (l, a) in chunk.iter().enumerate() {
+                    let fast = lanes & (1 << l) != 0;
+                    assert_eq!(
+                        fast,
+                        exactly(a, h),
+                        "{sweep}, chunk {c}, lane {l}, h = {h} ({frac} x the median bound)"
+                    );
+                    assert_eq!(
+                        fast,
+                        eha_sweep::integrate::is_stable_step_at(a, &probes, h),
+                        "{sweep}, chunk {c}, lane {l}"
+                    );
+                    if fast {
+                        stable += 1;
+                    } else {
+                        unstable += 1;
+                    }
+                }
+                if lanes != 0 && lanes.count_ones() as usize != chunk.len() {
+                    mixed += 1;
+                }
+            }
+        }
+        let n = 5 * draws / 2;
+        assert!(
+            stable > n / 2 && unstable > n / 2 && mixed > n / 20,
+            "{sweep}: {stable} stable, {unstable} unstable, {mixed} mixed"
+        );
+    }
+}
+
 #[test]
 fn the_disk_of_the_cheap_bound_lies_in_the_stability_region() {
     // |R| is analytic, so its largest modulus on the disk is on the circle.
