@@ -88,7 +88,10 @@ impl Plan {
         debug_assert_eq!(design.runs(), total);
         // Every draw, in parallel, checked and (for the automatic step)
         // tested at the step's threshold in one pass; the first bad one by index.
-        let checker = case.model.checker(&case.schedule);
+        // The rules a draw can change (the others hold as for the nominal
+        // parameters, which the case has met).
+        let drawn: Vec<usize> = spec.uncertain.iter().map(|u| u.index).collect();
+        let checker = case.model.checker(&case.schedule).for_draws(&case.params, &drawn);
         let stable_dt = match case.simulation.dt_s {
             Some(dt) => {
                 let bad = (0..total).into_par_iter().find_first(|&i| {

@@ -22,6 +22,7 @@ pub mod schedule;
 
 pub use network::{Entry, Network, Structure, MAX_NODES};
 
+use crate::model::network::poly::PPoly;
 use crate::model::oil::{OilTerms, Viscosity};
 use crate::model::params::{to_kelvin, Bound, Default, ParamViolation, Params, VISCOSITY_KEYS, WALTHER_FLOOR};
 use crate::model::schedule::Schedule;
@@ -121,8 +122,11 @@ impl Model {
     /// The checks of [`Model::validate`] for many parameter sets on one
     /// schedule (its knots' signals computed once).
     pub fn checker<'a>(&'a self, schedule: &'a Schedule) -> Checker<'a> {
-        let knots = (0..schedule.time_s.len()).map(|i| schedule.signals_on(i, schedule.time_s[i])).collect();
-        Checker { model: self, schedule, knots }
+        let knots: Vec<Vec<f64>> =
+            (0..schedule.time_s.len()).map(|i| schedule.signals_on(i, schedule.time_s[i])).collect();
+        let nsig = knots.first().map_or(0, |k| k.len());
+        let by_signal = (0..nsig).map(|k| knots.iter().map(|s| s[k]).collect()).collect();
+        Checker { model: self, schedule, by_signal, live: None }
     }
 }
 
@@ -130,26 +134,89 @@ impl Model {
 pub struct Checker<'a> {
     model: &'a Model,
     schedule: &'a Schedule,
-    knots: Vec<Vec<f64>>,
+    /// Each signal's value at every knot of the schedule.
+    by_signal: Vec<Vec<f64>>,
+    /// For a sweep's draws ([`Checker::for_draws`]): the rules that a draw
+    /// can change; `None`: every rule.
+    live: Option<Live>,
+}
+
+/// Per kind of rule of [`Checker::validate`], in its order, whether a
+/// draw can change its outcome: whether its values depend on a parameter
+/// that a draw sets or that follows an expression (and is recomputed).
+struct Live {
+    ranges: Vec<bool>,
+    positive: Vec<bool>,
+    channels: Vec<bool>,
+    rates: Vec<bool>,
+    balance: Vec<bool>,
 }
 
 impl Checker<'_> {
+    /// This checker for draws that set only the parameters `drawn` of
+    /// `nominal` (the parameters that follow expressions recomputed, as
+    /// [`Model::resolve`] does): where `nominal` meets every rule, a rule
+    /// whose values depend on none of those parameters gives every draw
+    /// the nominal's values, bit for bit, and so passes, and the checks
+    /// skip it. Where `nominal` breaks a rule, every rule is checked.
+    pub fn for_draws(mut self, nominal: &Params, drawn: &[usize]) -> Self {
+        self.live = None;
+        if self.validate(nominal).is_err() {
+            return self;
+        }
+        let net = &self.model.net;
+        let mut moves = vec![false; net.table.len()];
+        for &i in drawn.iter().chain(&net.followers) {
+            moves[i] = true;
+        }
+        let depends = |c: &PPoly| net.prims.params_of(c).iter().any(|&i| moves[i]);
+        let ranges = net
+            .table
+            .decls
+            .iter()
+            .enumerate()
+            .map(|(i, d)| {
+                let bound = |b: &Option<Bound>| matches!(b, Some(Bound::Expr { poly, .. }) if depends(poly));
+                moves[i] || bound(&d.min) || bound(&d.max)
+            })
+            .collect();
+        let positive = net.checks.positive.iter().map(|(_, c)| depends(c)).collect();
+        let channels = net.channels.iter().map(|ch| depends(&ch.nominal_poly)).collect();
+        let rates = net.checks.rates.iter().map(|rc| rc.terms.iter().any(|(_, c)| depends(c))).collect();
+        let balance = net
+            .checks
+            .balance
+            .iter()
+            .map(|b| b.scale.iter().chain(b.residual.iter().map(|(_, c)| c)).any(depends))
+            .collect();
+        self.live = Some(Live { ranges, positive, channels, rates, balance });
+        self
+    }
+
+    /// Whether rule `k` of a kind (`pick` of [`Live`]) is checked.
+    fn checks(&self, pick: impl Fn(&Live) -> &[bool], k: usize) -> bool {
+        self.live.as_ref().is_none_or(|l| pick(l)[k])
+    }
+
     /// The first rule parameters `p` break, if any ([`Model::validate`]).
     /// Long: every rule a variant must meet, in the order of its message, each check beside its own wording.
     pub fn validate(&self, p: &Params) -> Result<(), ParamViolation> {
         let (m, schedule) = (self.model, self.schedule);
         let v = m.prim_values(p);
-        m.validate_ranges(p, &v)?;
+        m.validate_ranges(p, &v, |i| self.checks(|l| &l.ranges, i))?;
         m.validate_law(p)?;
         let bad = |key: &str, value: f64, allowed: String| Err(ParamViolation::new(key, value, allowed));
-        for (key, c) in &m.net.checks.positive {
+        for (k, (key, c)) in m.net.checks.positive.iter().enumerate() {
+            if !self.checks(|l| &l.positive, k) {
+                continue;
+            }
             let x = c.eval(&v);
             if !(x > 0.0 && x.is_finite()) {
                 return bad(key, x, "> 0".into());
             }
         }
-        for ch in &m.net.channels {
-            if !ch.temperature {
+        for (k, ch) in m.net.channels.iter().enumerate() {
+            if !ch.temperature || !self.checks(|l| &l.channels, k) {
                 continue;
             }
             let nom = ch.nominal_poly.eval(&v);
@@ -185,12 +252,22 @@ impl Checker<'_> {
                 }
             }
         }
-        let mut terms: Vec<(usize, f64)> = Vec::new();
-        for rc in &m.net.checks.rates {
-            terms.clear();
-            terms.extend(rc.terms.iter().map(|(s, c)| (*s, c.eval(&v))));
-            for (i, s) in self.knots.iter().enumerate() {
-                let q: f64 = terms.iter().map(|(k, c)| c * s[*k]).sum();
+        // Each rate at every knot at once: its terms in order, each added
+        // to every knot's sum (the sums of a knot at a time, term by term,
+        // as they were; a zero's sign aside, which no check sees).
+        let mut rate = vec![0.0; schedule.time_s.len()];
+        for (k, rc) in m.net.checks.rates.iter().enumerate() {
+            if rate.is_empty() || !self.checks(|l| &l.rates, k) {
+                continue;
+            }
+            rate.fill(0.0);
+            for (sig, c) in &rc.terms {
+                let c = c.eval(&v);
+                for (q, &s) in rate.iter_mut().zip(&self.by_signal[*sig]) {
+                    *q += c * s;
+                }
+            }
+            for (i, &q) in rate.iter().enumerate() {
                 if q < 0.0 || !q.is_finite() {
                     return bad(
                         &rc.key,
@@ -203,10 +280,19 @@ impl Checker<'_> {
                 }
             }
         }
-        for b in &m.net.checks.balance {
-            let scale = b.scale.iter().map(|c| c.eval(&v).abs()).fold(0.0, f64::max);
+        for (k, b) in m.net.checks.balance.iter().enumerate() {
+            if !self.checks(|l| &l.balance, k) {
+                continue;
+            }
+            // The scale only where a residual is not exactly 0 (which no
+            // scale, not even a NaN one, makes a breach).
+            let mut scale = None;
             for (what, c) in &b.residual {
                 let x = c.eval(&v);
+                if x == 0.0 {
+                    continue;
+                }
+                let scale = *scale.get_or_insert_with(|| b.scale.iter().map(|c| c.eval(&v).abs()).fold(0.0, f64::max));
                 if x.abs() > 1e-12 * scale || !x.is_finite() {
                     return bad(
                         &format!("node.{}", b.node),
@@ -225,8 +311,11 @@ impl Checker<'_> {
 impl Model {
     /// Each parameter's range (numbers in file units; expressions in the
     /// units of the expressions).
-    fn validate_ranges(&self, p: &Params, v: &[f64]) -> Result<(), ParamViolation> {
-        for (d, &x) in self.net.table.decls.iter().zip(&p.values) {
+    fn validate_ranges(&self, p: &Params, v: &[f64], checked: impl Fn(usize) -> bool) -> Result<(), ParamViolation> {
+        for (i, (d, &x)) in self.net.table.decls.iter().zip(&p.values).enumerate() {
+            if !checked(i) {
+                continue;
+            }
             if x.is_nan() {
                 if d.declared {
                     return Err(ParamViolation::new(d.name.clone(), x, "set: it has no value"));

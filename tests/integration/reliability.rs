@@ -227,6 +227,43 @@ fn the_first_draw_that_breaks_a_rule_is_named_with_or_without_the_automatic_step
     }
 }
 
+/// The plan's checker for draws skips the rules that none of the drawn
+/// parameters (nor one that follows an expression) enters, since those
+/// hold for every draw as for the nominal case: on the mission profile's
+/// draws of a volume, the efficiencies, the leakage split and the ambient
+/// that break a range or take a channel below absolute zero at a knot of
+/// the schedule (the ambient's offset there), it gives the full checker's
+/// answer; and it does skip: a parameter outside the drawn set is not
+/// checked.
+#[test]
+fn the_draw_checker_gives_the_full_checks_answer_on_draws_that_break_each_rule() {
+    let (case, _) = load_sweep(&root().join("sweeps/mission-profile.toml"), &Overrides::default()).unwrap();
+    let full = case.model.checker(&case.schedule);
+    let names = ["V_p", "eta_v", "eta_hm", "leak_split", "T_a"];
+    let drawn: Vec<usize> = names.iter().map(|k| case.model.net.table.index(k).unwrap()).collect();
+    let fast = case.model.checker(&case.schedule).for_draws(&case.params, &drawn);
+    let values: [&[f64]; 5] =
+        [&[6e-5, 0.0, -1e-5, f64::NAN], &[0.92, 1.3, 0.0, -0.2], &[0.9, 1.1], &[0.8, 1.4, -0.1], &[20.0, -250.0, 1e4]];
+    let (mut broken, mut channel) = (0, 0);
+    for (name, vs) in names.iter().zip(values) {
+        for &x in vs {
+            let p = crate::common::with(&case, &[(name, x)]);
+            let (a, b) = (full.validate(&p), fast.validate(&p));
+            // As text: a NaN value is not equal to itself.
+            assert_eq!(format!("{a:?}"), format!("{b:?}"), "{name} = {x}");
+            if let Err(v) = a {
+                broken += 1;
+                channel += usize::from(v.at.is_some());
+            }
+        }
+    }
+    assert!(broken >= 9 && channel == 1, "{broken} draws broke a rule, {channel} a channel's at a knot");
+    // A parameter that is not drawn is not checked.
+    let other = crate::common::with(&case, &[("V_acc", -1.0)]);
+    assert!(full.validate(&other).is_err());
+    assert!(fast.validate(&other).is_ok(), "V_acc is not drawn, so its rules are skipped");
+}
+
 fn toml_value() -> impl Strategy<Value = String> {
     prop_oneof![
         any::<f64>().prop_map(|x| format!("{x:?}")),
