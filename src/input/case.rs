@@ -424,11 +424,12 @@ impl Case {
     /// The first of `ps` for which `h` is not a stable step
     /// ([`Case::is_stable`]), if any: the case's systems tested
     /// [`LANES`] at a time ([`stable_lanes_at`]), which is what a plan's
-    /// pass over its draws costs most.
+    /// pass over its draws costs most, each with only the coefficients
+    /// the test reads ([`Model::matrix_system`]).
     pub fn first_unstable(&self, ps: &[Params], h: f64) -> Option<usize> {
         let t_end = self.simulation.t_end_s;
         for (c, chunk) in ps.chunks(LANES).enumerate() {
-            let systems: Vec<Affine> = chunk.iter().map(|p| self.system(p)).collect();
+            let systems: Vec<Affine> = chunk.iter().map(|p| self.model.matrix_system(p)).collect();
             let stable = stable_lanes_at(&systems, &self.probes, h);
             for (l, p) in chunk.iter().enumerate() {
                 let unstable = stable & (1 << l) == 0

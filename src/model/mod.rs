@@ -97,6 +97,26 @@ impl Model {
         Affine { structure: st.clone(), n: st.n, coef, capacity, oil }
     }
 
+    /// [`Model::system`] with only what a stability test reads: the
+    /// coefficients of the node temperatures, each the same value as in
+    /// the whole system; the constant terms are 0. With the oil law, the
+    /// whole system (its Jacobian depends on the law's terms).
+    pub fn matrix_system(&self, p: &Params) -> Affine {
+        if self.law {
+            return self.system(p);
+        }
+        let v = self.prim_values(p);
+        let st = self.structure();
+        let capacity: Vec<f64> = self.net.capacity.iter().map(|c| c.eval(&v)).collect();
+        let coef = st
+            .entries
+            .iter()
+            .zip(&st.coef)
+            .map(|(e, c)| if (e.col as usize) < st.n { c.eval(&v) / capacity[e.row as usize] } else { 0.0 })
+            .collect();
+        Affine { structure: st.clone(), n: st.n, coef, capacity, oil: None }
+    }
+
     /// Recompute the parameters whose default is an expression of others
     /// and that neither the case nor a draw sets (`fixed[i]`), in order.
     pub fn resolve(&self, p: &mut Params, fixed: &[bool]) {

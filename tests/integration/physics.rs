@@ -476,6 +476,27 @@ fn the_step_check_in_lanes_decides_each_draw_as_the_eigenvalues_do() {
     }
 }
 
+/// The plan's stability pass reads a draw's matrix coefficients only
+/// (`Model::matrix_system`): each bit for bit the whole system's, the
+/// constant terms 0; with the oil law, the whole system.
+#[test]
+fn a_matrix_system_has_the_whole_systems_matrix_coefficients() {
+    for sweep in ["sweeps/certification-hot-day.toml", "sweeps/fluid-comparison.toml"] {
+        let p = crate::common::plan(sweep, 20);
+        let st = p.case.model.structure();
+        for i in 0..p.total_runs() {
+            let params = p.params(i);
+            let (whole, matrix) = (p.case.model.system(&params), p.case.model.matrix_system(&params));
+            assert!(std::sync::Arc::ptr_eq(&whole.structure, &matrix.structure));
+            for (k, e) in st.entries.iter().enumerate() {
+                let expect = if p.case.model.law || (e.col as usize) < st.n { whole.coef[k] } else { 0.0 };
+                assert_eq!(matrix.coef[k].to_bits(), expect.to_bits(), "{sweep}, draw {i}, entry {k}");
+            }
+            assert_eq!(matrix.oil.is_some(), p.case.model.law, "{sweep}");
+        }
+    }
+}
+
 #[test]
 fn the_disk_of_the_cheap_bound_lies_in_the_stability_region() {
     // |R| is analytic, so its largest modulus on the disk is on the circle.
