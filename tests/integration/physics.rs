@@ -373,6 +373,17 @@ proptest! {
     }
 }
 
+/// Whether `h` is a stable RK4 step of `a` at every probe point `points`
+/// by the eigenvalues alone: every one with a negative real part inside
+/// the stability region.
+fn stable_by_eigenvalues(points: &[Vec<f64>], a: &eha_sweep::model::Affine, h: f64) -> bool {
+    points.iter().all(|sig| {
+        eha_sweep::integrate::eigenvalues(&a.eval(sig))
+            .iter()
+            .all(|&l| l.re >= 0.0 || eha_sweep::integrate::rk4_amplification_sq(l * h) <= 1.0 + 1e-12)
+    })
+}
+
 /// The plan's check of a step on many draws of one study: the first draw
 /// checked leaves its Gershgorin scalings for the others' probe matrices,
 /// and the contraction test is skipped where it stops clearing any; the
@@ -384,13 +395,7 @@ fn the_step_check_with_shared_scalings_decides_as_the_eigenvalues_do() {
     let t_end = p.case.simulation.t_end_s;
     let probes = eha_sweep::integrate::Probes::of(&p.case.schedule, t_end);
     let points = p.case.schedule.probe_points(t_end);
-    let exactly = |a: &eha_sweep::model::Affine, h: f64| {
-        points.iter().all(|sig| {
-            eha_sweep::integrate::eigenvalues(&a.eval(sig))
-                .iter()
-                .all(|&l| l.re >= 0.0 || eha_sweep::integrate::rk4_amplification_sq(l * h) <= 1.0 + 1e-12)
-        })
-    };
+    let exactly = |a: &eha_sweep::model::Affine, h: f64| stable_by_eigenvalues(&points, a, h);
     let (mut stable, mut unstable) = (0, 0);
     for i in 0..p.total_runs() {
         let a = p.system(&p.params(i));
@@ -422,13 +427,7 @@ fn the_step_check_in_lanes_decides_each_draw_as_the_eigenvalues_do() {
         let t_end = p.case.simulation.t_end_s;
         let probes = eha_sweep::integrate::Probes::of(&p.case.schedule, t_end);
         let points = p.case.schedule.probe_points(t_end);
-        let exactly = |a: &eha_sweep::model::Affine, h: f64| {
-            points.iter().all(|sig| {
-                eha_sweep::integrate::eigenvalues(&a.eval(sig))
-                    .iter()
-                    .all(|&l| l.re >= 0.0 || eha_sweep::integrate::rk4_amplification_sq(l * h) <= 1.0 + 1e-12)
-            })
-        };
+        let exactly = |a: &eha_sweep::model::Affine, h: f64| stable_by_eigenvalues(&points, a, h);
         let systems: Vec<_> = (0..p.total_runs()).map(|i| p.system(&p.params(i))).collect();
         let (mut stable, mut unstable, mut mixed) = (0, 0, 0);
         for (c, chunk) in systems.chunks(eha_sweep::integrate::LANES).enumerate() {
