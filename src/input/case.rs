@@ -18,8 +18,7 @@
 use crate::input::network;
 use crate::input::{parse_toml, read_input_file, unknown_key, InputError, Section};
 use crate::integrate::{
-    auto_step, is_stable_step, is_stable_step_at, stable_lanes_at, stable_step_below, stable_step_below_at, Probes,
-    TimeGrid, LANES,
+    auto_step, is_stable_step, stable_lanes_at, stable_step_below, stable_step_below_at, Probes, TimeGrid, LANES,
 };
 use crate::model::fluids::{self, Fluid, PRESETS};
 use crate::model::network::Network;
@@ -410,36 +409,26 @@ impl Case {
         s.min(stable_step_below(&conv.system(&cp), &cs, t_end, s))
     }
 
-    /// Whether `h` is a stable RK4 step of the models this case runs for
-    /// `p` (the exact criterion, cheaper than the step itself).
-    pub fn is_stable(&self, p: &Params, h: f64) -> bool {
-        let t_end = self.simulation.t_end_s;
-        is_stable_step_at(&self.system(p), &self.probes, h)
-            && (!self.also_conventional()
-                || self
-                    .conventional_for(p)
-                    .is_none_or(|(conv, cp, cs)| is_stable_step(&conv.system(&cp), &cs, t_end, h)))
-    }
-
-    /// The first of `ps` for which `h` is not a stable step
-    /// ([`Case::is_stable`]), if any: the case's systems tested
-    /// [`LANES`] at a time ([`stable_lanes_at`]), which is what a plan's
-    /// pass over its draws costs most, each with only the coefficients
-    /// the test reads ([`Model::matrix_system`]).
+    /// The first of `ps` for which `h` is not a stable RK4 step of the
+    /// models this case runs (the exact criterion, cheaper than the step
+    /// itself), if any: the case's systems tested [`LANES`] at a time
+    /// ([`stable_lanes_at`]), which is what a plan's pass over its draws
+    /// costs most, each with only the coefficients the test reads
+    /// ([`Model::matrix_system`]); then, where the case runs it, the
+    /// conventional pump's.
     pub fn first_unstable(&self, ps: &[Params], h: f64) -> Option<usize> {
         let t_end = self.simulation.t_end_s;
+        let conventional_stable = |p: &Params| {
+            !self.also_conventional()
+                || self
+                    .conventional_for(p)
+                    .is_none_or(|(conv, cp, cs)| is_stable_step(&conv.system(&cp), &cs, t_end, h))
+        };
         for (c, chunk) in ps.chunks(LANES).enumerate() {
             let systems: Vec<Affine> = chunk.iter().map(|p| self.model.matrix_system(p)).collect();
             let stable = stable_lanes_at(&systems, &self.probes, h);
-            for (l, p) in chunk.iter().enumerate() {
-                let unstable = stable & (1 << l) == 0
-                    || (self.also_conventional()
-                        && self
-                            .conventional_for(p)
-                            .is_some_and(|(conv, cp, cs)| !is_stable_step(&conv.system(&cp), &cs, t_end, h)));
-                if unstable {
-                    return Some(c * LANES + l);
-                }
+            if let Some(l) = (0..chunk.len()).find(|&l| stable & (1 << l) == 0 || !conventional_stable(&chunk[l])) {
+                return Some(c * LANES + l);
             }
         }
         None

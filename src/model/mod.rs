@@ -85,16 +85,15 @@ impl Model {
     /// The system of a variant with parameters `p` (already checked).
     pub fn system(&self, p: &Params) -> Affine {
         let v = self.prim_values(p);
+        let mut aff = self.affine(&v, true);
         let st = self.structure();
-        let capacity: Vec<f64> = self.net.capacity.iter().map(|c| c.eval(&v)).collect();
-        let coef = st.entries.iter().zip(&st.coef).map(|(e, c)| c.eval(&v) / capacity[e.row as usize]).collect();
-        let oil = self.law.then(|| {
+        aff.oil = self.law.then(|| {
             let law = Viscosity::of(p).expect("the law's points are checked");
             let exponents = st.groups.iter().map(|g| g.iter().map(|(_, e)| e.eval(&v)).collect()).collect();
             let runaway_coef = st.runaway.iter().map(|f| f.coef.iter().map(|c| c.eval(&v)).collect()).collect();
             Box::new(OilTerms { law, exponents, runaway_coef, t0_k: self.t0_k(p) })
         });
-        Affine { structure: st.clone(), n: st.n, coef, capacity, oil }
+        aff
     }
 
     /// [`Model::system`] with only what a stability test reads: the
@@ -105,14 +104,20 @@ impl Model {
         if self.law {
             return self.system(p);
         }
-        let v = self.prim_values(p);
+        self.affine(&self.prim_values(p), false)
+    }
+
+    /// The system's capacities and coefficients at primitive values `v`,
+    /// without the oil law's terms: every coefficient, or (`constants`
+    /// false) those of the node temperatures only, the others 0.
+    fn affine(&self, v: &[f64], constants: bool) -> Affine {
         let st = self.structure();
-        let capacity: Vec<f64> = self.net.capacity.iter().map(|c| c.eval(&v)).collect();
+        let capacity: Vec<f64> = self.net.capacity.iter().map(|c| c.eval(v)).collect();
         let coef = st
             .entries
             .iter()
             .zip(&st.coef)
-            .map(|(e, c)| if (e.col as usize) < st.n { c.eval(&v) / capacity[e.row as usize] } else { 0.0 })
+            .map(|(e, c)| if constants || (e.col as usize) < st.n { c.eval(v) / capacity[e.row as usize] } else { 0.0 })
             .collect();
         Affine { structure: st.clone(), n: st.n, coef, capacity, oil: None }
     }
