@@ -113,12 +113,13 @@ impl Model {
     fn affine(&self, v: &[f64], constants: bool) -> Affine {
         let st = self.structure();
         let capacity: Vec<f64> = self.net.capacity.iter().map(|c| c.eval(v)).collect();
-        let coef = st
-            .entries
-            .iter()
-            .zip(&st.coef)
-            .map(|(e, c)| if constants || (e.col as usize) < st.n { c.eval(v) / capacity[e.row as usize] } else { 0.0 })
-            .collect();
+        let mut coef = vec![0.0; st.entries.len()];
+        (if constants { &st.coef_set } else { &st.matrix_set }).eval_into(v, &mut coef);
+        for (c, e) in coef.iter_mut().zip(&st.entries) {
+            if constants || (e.col as usize) < st.n {
+                *c /= capacity[e.row as usize];
+            }
+        }
         Affine { structure: st.clone(), n: st.n, coef, capacity, oil: None }
     }
 

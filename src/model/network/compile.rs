@@ -1102,5 +1102,7 @@ fn structure(
             RunawayFlow { label: label.clone(), terms, coef }
         })
         .collect();
-    Structure { n, basis: basis.clone(), entries, coef, rnodes, groups, runaway }
+    let coef_set = PolySet::new(coef.iter().map(Some));
+    let matrix_set = PolySet::new(entries.iter().zip(&coef).map(|(e, c)| ((e.col as usize) < n).then_some(c)));
+    Structure { n, basis: basis.clone(), entries, coef, coef_set, matrix_set, rnodes, groups, runaway }
 }

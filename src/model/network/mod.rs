@@ -28,7 +28,7 @@ pub use compile::compile;
 
 use crate::model::params::ParamTable;
 use crate::model::schedule::{ColumnKind, SignalBasis};
-use poly::{PPoly, Prims};
+use poly::{PPoly, PolySet, Prims};
 use std::sync::Arc;
 
 /// Most nodes of a network.
@@ -209,6 +209,10 @@ pub struct Structure {
     pub basis: Arc<SignalBasis>,
     pub entries: Vec<Entry>,
     pub coef: Vec<PPoly>,
+    /// `coef` compiled for evaluation, and the same with only the
+    /// coefficients of the node temperatures (the constant terms' zero).
+    pub coef_set: PolySet,
+    pub matrix_set: PolySet,
     /// The oil nodes whose ratio some group uses, increasing.
     pub rnodes: Vec<usize>,
     /// Per group, its factors `(index into rnodes, exponent)`; group 0 is

@@ -195,6 +195,150 @@ impl PPoly {
     }
 }
 
+/// A list of coefficients compiled for evaluation: [`PPoly::eval`] of
+/// each to the bit, several times faster (the coefficients of a variant's
+/// system are most of its cost). Each distinct (primitive, power) pair is
+/// raised once; the terms are grouped by their number of factors, so that
+/// each group's products run in a loop of known length without a branch
+/// on the count, each term's factors multiplied in the same order as
+/// [`PPoly::eval`] does; each polynomial then sums its terms in its own
+/// order, from 0.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PolySet {
+    /// The distinct (primitive, power) pairs of the factors.
+    pairs: Vec<(PrimId, i32)>,
+    groups: Vec<TermGroup>,
+    /// Per polynomial, the end of its terms (numbered polynomial by
+    /// polynomial, each in its order).
+    ends: Vec<u32>,
+}
+
+/// The terms of a [`PolySet`] with `k` factors each: their numbers, their
+/// constants and their factors (`k` indices into the pairs a term).
+#[derive(Clone, Debug, Default, PartialEq)]
+struct TermGroup {
+    k: usize,
+    term: Vec<u32>,
+    c: Vec<f64>,
+    factors: Vec<u32>,
+}
+
+impl PolySet {
+    /// Scratch values a [`PolySet::eval_into`] keeps on the stack (more go
+    /// to the heap).
+    const STACK: usize = 256;
+
+    /// The set of `polys`, where `None` is the zero polynomial (its value
+    /// is 0).
+    pub fn new<'p>(polys: impl IntoIterator<Item = Option<&'p PPoly>>) -> PolySet {
+        let mut set = PolySet::default();
+        let mut by_k: BTreeMap<usize, TermGroup> = BTreeMap::new();
+        let mut nterm = 0u32;
+        for p in polys {
+            for (m, c) in p.map_or(&[][..], |p| &p.0) {
+                let factors = m.0.iter().map(|pe| {
+                    let i = set.pairs.iter().position(|q| q == pe).unwrap_or_else(|| {
+                        set.pairs.push(*pe);
+                        set.pairs.len() - 1
+                    });
+                    i as u32
+                });
+                let g = by_k.entry(m.0.len()).or_insert_with(|| TermGroup { k: m.0.len(), ..TermGroup::default() });
+                g.term.push(nterm);
+                g.c.push(*c);
+                g.factors.extend(factors);
+                nterm += 1;
+            }
+            set.ends.push(nterm);
+        }
+        set.groups = by_k.into_values().collect();
+        set
+    }
+
+    /// How many polynomials it holds.
+    pub fn len(&self) -> usize {
+        self.ends.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.ends.is_empty()
+    }
+
+    /// Each polynomial's value for primitive values `v` into `out` (of
+    /// [`PolySet::len`] values): [`PPoly::eval`] of each, to the bit.
+    pub fn eval_into(&self, v: &[f64], out: &mut [f64]) {
+        assert_eq!(out.len(), self.ends.len(), "one value a polynomial");
+        let nterm = self.ends.last().map_or(0, |&e| e as usize);
+        let (mut pv_stack, mut tv_stack) = ([0.0; Self::STACK], [0.0; Self::STACK]);
+        let (mut pv_heap, mut tv_heap) = (Vec::new(), Vec::new());
+        let pv = scratch(&mut pv_stack, &mut pv_heap, self.pairs.len());
+        let tv = scratch(&mut tv_stack, &mut tv_heap, nterm);
+        for (x, &(p, e)) in pv.iter_mut().zip(&self.pairs) {
+            *x = powi(v[p as usize], e);
+        }
+        for g in &self.groups {
+            match g.k {
+                0 => products::<0>(g, pv, tv),
+                1 => products::<1>(g, pv, tv),
+                2 => products::<2>(g, pv, tv),
+                3 => products::<3>(g, pv, tv),
+                4 => products::<4>(g, pv, tv),
+                5 => products::<5>(g, pv, tv),
+                6 => products::<6>(g, pv, tv),
+                7 => products::<7>(g, pv, tv),
+                8 => products::<8>(g, pv, tv),
+                k => {
+                    for ((&t, &c), f) in g.term.iter().zip(&g.c).zip(g.factors.chunks_exact(k)) {
+                        tv[t as usize] = f.iter().fold(c, |x, &i| x * pv[i as usize]);
+                    }
+                }
+            }
+        }
+        let mut start = 0;
+        for (o, &end) in out.iter_mut().zip(&self.ends) {
+            *o = tv[start..end as usize].iter().fold(0.0, |acc, &x| acc + x);
+            start = end as usize;
+        }
+    }
+
+    /// [`PolySet::eval_into`] into a new vector.
+    pub fn eval(&self, v: &[f64]) -> Vec<f64> {
+        let mut out = vec![0.0; self.len()];
+        self.eval_into(v, &mut out);
+        out
+    }
+}
+
+/// The first `n` values of `stack`, or of `heap` (resized) where `n` is
+/// more than `stack` holds.
+fn scratch<'s>(stack: &'s mut [f64], heap: &'s mut Vec<f64>, n: usize) -> &'s mut [f64] {
+    if n <= stack.len() {
+        &mut stack[..n]
+    } else {
+        heap.resize(n, 0.0);
+        heap
+    }
+}
+
+/// The value of each term of `g`, which has `K` factors each, into `tv`:
+/// `c`, times each factor's power in order (as [`PPoly::eval`]).
+#[inline(always)]
+fn products<const K: usize>(g: &TermGroup, pv: &[f64], tv: &mut [f64]) {
+    if K == 0 {
+        for (&t, &c) in g.term.iter().zip(&g.c) {
+            tv[t as usize] = c;
+        }
+        return;
+    }
+    for ((&t, &c), f) in g.term.iter().zip(&g.c).zip(g.factors.chunks_exact(K.max(1))) {
+        let mut x = c;
+        for &i in &f[..K] {
+            x *= pv[i as usize];
+        }
+        tv[t as usize] = x;
+    }
+}
+
 /// `x^e` for an integer `e`, by repeated multiplication (exact for the
 /// small powers of the models; `1/x^|e|` for a negative one).
 pub fn powi(x: f64, e: i32) -> f64 {
@@ -649,6 +793,55 @@ mod tests {
         assert_eq!(pr.kinds.len(), 3);
         let v = pr.values(&[2.0, 3.0]);
         assert_eq!(v[2], 0.2);
+    }
+
+    /// Polynomials of every factor count from 0 to 11 (past the set's
+    /// unrolled counts), negative and repeated powers, values of wide
+    /// magnitude (so that another order of the products or the sums
+    /// would change bits), zero polynomials, and sets past the stack's
+    /// scratch: the set gives each polynomial's own value to the bit.
+    #[test]
+    fn a_poly_set_evaluates_each_polynomial_to_the_bit() {
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move |m: u64| {
+            seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+            (seed >> 33) % m
+        };
+        let v: Vec<f64> = (0..16)
+            .map(|i| (1.0 + i as f64 * 0.37) * if i % 3 == 0 { -1e-3 } else { 7.3 } * 10f64.powi(i % 5))
+            .collect();
+        for (count, max_terms) in [(40, 12), (120, 9)] {
+            let polys: Vec<Option<PPoly>> = (0..count)
+                .map(|_| {
+                    (next(7) != 0).then(|| {
+                        let terms = (0..next(max_terms))
+                            .map(|_| {
+                                let mut prims: Vec<u32> = (0..16).collect();
+                                let k = next(12) as usize;
+                                let mut factors: Vec<(PrimId, i32)> = (0..k)
+                                    .map(|_| {
+                                        let p = prims.remove(next(prims.len() as u64) as usize);
+                                        (p, [-2, -1, 1, 1, 1, 2, 3][next(7) as usize])
+                                    })
+                                    .collect();
+                                factors.sort();
+                                (PMono(factors), (next(2000) as f64 - 1000.0) / 7.0)
+                            })
+                            .collect();
+                        PPoly(terms)
+                    })
+                })
+                .collect();
+            let set = PolySet::new(polys.iter().map(Option::as_ref));
+            let got = set.eval(&v);
+            assert_eq!(got.len(), count);
+            for (p, g) in polys.iter().zip(&got) {
+                let want = p.as_ref().map_or(0.0, |p| p.eval(&v));
+                assert_eq!(g.to_bits(), want.to_bits(), "{p:?}");
+            }
+            let nterm: usize = polys.iter().flatten().map(|p| p.0.len()).sum();
+            assert_eq!(nterm > PolySet::STACK, count == 120, "the heap's scratch is exercised: {nterm} terms");
+        }
     }
 
     #[test]
