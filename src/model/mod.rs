@@ -293,6 +293,11 @@ impl Checker<'_> {
                     *q += c * s;
                 }
             }
+            // Every knot at once, with no exit a knot (the loop
+            // vectorises); the first bad knot only where there is one.
+            if rate.iter().fold(true, |ok, &q| ok & (0.0..f64::INFINITY).contains(&q)) {
+                continue;
+            }
             for (i, &q) in rate.iter().enumerate() {
                 if q < 0.0 || !q.is_finite() {
                     return bad(
