@@ -76,15 +76,55 @@ pub fn eigenvalues(a: &Matrix) -> Vec<Complex<f64>> {
             match n {
                 $($k => {
                     let m = nalgebra::SMatrix::<f64, $k, $k>::from_fn(|i, j| a[i][j]);
-                    return m.complex_eigenvalues().iter().copied().collect();
+                    m.complex_eigenvalues().iter().copied().collect()
                 })*
-                _ => {}
+                _ => DMatrix::from_fn(n, n, |i, j| a[i][j]).complex_eigenvalues().iter().copied().collect(),
             }
         };
     }
-    fixed!(1, 2, 3, 4, 5, 6, 7, 8);
-    let m = DMatrix::from_fn(n, n, |i, j| a[i][j]);
-    m.complex_eigenvalues().iter().copied().collect()
+    let ev: Vec<Complex<f64>> = fixed!(1, 2, 3, 4, 5, 6, 7, 8);
+    if ev.iter().all(|l| l.re.is_finite() && l.im.is_finite()) {
+        return ev;
+    }
+    schur_eigenvalues(DMatrix::from_fn(n, n, |i, j| a[i][j]))
+}
+
+/// The eigenvalues of `m` from its real Schur form: each 1 x 1 block's
+/// value, and each 2 x 2 block's pair, real where the block's discriminant
+/// is not negative. nalgebra's `complex_eigenvalues` takes every 2 x 2
+/// block for a complex pair and returns NaN for a real pair that its
+/// iteration left in one block (the probing test found a matrix with an
+/// all-zero block that does it), so [`eigenvalues`] comes here where its
+/// answer is not finite for a finite matrix.
+fn schur_eigenvalues(m: DMatrix<f64>) -> Vec<Complex<f64>> {
+    let (_, t) = m.schur().unpack();
+    let n = t.nrows();
+    let mut out = Vec::with_capacity(n);
+    let mut k = 0;
+    while k < n {
+        if k + 1 == n || t[(k + 1, k)] == 0.0 {
+            out.push(Complex::new(t[(k, k)], 0.0));
+            k += 1;
+            continue;
+        }
+        let (a, b, c, d) = (t[(k, k)], t[(k, k + 1)], t[(k + 1, k)], t[(k + 1, k + 1)]);
+        let p = 0.5 * (a - d);
+        let q = p * p + b * c;
+        if q >= 0.0 {
+            // As `hqr`: the larger root without cancellation, the other
+            // from the product of the two.
+            let z = p + q.sqrt().copysign(p);
+            let e1 = d + z;
+            out.push(Complex::new(e1, 0.0));
+            out.push(Complex::new(if z != 0.0 { d - b * c / z } else { e1 }, 0.0));
+        } else {
+            let (re, im) = (d + p, (-q).sqrt());
+            out.push(Complex::new(re, im));
+            out.push(Complex::new(re, -im));
+        }
+        k += 2;
+    }
+    out
 }
 
 /// The largest stable RK4 step of the system at one effective matrix (0
@@ -1246,6 +1286,116 @@ pub fn round_step(target: f64, cap: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The matrix (from the power bound's property test) whose
+    /// eigenvalues nalgebra returns with two NaN imaginary parts: every
+    /// eigenvalue now finite, summing to the trace, its three nonzero
+    /// ones those of its lower-right block.
+    #[test]
+    fn the_eigenvalues_of_a_matrix_nalgebra_answers_with_nan_are_finite() {
+        let rows: [[f64; 10]; 10] = [
+            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            [
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                -0.1872093162258135,
+                -2.2891011601734563,
+                -1.7160300391611554,
+                -2.070079594644326,
+                1.1536245246522274,
+                0.0,
+            ],
+            [
+                -0.20043748283525425,
+                1.170255337316107,
+                2.8733496434205326,
+                -1.5510746241499695,
+                -1.8644053745346538,
+                2.0347210306130408,
+                2.0145850386705195,
+                1.2086802165183623,
+                -1.6383567392540366,
+                0.0,
+            ],
+            [
+                2.916222737824939,
+                -0.2897638156167004,
+                -0.599821758202063,
+                2.6854551095345647,
+                1.6891120197419722,
+                -2.7038261609896144,
+                -0.89944652486829,
+                1.0362805109532638,
+                2.985972227652388,
+                0.0,
+            ],
+            [
+                1.999667287926298,
+                -0.33372906313219286,
+                -2.0615565928410517,
+                1.1431115449287794,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ],
+            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ];
+        let mut m = Matrix::zeros(10);
+        for (r, row) in rows.iter().enumerate() {
+            m[r][..10].copy_from_slice(row);
+        }
+        let theirs = DMatrix::from_fn(10, 10, |i, j| rows[i][j]).complex_eigenvalues();
+        assert!(theirs.iter().any(|l| !l.im.is_finite()), "nalgebra's answer is finite now: {theirs:?}");
+        let ev = eigenvalues(&m);
+        assert_eq!(ev.len(), 10);
+        assert!(ev.iter().all(|l| l.re.is_finite() && l.im.is_finite()), "{ev:?}");
+        let trace: f64 = (0..10).map(|k| rows[k][k]).sum();
+        let sum: Complex<f64> = ev.iter().sum();
+        assert!((sum.re - trace).abs() < 1e-12 && sum.im.abs() < 1e-12, "{sum} against the trace {trace}");
+        let mut big: Vec<f64> = ev.iter().filter(|l| l.norm() > 1e-6).map(|l| l.re).collect();
+        big.sort_by(f64::total_cmp);
+        let want = [-2.4956940023919385, 0.9672506920456779, 2.290207699796591];
+        assert!(big.len() == 3 && big.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-9), "{big:?}");
+    }
+
+    /// The eigenvalues from the Schur form are the small solver's, on
+    /// random matrices of 2 to 8 nodes, some with all-zero rows.
+    #[test]
+    fn the_schur_forms_eigenvalues_are_the_small_solvers() {
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut rnd = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        for trial in 0..2_000 {
+            let n = 2 + trial % 7;
+            let mut m = Matrix::zeros(n);
+            for r in 0..n {
+                for c in 0..n {
+                    m[r][c] = if trial % 3 == 0 && r < n / 2 { 0.0 } else { 3.0 * rnd() };
+                }
+            }
+            let mine = schur_eigenvalues(DMatrix::from_fn(n, n, |i, j| m[i][j]));
+            let small = super::super::hqr::eigenvalues_small(n, |i, j| m[i][j]).expect("converges");
+            for (xs, ys) in [(&mine[..], &small[..n]), (&small[..n], &mine[..])] {
+                for x in xs {
+                    let d = ys.iter().map(|y| (y - x).norm()).fold(f64::INFINITY, f64::min);
+                    assert!(d < 1e-6, "trial {trial}: {x} is {d} from the nearest of {ys:?}");
+                }
+            }
+        }
+    }
 
     /// The automatic step is a floor onto a set of steps that divide the
     /// output interval: never above the target, monotone, each step it
