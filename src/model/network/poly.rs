@@ -233,15 +233,15 @@ impl PolySet {
     pub fn new<'p>(polys: impl IntoIterator<Item = Option<&'p PPoly>>) -> PolySet {
         let mut set = PolySet::default();
         let mut by_k: BTreeMap<usize, TermGroup> = BTreeMap::new();
+        let mut index: HashMap<(PrimId, i32), u32> = HashMap::new();
         let mut nterm = 0u32;
         for p in polys {
             for (m, c) in p.map_or(&[][..], |p| &p.0) {
                 let factors = m.0.iter().map(|pe| {
-                    let i = set.pairs.iter().position(|q| q == pe).unwrap_or_else(|| {
+                    *index.entry(*pe).or_insert_with(|| {
                         set.pairs.push(*pe);
-                        set.pairs.len() - 1
-                    });
-                    i as u32
+                        set.pairs.len() as u32 - 1
+                    })
                 });
                 let g = by_k.entry(m.0.len()).or_insert_with(|| TermGroup { k: m.0.len(), ..TermGroup::default() });
                 g.term.push(nterm);
