@@ -196,8 +196,8 @@ impl PPoly {
 }
 
 /// A list of coefficients compiled for evaluation: [`PPoly::eval`] of
-/// each to the bit, several times faster (the coefficients of a variant's
-/// system are most of its cost). Each distinct (primitive, power) pair is
+/// each to the bit, in half the time on the hot day's 53 coefficients
+/// (they are about half of a variant's system). Each distinct (primitive, power) pair is
 /// raised once; the terms are grouped by their number of factors, so that
 /// each group's products run in a loop of known length without a branch
 /// on the count, each term's factors multiplied in the same order as
