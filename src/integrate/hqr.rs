@@ -107,25 +107,8 @@ pub fn eigenvalues_small(n: usize, at: impl Fn(usize, usize) -> f64) -> Option<[
                 y = a[nu - 1][nu - 1];
                 w = a[nu][nu - 1] * a[nu - 1][nu];
                 if l == nn - 1 {
-                    p = 0.5 * (y - x);
-                    q = p * p + w;
-                    z = q.abs().sqrt();
-                    x += t;
-                    if q >= 0.0 {
-                        z = p + z.copysign(p);
-                        wr[nu - 1] = x + z;
-                        wr[nu] = x + z;
-                        if z != 0.0 {
-                            wr[nu] = x - w / z;
-                        }
-                        wi[nu - 1] = 0.0;
-                        wi[nu] = 0.0;
-                    } else {
-                        wr[nu - 1] = x + p;
-                        wr[nu] = x + p;
-                        wi[nu - 1] = -z;
-                        wi[nu] = z;
-                    }
+                    let [e1, e2] = block_pair(x, y, w, t);
+                    (wr[nu - 1], wi[nu - 1], wr[nu], wi[nu]) = (e1.re, e1.im, e2.re, e2.im);
                     nn -= 2;
                 } else {
                     if its == 30 {
@@ -236,6 +219,26 @@ pub fn eigenvalues_small(n: usize, at: impl Fn(usize, usize) -> f64) -> Option<[
         out[i] = Complex::new(wr[i + 1], wi[i + 1]);
     }
     Some(out)
+}
+
+/// The eigenvalues of a 2 x 2 block whose lower diagonal entry is `x`,
+/// upper `y` and off-diagonal product `w`, shifted by `t`: `hqr`'s step
+/// for a block that has split off, as published. A real pair where the
+/// discriminant is not negative (the larger root without cancellation,
+/// the other from the product of the two), else a complex pair.
+pub(super) fn block_pair(x: f64, y: f64, w: f64, t: f64) -> [Complex<f64>; 2] {
+    let p = 0.5 * (y - x);
+    let q = p * p + w;
+    let mut z = q.abs().sqrt();
+    let x = x + t;
+    if q >= 0.0 {
+        z = p + z.copysign(p);
+        let e1 = x + z;
+        let e2 = if z != 0.0 { x - w / z } else { e1 };
+        [Complex::new(e1, 0.0), Complex::new(e2, 0.0)]
+    } else {
+        [Complex::new(x + p, -z), Complex::new(x + p, z)]
+    }
 }
 
 #[cfg(test)]

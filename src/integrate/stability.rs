@@ -90,8 +90,9 @@ pub fn eigenvalues(a: &Matrix) -> Vec<Complex<f64>> {
 }
 
 /// The eigenvalues of `m` from its real Schur form: each 1 x 1 block's
-/// value, and each 2 x 2 block's pair, real where the block's discriminant
-/// is not negative. nalgebra's `complex_eigenvalues` takes every 2 x 2
+/// value, and each 2 x 2 block's pair by `hqr`'s own step for it
+/// (`hqr::block_pair`: real where the block's discriminant is not
+/// negative). nalgebra's `complex_eigenvalues` takes every 2 x 2
 /// block for a complex pair and returns NaN for a real pair that its
 /// iteration left in one block (the probing test found a matrix with an
 /// all-zero block that does it), so [`eigenvalues`] comes here where its
@@ -107,21 +108,7 @@ fn schur_eigenvalues(m: DMatrix<f64>) -> Vec<Complex<f64>> {
             k += 1;
             continue;
         }
-        let (a, b, c, d) = (t[(k, k)], t[(k, k + 1)], t[(k + 1, k)], t[(k + 1, k + 1)]);
-        let p = 0.5 * (a - d);
-        let q = p * p + b * c;
-        if q >= 0.0 {
-            // As `hqr`: the larger root without cancellation, the other
-            // from the product of the two.
-            let z = p + q.sqrt().copysign(p);
-            let e1 = d + z;
-            out.push(Complex::new(e1, 0.0));
-            out.push(Complex::new(if z != 0.0 { d - b * c / z } else { e1 }, 0.0));
-        } else {
-            let (re, im) = (d + p, (-q).sqrt());
-            out.push(Complex::new(re, im));
-            out.push(Complex::new(re, -im));
-        }
+        out.extend(super::hqr::block_pair(t[(k + 1, k + 1)], t[(k, k)], t[(k + 1, k)] * t[(k, k + 1)], 0.0));
         k += 2;
     }
     out
