@@ -255,17 +255,8 @@ impl PolySet {
         set
     }
 
-    /// How many polynomials it holds.
-    pub fn len(&self) -> usize {
-        self.ends.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.ends.is_empty()
-    }
-
-    /// Each polynomial's value for primitive values `v` into `out` (of
-    /// [`PolySet::len`] values): [`PPoly::eval`] of each, to the bit.
+    /// Each polynomial's value for primitive values `v` into `out` (one
+    /// value a polynomial): [`PPoly::eval`] of each, to the bit.
     pub fn eval_into(&self, v: &[f64], out: &mut [f64]) {
         assert_eq!(out.len(), self.ends.len(), "one value a polynomial");
         let nterm = self.ends.last().map_or(0, |&e| e as usize);
@@ -299,13 +290,6 @@ impl PolySet {
             *o = tv[start..end as usize].iter().fold(0.0, |acc, &x| acc + x);
             start = end as usize;
         }
-    }
-
-    /// [`PolySet::eval_into`] into a new vector.
-    pub fn eval(&self, v: &[f64]) -> Vec<f64> {
-        let mut out = vec![0.0; self.len()];
-        self.eval_into(v, &mut out);
-        out
     }
 }
 
@@ -833,8 +817,8 @@ mod tests {
                 })
                 .collect();
             let set = PolySet::new(polys.iter().map(Option::as_ref));
-            let got = set.eval(&v);
-            assert_eq!(got.len(), count);
+            let mut got = vec![0.0; count];
+            set.eval_into(&v, &mut got);
             for (p, g) in polys.iter().zip(&got) {
                 let want = p.as_ref().map_or(0.0, |p| p.eval(&v));
                 assert_eq!(g.to_bits(), want.to_bits(), "{p:?}");
